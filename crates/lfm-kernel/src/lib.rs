@@ -1,0 +1,1 @@
+//! LFM kernel (work in progress).
