@@ -1,0 +1,864 @@
+//! The second-order LFM covariance and its analytic gradient.
+//!
+//! # Formula
+//! With `a = C/2`, the two roots of `λ² + Cλ + B` are `−g₁, −g₂`, `g₁,₂ = a ∓ δ`,
+//! `δ = sqrt(a² − B)` (a complex square root: `δ = iω` when under-damped). The Green's
+//! function is a divided difference, `G(s) = −φ_s[g₁, g₂]` with `φ_s(g) = e^{−gs}`, so
+//!
+//! ```text
+//! K_ff((t,d),(t',d')) = Σ_q S_{d,q} S_{d',q} · Δ_d Δ_{d'} H_q(g, g'; t, t')
+//! H_q(g, g'; t, t') = ∫₀ᵗ∫₀ᵗ' e^{−g(t−τ)} e^{−g'(t'−x)} e^{−(τ−x)²/l_q²} dx dτ
+//!                   = √π l/2 /(g+g') · [A(g'; t, t') + A(g; t', t) − e^{−gt} B(g'; t') − e^{−g't'} B(g; t)]
+//! A(g; x, y) = e^{ν²−g(y−x)} [erf((y−x)/l − ν) + erf(x/l + ν)],   ν = g l / 2
+//! B(g; y)    = e^{ν²−g y}   [erf(y/l − ν) + erf(ν)]
+//! ```
+//!
+//! where `Δ_d F = F[g₁, g₂] = (F(g₂) − F(g₁))/(g₂ − g₁)` is the divided difference in output
+//! `d`'s root pair. This is eq. 14–18 of the thesis rearranged; the prefactor
+//! `l√π S S'/(8 ω ω')` is `√π l/2 · 1/(2iω)(2iω')` with the sign of the two divided differences.
+//!
+//! # Numerics
+//! - Every `e^P erfc(z)` is evaluated as `exp(P − z²)·erfcx(z)` with `P − z²` formed
+//!   analytically (`−((y−x)/l)²`, `−g y − (x/l)²`, `−(y/l)²` or `−g y`), or by the reflection
+//!   `2e^P − exp(P − z²)·erfcx(−z)` when `Re z < 0`, where `Re P ≤ 0`: nothing overflows.
+//! - The divided difference is taken with the explicit two-node rule when the roots are well
+//!   separated, and by Cauchy's integral `F[g₁,g₂] = (1/2πi)∮ F(z)/(z² − Cz + B) dz` on a circle
+//!   around `a` (32-point trapezoidal rule, spectrally accurate) when `|δ|` is small, including
+//!   `δ = 0` (critical damping). No branch divides by `ω`.
+//! - Derivatives with respect to `B` and `C` act on the rule's weights (and, for the explicit
+//!   rule, on its nodes through `∂H/∂g`); derivatives with respect to `l` are analytic.
+//! - The Faddeeva evaluations depend on the time difference and on one time only, so they are
+//!   computed once per distinct difference (`2S − 1` on a uniform grid of `S` times).
+//! - `K(0, ·) = 0` exactly: entries at time zero are set to zero.
+
+use faer::{Mat, MatRef};
+use num_complex::Complex64 as C64;
+
+use crate::error::LfmError;
+use crate::faddeeva::{erfcx, exp_erfc};
+use crate::params::{LfmParams, NoiseVar};
+
+const SQRT_PI: f64 = 1.772_453_850_905_516;
+const INV_SQRT_PI: f64 = 0.564_189_583_547_756_3;
+/// Number of trapezoidal nodes of the Cauchy-integral rule near critical damping.
+const CONTOUR_NODES: usize = 32;
+/// The contour rule is used when `|δ| < CONTOUR_SWITCH · r`.
+const CONTOUR_SWITCH: f64 = 1.0 / 3.0;
+
+/// Where a covariance is evaluated: a list of `(time, output)` points for the rows and one for
+/// the columns, with the shared bookkeeping (distinct times, distinct time differences) that
+/// lets the kernel call the Faddeeva function only once per distinct difference.
+///
+/// Build it once for a fixed set of times (e.g. the sample locations χ) and reuse it for every
+/// parameter value.
+#[derive(Debug, Clone)]
+pub struct Layout {
+    n_outputs: usize,
+    row_u: Vec<usize>,
+    row_out: Vec<usize>,
+    col_u: Vec<usize>,
+    col_out: Vec<usize>,
+    /// Distinct times of rows and columns, sorted.
+    u: Vec<f64>,
+    /// Distinct differences `u[y] − u[x]` (within a few ulps).
+    diffs: Vec<f64>,
+    /// `diff_idx[x * nu + y]` indexes `diffs` for `u[y] − u[x]`.
+    diff_idx: Vec<u32>,
+    symmetric: bool,
+    t_max: f64,
+    rows_of: Vec<Vec<usize>>,
+    cols_of: Vec<Vec<usize>>,
+}
+
+fn check_times(name: &'static str, t: &[f64]) -> Result<(), LfmError> {
+    for (index, &value) in t.iter().enumerate() {
+        if !value.is_finite() {
+            return Err(LfmError::NonFinite { name, index, value });
+        }
+        if value < 0.0 {
+            return Err(LfmError::NegativeTime { name, index, value });
+        }
+    }
+    Ok(())
+}
+
+fn check_outputs(name: &'static str, o: &[usize], n_outputs: usize) -> Result<(), LfmError> {
+    for (index, &output) in o.iter().enumerate() {
+        if output >= n_outputs {
+            return Err(LfmError::OutputOutOfRange { name, index, output, n_outputs });
+        }
+    }
+    Ok(())
+}
+
+impl Layout {
+    /// Rows `(t[i], outputs_t[i])` against columns `(tp[j], outputs_tp[j])` for a model with
+    /// `n_outputs` outputs.
+    ///
+    /// # Errors
+    /// [`LfmError::ShapeMismatch`] when a time list and its output list differ in length,
+    /// [`LfmError::NonFinite`] / [`LfmError::NegativeTime`] for bad times,
+    /// [`LfmError::OutputOutOfRange`] for bad output indices.
+    pub fn new(
+        n_outputs: usize,
+        t: &[f64],
+        outputs_t: &[usize],
+        tp: &[f64],
+        outputs_tp: &[usize],
+    ) -> Result<Self, LfmError> {
+        Self::build(n_outputs, t, outputs_t, tp, outputs_tp, false)
+    }
+
+    /// A symmetric layout: the points `(t[i], outputs[i])` against themselves. The kernel is
+    /// then computed on one triangle and mirrored, so it is symmetric to the last bit.
+    ///
+    /// # Errors
+    /// As [`Layout::new`].
+    pub fn symmetric(n_outputs: usize, t: &[f64], outputs: &[usize]) -> Result<Self, LfmError> {
+        Self::build(n_outputs, t, outputs, t, outputs, true)
+    }
+
+    /// The time-major interleaved grid of every output at every time: row `i·D + d` is output
+    /// `d` at `times[i]` (the layout of every vector this project exchanges).
+    ///
+    /// # Errors
+    /// As [`Layout::new`].
+    pub fn grid(n_outputs: usize, times: &[f64]) -> Result<Self, LfmError> {
+        let (t, o) = grid_points(n_outputs, times);
+        Self::symmetric(n_outputs, &t, &o)
+    }
+
+    /// Time-major interleaved grid rows against grid columns at other times.
+    ///
+    /// # Errors
+    /// As [`Layout::new`].
+    pub fn grid_cross(n_outputs: usize, times: &[f64], times_p: &[f64]) -> Result<Self, LfmError> {
+        let (t, o) = grid_points(n_outputs, times);
+        let (tp, op) = grid_points(n_outputs, times_p);
+        Self::new(n_outputs, &t, &o, &tp, &op)
+    }
+
+    fn build(
+        n_outputs: usize,
+        t: &[f64],
+        outputs_t: &[usize],
+        tp: &[f64],
+        outputs_tp: &[usize],
+        symmetric: bool,
+    ) -> Result<Self, LfmError> {
+        if t.len() != outputs_t.len() {
+            return Err(LfmError::ShapeMismatch {
+                name: "outputs_t",
+                expected: t.len(),
+                found: outputs_t.len(),
+            });
+        }
+        if tp.len() != outputs_tp.len() {
+            return Err(LfmError::ShapeMismatch {
+                name: "outputs_tp",
+                expected: tp.len(),
+                found: outputs_tp.len(),
+            });
+        }
+        check_times("t", t)?;
+        check_times("tp", tp)?;
+        check_outputs("outputs_t", outputs_t, n_outputs)?;
+        check_outputs("outputs_tp", outputs_tp, n_outputs)?;
+
+        let mut u: Vec<f64> = t.iter().chain(tp.iter()).copied().collect();
+        u.sort_by(f64::total_cmp);
+        u.dedup();
+        let index_of = |x: f64| u.binary_search_by(|p| p.total_cmp(&x)).expect("time in union");
+        let row_u: Vec<usize> = t.iter().map(|&x| index_of(x)).collect();
+        let col_u: Vec<usize> = tp.iter().map(|&x| index_of(x)).collect();
+        let t_max = u.last().copied().unwrap_or(0.0);
+
+        // Distinct differences, merged within a few ulps of the largest time so that a uniform
+        // grid gives 2S − 1 of them even when its points carry rounding.
+        let nu = u.len();
+        let mut all: Vec<(f64, u32)> = Vec::with_capacity(nu * nu);
+        for x in 0..nu {
+            for y in 0..nu {
+                all.push((u[y] - u[x], (x * nu + y) as u32));
+            }
+        }
+        all.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let tol = 8.0 * f64::EPSILON * t_max;
+        let mut diffs = Vec::new();
+        let mut diff_idx = vec![0u32; nu * nu];
+        let mut start = f64::NEG_INFINITY;
+        for &(v, k) in &all {
+            if diffs.is_empty() || v - start > tol {
+                start = v;
+                diffs.push(v);
+            }
+            diff_idx[k as usize] = (diffs.len() - 1) as u32;
+        }
+        // Use the exact value 0 for the zero difference and an odd-symmetric representative.
+        for dv in diffs.iter_mut() {
+            if dv.abs() <= tol {
+                *dv = 0.0;
+            }
+        }
+
+        let mut rows_of = vec![Vec::new(); n_outputs];
+        for (i, &d) in outputs_t.iter().enumerate() {
+            rows_of[d].push(i);
+        }
+        let mut cols_of = vec![Vec::new(); n_outputs];
+        for (j, &d) in outputs_tp.iter().enumerate() {
+            cols_of[d].push(j);
+        }
+        Ok(Self {
+            n_outputs,
+            row_u,
+            row_out: outputs_t.to_vec(),
+            col_u,
+            col_out: outputs_tp.to_vec(),
+            u,
+            diffs,
+            diff_idx,
+            symmetric,
+            t_max,
+            rows_of,
+            cols_of,
+        })
+    }
+
+    /// Number of rows.
+    pub fn n_rows(&self) -> usize {
+        self.row_u.len()
+    }
+
+    /// Number of columns.
+    pub fn n_cols(&self) -> usize {
+        self.col_u.len()
+    }
+
+    /// Number of outputs of the model this layout was built for.
+    pub fn n_outputs(&self) -> usize {
+        self.n_outputs
+    }
+
+    /// Whether rows and columns are the same points (the matrix is symmetric).
+    pub fn is_symmetric(&self) -> bool {
+        self.symmetric
+    }
+
+    /// Number of distinct time differences (the number of Faddeeva evaluations per root and
+    /// force for the difference-dependent term).
+    pub fn n_distinct_differences(&self) -> usize {
+        self.diffs.len()
+    }
+
+    /// Output index of each row.
+    pub fn row_outputs(&self) -> &[usize] {
+        &self.row_out
+    }
+
+    fn row_time(&self, i: usize) -> f64 {
+        self.u[self.row_u[i]]
+    }
+
+    fn col_time(&self, j: usize) -> f64 {
+        self.u[self.col_u[j]]
+    }
+}
+
+/// The points of the time-major interleaved grid: `(times[i], d)` at index `i·D + d`.
+pub fn grid_points(n_outputs: usize, times: &[f64]) -> (Vec<f64>, Vec<usize>) {
+    let mut t = Vec::with_capacity(times.len() * n_outputs);
+    let mut o = Vec::with_capacity(times.len() * n_outputs);
+    for &ti in times {
+        for d in 0..n_outputs {
+            t.push(ti);
+            o.push(d);
+        }
+    }
+    (t, o)
+}
+
+/// A quadrature rule for the divided difference `F[g₁, g₂] = Σ_m w_m F(z_m)` of one output,
+/// with the derivatives of weights and nodes with respect to that output's `B` and `C`.
+#[derive(Debug, Clone)]
+struct Rule {
+    z: Vec<C64>,
+    w: Vec<C64>,
+    wb: Vec<C64>,
+    wc: Vec<C64>,
+    zb: Vec<C64>,
+    zc: Vec<C64>,
+    /// `conj_of[m] = Some(k)`: node `m` (with its weights) is the conjugate of node `k`.
+    conj_of: Vec<Option<usize>>,
+    /// `Some(h)`: nodes `h..` are the conjugates of nodes `..h`, so for a real-valued `F`,
+    /// `Σ_m w_m F(z_m) = 2 Re Σ_{m<h} w_m F(z_m)`.
+    half: Option<usize>,
+    /// Nodes move with `B` and `C` (explicit two-node rule): `∂H/∂g` is needed.
+    moving: bool,
+}
+
+impl Rule {
+    fn new(b: f64, c: f64, t_max: f64) -> Self {
+        let a = 0.5 * c;
+        let delta2 = 0.25 * c.mul_add(c, -4.0 * b); // a² − B without cancellation
+        let r = if t_max > 0.0 { (1.0 / t_max).min(0.5 * a) } else { 0.5 * a };
+        if delta2.abs().sqrt() < CONTOUR_SWITCH * r {
+            Self::contour(a, b, c, delta2, r)
+        } else {
+            Self::explicit(a, b, delta2)
+        }
+    }
+
+    fn explicit(a: f64, b: f64, delta2: f64) -> Self {
+        let (delta, g1, g2, conj_of, half) = if delta2 < 0.0 {
+            let om = (-delta2).sqrt();
+            (C64::new(0.0, om), C64::new(a, -om), C64::new(a, om), vec![None, Some(0)], Some(1))
+        } else {
+            let beta = delta2.sqrt();
+            let g2 = a + beta;
+            let g1 = b / g2; // the slow root a − β without cancellation
+            (C64::new(beta, 0.0), C64::new(g1, 0.0), C64::new(g2, 0.0), vec![None, None], None)
+        };
+        let inv2d = 1.0 / (2.0 * delta);
+        let inv4d3 = 1.0 / (4.0 * delta * delta * delta);
+        Self {
+            z: vec![g1, g2],
+            w: vec![-inv2d, inv2d],
+            wb: vec![-inv4d3, inv4d3],
+            wc: vec![a * inv4d3, -a * inv4d3],
+            zb: vec![inv2d, -inv2d],
+            zc: vec![-g1 * inv2d, g2 * inv2d],
+            conj_of,
+            half,
+            moving: true,
+        }
+    }
+
+    fn contour(a: f64, b: f64, c: f64, delta2: f64, r: f64) -> Self {
+        let n = CONTOUR_NODES;
+        let h = n / 2;
+        let mut rule = Self {
+            z: vec![C64::new(0.0, 0.0); n],
+            w: vec![C64::new(0.0, 0.0); n],
+            wb: vec![C64::new(0.0, 0.0); n],
+            wc: vec![C64::new(0.0, 0.0); n],
+            zb: vec![C64::new(0.0, 0.0); n],
+            zc: vec![C64::new(0.0, 0.0); n],
+            conj_of: vec![None; n],
+            half: Some(h),
+            moving: false,
+        };
+        let _ = (b, c);
+        for k in 0..h {
+            let theta = std::f64::consts::PI * (2 * k + 1) as f64 / n as f64;
+            let e = C64::from_polar(r, theta); // z − a
+            let z = C64::new(a, 0.0) + e;
+            let p = e * e - delta2; // z² − C z + B = (z − a)² − δ²
+            let w = e / (n as f64 * p);
+            let wb = -w / p;
+            let wc = w * z / p;
+            rule.z[k] = z;
+            rule.w[k] = w;
+            rule.wb[k] = wb;
+            rule.wc[k] = wc;
+            rule.z[h + k] = z.conj();
+            rule.w[h + k] = w.conj();
+            rule.wb[h + k] = wb.conj();
+            rule.wc[h + k] = wc.conj();
+            rule.conj_of[h + k] = Some(k);
+        }
+        rule
+    }
+
+    fn len(&self) -> usize {
+        self.z.len()
+    }
+}
+
+/// Per (output, root node, force): `A(z; u[x], u[y])`, `B(z; u[y])`, `e^{−z u[y]}` on the
+/// distinct times, and their derivatives with respect to `z` and `l` when gradients are asked.
+#[derive(Debug, Clone, Default)]
+struct Table {
+    a: Vec<C64>,
+    b: Vec<C64>,
+    eg: Vec<C64>,
+    ag: Vec<C64>,
+    al: Vec<C64>,
+    bg: Vec<C64>,
+    bl: Vec<C64>,
+}
+
+impl Table {
+    fn build(z: C64, l: f64, layout: &Layout, grads: bool) -> Self {
+        let u = &layout.u;
+        let nu = u.len();
+        let nu_ = C64::new(0.0, 0.0) + z * (0.5 * l); // ν = z l / 2
+        let l2q = 0.25 * l * l;
+        let inv_l = 1.0 / l;
+        let inv_l2 = inv_l * inv_l;
+
+        // Difference-dependent part of A: E1(Δ) = e^{ν² − zΔ} erfc(ν − Δ/l), Xa = e^{−(Δ/l)²}.
+        let nd = layout.diffs.len();
+        let mut e1 = Vec::with_capacity(nd);
+        let mut xa = Vec::with_capacity(nd);
+        for &dv in &layout.diffs {
+            let x = (-(dv * inv_l) * (dv * inv_l)).exp();
+            let za = nu_ - dv * inv_l;
+            e1.push(exp_erfc(C64::new(x, 0.0), za, || (z * (z * l2q - dv)).exp()));
+            xa.push(x);
+        }
+        // Time-dependent parts.
+        let mut eg = Vec::with_capacity(nu);
+        let mut eb = Vec::with_capacity(nu); // e^{−(x/l)²} erfcx(x/l + ν)
+        let mut gx = Vec::with_capacity(nu); // e^{−(x/l)²}
+        let mut b = Vec::with_capacity(nu);
+        let mut xc = Vec::with_capacity(nu);
+        let erfcx_nu = erfcx(nu_);
+        for &y in u {
+            let e = (-z * y).exp();
+            let g = (-(y * inv_l) * (y * inv_l)).exp();
+            eg.push(e);
+            gx.push(g);
+            eb.push(g * erfcx(nu_ + y * inv_l));
+            let zc = nu_ - y * inv_l;
+            let e3 = exp_erfc(C64::new(g, 0.0), zc, || (z * (z * l2q - y)).exp());
+            b.push(e3 - e * erfcx_nu);
+            xc.push(g);
+        }
+        let mut a = vec![C64::new(0.0, 0.0); nu * nu];
+        for x in 0..nu {
+            for y in 0..nu {
+                let k = x * nu + y;
+                a[k] = e1[layout.diff_idx[k] as usize] - eg[y] * eb[x];
+            }
+        }
+        let mut t = Self { a, b, eg, ..Self::default() };
+        if !grads {
+            return t;
+        }
+        let nul = nu_ * l; // ∂(ν²)/∂z = ν l
+        let nuz = nu_ * z; // ∂(ν²)/∂l = ν z
+        let two_over = 2.0 * INV_SQRT_PI;
+        let mut ag = vec![C64::new(0.0, 0.0); nu * nu];
+        let mut al = vec![C64::new(0.0, 0.0); nu * nu];
+        for x in 0..nu {
+            for y in 0..nu {
+                let k = x * nu + y;
+                let di = layout.diff_idx[k] as usize;
+                let dv = layout.diffs[di];
+                let av = t.a[k];
+                let xav = xa[di];
+                let xbv = t.eg[y] * gx[x];
+                ag[k] = av * (nul - dv) - (l * INV_SQRT_PI) * (xav - xbv);
+                al[k] = av * nuz
+                    - two_over
+                        * (xav * (0.5 * z + dv * inv_l2) - xbv * (0.5 * z - u[x] * inv_l2));
+            }
+        }
+        let mut bg = Vec::with_capacity(nu);
+        let mut bl = Vec::with_capacity(nu);
+        for (yi, &y) in u.iter().enumerate() {
+            let bv = t.b[yi];
+            let xcv = xc[yi];
+            let xdv = t.eg[yi];
+            bg.push(bv * (nul - y) - (l * INV_SQRT_PI) * (xcv - xdv));
+            bl.push(bv * nuz - two_over * (xcv * (0.5 * z + y * inv_l2) - xdv * (0.5 * z)));
+        }
+        t.ag = ag;
+        t.al = al;
+        t.bg = bg;
+        t.bl = bl;
+        t
+    }
+
+    fn conj(&self) -> Self {
+        let c = |v: &Vec<C64>| v.iter().map(|x| x.conj()).collect::<Vec<_>>();
+        Self {
+            a: c(&self.a),
+            b: c(&self.b),
+            eg: c(&self.eg),
+            ag: c(&self.ag),
+            al: c(&self.al),
+            bg: c(&self.bg),
+            bl: c(&self.bl),
+        }
+    }
+}
+
+/// Receives the computed entries (and their partial derivatives) of the kernel matrix.
+trait Sink {
+    /// Entry `(i, j)` has value `v` and `∂K_ij/∂θ_p = g` for each `(p, g)` in `grads`
+    /// (the same `p` may appear more than once: contributions add up).
+    fn entry(&mut self, i: usize, j: usize, v: f64, grads: &[(usize, f64)]);
+}
+
+/// The LFM covariance evaluated for one parameter value on one [`Layout`]: holds the
+/// special-function tables, so the matrix and any number of gradient contractions can be
+/// formed from one set of Faddeeva evaluations.
+#[derive(Debug, Clone)]
+pub struct KernelEval<'a> {
+    params: &'a LfmParams,
+    layout: &'a Layout,
+    rules: Vec<Rule>,
+    /// `tables[(d * q_count + q)][m]`
+    tables: Vec<Vec<Table>>,
+    grads: bool,
+}
+
+impl<'a> KernelEval<'a> {
+    /// Evaluates the special-function tables. With `grads = false` only the matrix can be
+    /// formed (cheaper); with `grads = true` also [`KernelEval::contract`] and
+    /// [`KernelEval::jacobian`].
+    ///
+    /// # Errors
+    /// [`LfmError::ShapeMismatch`] if the layout was built for another number of outputs.
+    pub fn new(params: &'a LfmParams, layout: &'a Layout, grads: bool) -> Result<Self, LfmError> {
+        let d = params.n_outputs();
+        if layout.n_outputs != d {
+            return Err(LfmError::ShapeMismatch {
+                name: "layout outputs",
+                expected: d,
+                found: layout.n_outputs,
+            });
+        }
+        let q = params.n_forces();
+        let rules: Vec<Rule> = (0..d)
+            .map(|k| Rule::new(params.spring()[k], params.damper()[k], layout.t_max))
+            .collect();
+        // Only outputs that appear in the layout need tables.
+        let used: Vec<bool> =
+            (0..d).map(|k| !layout.rows_of[k].is_empty() || !layout.cols_of[k].is_empty()).collect();
+        let mut tables = Vec::with_capacity(d * q);
+        for (k, rule) in rules.iter().enumerate() {
+            for qi in 0..q {
+                let l = params.lengthscale()[qi];
+                let mut ts: Vec<Table> = Vec::with_capacity(rule.len());
+                if used[k] {
+                    for m in 0..rule.len() {
+                        let t = match rule.conj_of[m] {
+                            Some(src) => ts[src].conj(),
+                            None => Table::build(rule.z[m], l, layout, grads),
+                        };
+                        ts.push(t);
+                    }
+                }
+                tables.push(ts);
+            }
+        }
+        Ok(Self { params, layout, rules, tables, grads })
+    }
+
+    /// The noise-free covariance matrix `K_ff` (`n_rows × n_cols`).
+    pub fn matrix(&self) -> Mat<f64> {
+        let mut k = Mat::<f64>::zeros(self.layout.n_rows(), self.layout.n_cols());
+        struct M<'m> {
+            k: &'m mut Mat<f64>,
+            sym: bool,
+        }
+        impl Sink for M<'_> {
+            fn entry(&mut self, i: usize, j: usize, v: f64, _: &[(usize, f64)]) {
+                self.k[(i, j)] = v;
+                if self.sym {
+                    self.k[(j, i)] = v;
+                }
+            }
+        }
+        let sym = self.layout.symmetric;
+        self.assemble(&mut M { k: &mut k, sym }, false);
+        k
+    }
+
+    /// The contraction `g_p = Σ_ij W_ij ∂K_ij/∂θ_p` for every LFM parameter `p` (in the
+    /// order of [`LfmParams::to_vec`]) without forming the derivative matrices.
+    ///
+    /// # Panics
+    /// If the evaluation was built with `grads = false` or `w` has the wrong shape.
+    pub fn contract(&self, w: MatRef<'_, f64>) -> Vec<f64> {
+        assert!(self.grads, "KernelEval::contract needs grads = true");
+        assert!(w.nrows() == self.layout.n_rows() && w.ncols() == self.layout.n_cols());
+        struct C<'m> {
+            w: MatRef<'m, f64>,
+            g: Vec<f64>,
+            sym: bool,
+        }
+        impl Sink for C<'_> {
+            fn entry(&mut self, i: usize, j: usize, _: f64, grads: &[(usize, f64)]) {
+                let wt = if self.sym && i != j { self.w[(i, j)] + self.w[(j, i)] } else { self.w[(i, j)] };
+                for &(p, v) in grads {
+                    self.g[p] += wt * v;
+                }
+            }
+        }
+        let mut c = C { w, g: vec![0.0; self.params.n_params()], sym: self.layout.symmetric };
+        self.assemble(&mut c, true);
+        c.g
+    }
+
+    /// The derivative matrices `∂K/∂θ_p`, one per LFM parameter in the order of
+    /// [`LfmParams::to_vec`]. Costs memory `n_params · n_rows · n_cols`; use
+    /// [`KernelEval::contract`] in optimisation.
+    ///
+    /// # Panics
+    /// If the evaluation was built with `grads = false`.
+    pub fn jacobian(&self) -> Vec<Mat<f64>> {
+        assert!(self.grads, "KernelEval::jacobian needs grads = true");
+        let (nr, nc) = (self.layout.n_rows(), self.layout.n_cols());
+        struct J {
+            j: Vec<Mat<f64>>,
+            sym: bool,
+        }
+        impl Sink for J {
+            fn entry(&mut self, i: usize, j: usize, _: f64, grads: &[(usize, f64)]) {
+                for &(p, v) in grads {
+                    self.j[p][(i, j)] += v;
+                    if self.sym && i != j {
+                        self.j[p][(j, i)] += v;
+                    }
+                }
+            }
+        }
+        let mut s = J {
+            j: (0..self.params.n_params()).map(|_| Mat::zeros(nr, nc)).collect(),
+            sym: self.layout.symmetric,
+        };
+        self.assemble(&mut s, true);
+        s.j
+    }
+
+    fn assemble<S: Sink>(&self, sink: &mut S, grads: bool) {
+        let p = self.params;
+        let lay = self.layout;
+        let nq = p.n_forces();
+        let nu = lay.u.len();
+        let mut local: Vec<(usize, f64)> = Vec::with_capacity(4 + 3 * nq);
+        // Per-pair constants: (m, n, 1/(z+z'), w w', fold factor).
+        struct Pair {
+            m: usize,
+            n: usize,
+            inv_s: C64,
+            ww: C64,
+        }
+        for d in 0..lay.n_outputs {
+            if lay.rows_of[d].is_empty() {
+                continue;
+            }
+            for d2 in 0..lay.n_outputs {
+                if lay.cols_of[d2].is_empty() {
+                    continue;
+                }
+                let (r1, r2) = (&self.rules[d], &self.rules[d2]);
+                let (m_range, n_range, fold) = match (r1.half, r2.half) {
+                    (Some(h), _) => (0..h, 0..r2.len(), 2.0),
+                    (None, Some(h)) => (0..r1.len(), 0..h, 2.0),
+                    (None, None) => (0..r1.len(), 0..r2.len(), 1.0),
+                };
+                let mut pairs = Vec::with_capacity(m_range.len() * n_range.len());
+                for m in m_range.clone() {
+                    for n in n_range.clone() {
+                        let s = r1.z[m] + r2.z[n];
+                        pairs.push(Pair { m, n, inv_s: 1.0 / s, ww: r1.w[m] * r2.w[n] });
+                    }
+                }
+                let (ib, ic) = (p.index_spring(d), p.index_damper(d));
+                let (ib2, ic2) = (p.index_spring(d2), p.index_damper(d2));
+                for &i in &lay.rows_of[d] {
+                    let ti = lay.row_time(i);
+                    let x = lay.row_u[i];
+                    for &j in &lay.cols_of[d2] {
+                        if lay.symmetric && j < i {
+                            continue;
+                        }
+                        let tj = lay.col_time(j);
+                        if ti == 0.0 || tj == 0.0 {
+                            sink.entry(i, j, 0.0, &[]);
+                            continue;
+                        }
+                        let y = lay.col_u[j];
+                        let kxy = x * nu + y;
+                        let kyx = y * nu + x;
+                        let mut value = 0.0;
+                        local.clear();
+                        for q in 0..nq {
+                            let l = p.lengthscale()[q];
+                            let c = 0.5 * SQRT_PI * l;
+                            let t1 = &self.tables[d * nq + q];
+                            let t2 = &self.tables[d2 * nq + q];
+                            let mut val = C64::new(0.0, 0.0);
+                            let (mut dl, mut db1, mut dc1, mut db2, mut dc2) =
+                                (val, val, val, val, val);
+                            for pr in &pairs {
+                                let tm = &t1[pr.m];
+                                let tn = &t2[pr.n];
+                                let phi = tn.a[kxy] + tm.a[kyx] - tm.eg[x] * tn.b[y] - tn.eg[y] * tm.b[x];
+                                let cs = c * pr.inv_s;
+                                let h = cs * phi;
+                                val += pr.ww * h;
+                                if grads {
+                                    let phil = tn.al[kxy] + tm.al[kyx]
+                                        - tm.eg[x] * tn.bl[y]
+                                        - tn.eg[y] * tm.bl[x];
+                                    dl += pr.ww * (h / l + cs * phil);
+                                    let (m, n) = (pr.m, pr.n);
+                                    let w2 = r2.w[n];
+                                    let w1 = r1.w[m];
+                                    if r1.moving {
+                                        let hz = -h * pr.inv_s
+                                            + cs * (tm.ag[kyx] + ti * tm.eg[x] * tn.b[y]
+                                                - tn.eg[y] * tm.bg[x]);
+                                        db1 += (r1.wb[m] * h + w1 * r1.zb[m] * hz) * w2;
+                                        dc1 += (r1.wc[m] * h + w1 * r1.zc[m] * hz) * w2;
+                                    } else {
+                                        db1 += r1.wb[m] * w2 * h;
+                                        dc1 += r1.wc[m] * w2 * h;
+                                    }
+                                    if r2.moving {
+                                        let hz2 = -h * pr.inv_s
+                                            + cs * (tn.ag[kxy] + tj * tn.eg[y] * tm.b[x]
+                                                - tm.eg[x] * tn.bg[y]);
+                                        db2 += w1 * (r2.wb[n] * h + w2 * r2.zb[n] * hz2);
+                                        dc2 += w1 * (r2.wc[n] * h + w2 * r2.zc[n] * hz2);
+                                    } else {
+                                        db2 += w1 * r2.wb[n] * h;
+                                        dc2 += w1 * r2.wc[n] * h;
+                                    }
+                                }
+                            }
+                            let k0 = fold * val.re;
+                            let (s1, s2) = (p.sensitivity(d, q), p.sensitivity(d2, q));
+                            let ss = s1 * s2;
+                            value += ss * k0;
+                            if grads {
+                                local.push((p.index_sensitivity(d, q), s2 * k0));
+                                local.push((p.index_sensitivity(d2, q), s1 * k0));
+                                local.push((p.index_lengthscale(q), ss * fold * dl.re));
+                                local.push((ib, ss * fold * db1.re));
+                                local.push((ic, ss * fold * dc1.re));
+                                local.push((ib2, ss * fold * db2.re));
+                                local.push((ic2, ss * fold * dc2.re));
+                            }
+                        }
+                        sink.entry(i, j, value, &local);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The noise-free covariance `K_ff` between the points `(t[i], outputs_t[i])` and
+/// `(tp[j], outputs_tp[j])`.
+///
+/// # Errors
+/// As [`Layout::new`].
+///
+/// # Examples
+/// ```
+/// use lfm_kernel::{kff, LfmParams};
+/// // critically damped (C² = 4B): exact, no NaN
+/// let p = LfmParams::new(vec![1.0], vec![2.0], vec![vec![1.0]], vec![1.0])?;
+/// let k = kff(&p, &[0.0, 1.0, 2.0], &[0, 0, 0], &[1.0, 2.0], &[0, 0])?;
+/// assert_eq!((k.nrows(), k.ncols()), (3, 2));
+/// assert_eq!(k[(0, 0)], 0.0); // zero initial conditions
+/// assert!(k[(1, 0)] > 0.0 && k[(2, 1)].is_finite());
+/// # Ok::<(), lfm_kernel::LfmError>(())
+/// ```
+pub fn kff(
+    params: &LfmParams,
+    t: &[f64],
+    outputs_t: &[usize],
+    tp: &[f64],
+    outputs_tp: &[usize],
+) -> Result<Mat<f64>, LfmError> {
+    let layout = Layout::new(params.n_outputs(), t, outputs_t, tp, outputs_tp)?;
+    Ok(KernelEval::new(params, &layout, false)?.matrix())
+}
+
+/// `K_ff` on the time-major interleaved grid of all outputs at `times` (`SD × SD`, symmetric to
+/// the last bit).
+///
+/// # Errors
+/// As [`Layout::new`].
+pub fn kff_grid(params: &LfmParams, times: &[f64]) -> Result<Mat<f64>, LfmError> {
+    let layout = Layout::grid(params.n_outputs(), times)?;
+    Ok(KernelEval::new(params, &layout, false)?.matrix())
+}
+
+/// `K_yy = K_ff + diag(σ²)` on a symmetric layout (noise added to each point's own output).
+///
+/// # Errors
+/// [`LfmError::ShapeMismatch`] if the layout is not symmetric (noise belongs on a diagonal)
+/// or the noise has the wrong number of outputs.
+pub fn kyy(params: &LfmParams, noise: &NoiseVar, layout: &Layout) -> Result<Mat<f64>, LfmError> {
+    if noise.len() != params.n_outputs() {
+        return Err(LfmError::ShapeMismatch {
+            name: "noise_var",
+            expected: params.n_outputs(),
+            found: noise.len(),
+        });
+    }
+    if !layout.symmetric {
+        return Err(LfmError::ShapeMismatch {
+            name: "layout (K_yy needs a symmetric layout)",
+            expected: layout.n_rows(),
+            found: layout.n_cols(),
+        });
+    }
+    let mut k = KernelEval::new(params, layout, false)?.matrix();
+    add_noise(&mut k, noise, layout);
+    Ok(k)
+}
+
+/// Adds `σ²_{d_i}` to each diagonal entry `(i, i)` of a symmetric-layout matrix.
+pub(crate) fn add_noise(k: &mut Mat<f64>, noise: &NoiseVar, layout: &Layout) {
+    for (i, &d) in layout.row_out.iter().enumerate() {
+        k[(i, i)] += noise.as_slice()[d];
+    }
+}
+
+/// `∂ tr(W K_yy)/∂σ²_d = Σ_{i: d_i = d} W_ii` for every output `d`.
+pub fn noise_contract(w: MatRef<'_, f64>, layout: &Layout) -> Vec<f64> {
+    let mut g = vec![0.0; layout.n_outputs];
+    for (i, &d) in layout.row_out.iter().enumerate() {
+        g[d] += w[(i, i)];
+    }
+    g
+}
+
+/// `K_yy` on the time-major interleaved grid at `times`.
+///
+/// # Errors
+/// As [`kyy`].
+pub fn kyy_grid(params: &LfmParams, noise: &NoiseVar, times: &[f64]) -> Result<Mat<f64>, LfmError> {
+    let layout = Layout::grid(params.n_outputs(), times)?;
+    kyy(params, noise, &layout)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn contour_and_explicit_rules_agree_on_an_exponential() {
+        // F = e^{−gs}: the divided difference at (g1, g2) has the closed form.
+        let (b, c) = (1.0, 2.02);
+        let s = 1.7;
+        let t_max = 1.0;
+        let a = 0.5 * c;
+        let d2 = 0.25 * c.mul_add(c, -4.0 * b);
+        let ex = Rule::explicit(a, b, d2);
+        let co = Rule::contour(a, b, c, d2, (1.0 / t_max).min(0.5 * a));
+        let f = |z: C64| (-z * s).exp();
+        let sum = |r: &Rule| r.z.iter().zip(&r.w).map(|(&z, &w)| w * f(z)).sum::<C64>();
+        let (e, k) = (sum(&ex), sum(&co));
+        assert!((e - k).norm() < 1e-14 * e.norm(), "{e} vs {k}");
+        // derivative weights: d/dB of F[g1,g2]
+        let dsum = |r: &Rule| {
+            r.z.iter()
+                .enumerate()
+                .map(|(m, &z)| r.wb[m] * f(z) + r.w[m] * r.zb[m] * (-s * f(z)))
+                .sum::<C64>()
+        };
+        let (de, dk) = (dsum(&ex), dsum(&co));
+        assert!((de - dk).norm() < 1e-12 * de.norm(), "{de} vs {dk}");
+    }
+}
