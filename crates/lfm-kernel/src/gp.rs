@@ -1,27 +1,541 @@
-//! Gaussian-process utilities (work in progress).
-use crate::LfmError;
-use faer::{Mat, MatRef};
+//! Gaussian-process utilities: Cholesky with reported jitter, log-densities (of one vector, of
+//! many, and from sufficient statistics with the gradient), conditioning, prediction, sampling.
+//!
+//! All matrices are dense `faer` matrices; vectors are slices in the layout of the covariance
+//! they belong to.
 
-/// A Cholesky factorisation.
+use faer::linalg::triangular_solve::{
+    solve_lower_triangular_in_place, solve_upper_triangular_in_place,
+};
+use faer::{Mat, MatRef, Par, Side};
+use rand::Rng;
+use rand_distr::StandardNormal;
+
+use crate::error::LfmError;
+use crate::kernel::{KernelEval, Layout, add_noise};
+use crate::params::{LfmParams, NoiseVar};
+
+const LN_2PI: f64 = 1.837_877_066_409_345_5;
+
+/// Jitter schedule of [`Cholesky::with_jitter`]: relative to the mean diagonal, ×10 per try.
+const JITTER_START: f64 = 1e-12;
+
+/// The Cholesky factorisation `K = L Lᵀ` of a symmetric positive-definite matrix, possibly of
+/// `K + jitter·I` (the jitter used is reported by [`Cholesky::jitter`]).
 #[derive(Debug, Clone)]
 pub struct Cholesky {
     l: Mat<f64>,
+    jitter: f64,
+    log_det: f64,
 }
+
 impl Cholesky {
-    /// Factorise.
+    /// Factorises `k` exactly (no jitter). Only the lower triangle is read.
     ///
     /// # Errors
-    /// not positive definite.
+    /// [`LfmError::NotPositiveDefinite`] when a pivot is not positive,
+    /// [`LfmError::ShapeMismatch`] when `k` is not square.
     pub fn new(k: MatRef<'_, f64>) -> Result<Self, LfmError> {
-        let _ = k;
-        Ok(Self { l: Mat::zeros(0, 0) })
+        Self::with_jitter(k, 0.0)
     }
-    /// Log density.
+
+    /// Factorises `k`, adding `jitter·I` if needed: first none, then `1e-12`, `1e-11`, … times
+    /// the mean diagonal, up to `max_rel_jitter` times the mean diagonal.
+    ///
+    /// A fit must keep the objective fixed between iterations, so callers that need a
+    /// constant jitter should factor once with this function and reuse [`Cholesky::jitter`]
+    /// through [`Cholesky::with_fixed_jitter`].
     ///
     /// # Errors
-    /// shape.
-    pub fn log_density(&self, y: &[f64]) -> Result<f64, LfmError> {
-        let _ = (y, &self.l);
-        Ok(0.0)
+    /// As [`Cholesky::new`].
+    pub fn with_jitter(k: MatRef<'_, f64>, max_rel_jitter: f64) -> Result<Self, LfmError> {
+        check_square(k)?;
+        let n = k.nrows();
+        let mean_diag = if n == 0 { 0.0 } else { (0..n).map(|i| k[(i, i)]).sum::<f64>() / n as f64 };
+        let mut jitter = 0.0;
+        loop {
+            match Self::with_fixed_jitter(k, jitter) {
+                Ok(c) => return Ok(c),
+                Err(LfmError::NotPositiveDefinite { pivot, .. }) => {
+                    let next = if jitter == 0.0 {
+                        JITTER_START * mean_diag.abs()
+                    } else {
+                        jitter * 10.0
+                    };
+                    if !(next > 0.0) || next > max_rel_jitter * mean_diag.abs() {
+                        return Err(LfmError::NotPositiveDefinite {
+                            size: n,
+                            pivot,
+                            max_jitter: jitter,
+                        });
+                    }
+                    jitter = next;
+                }
+                Err(e) => return Err(e),
+            }
+        }
     }
+
+    /// Factorises `k + jitter·I` with the given jitter (which may be 0).
+    ///
+    /// # Errors
+    /// As [`Cholesky::new`].
+    pub fn with_fixed_jitter(k: MatRef<'_, f64>, jitter: f64) -> Result<Self, LfmError> {
+        check_square(k)?;
+        let n = k.nrows();
+        for i in 0..n {
+            for j in 0..=i {
+                let v = k[(i, j)];
+                if !v.is_finite() {
+                    return Err(LfmError::NonFinite { name: "covariance", index: i * n + j, value: v });
+                }
+            }
+        }
+        let mut a = k.to_owned();
+        if jitter != 0.0 {
+            for i in 0..n {
+                a[(i, i)] += jitter;
+            }
+        }
+        let llt = a.llt(Side::Lower).map_err(|e| match e {
+            faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => {
+                LfmError::NotPositiveDefinite { size: n, pivot: index, max_jitter: jitter }
+            }
+        })?;
+        let l = llt.L().to_owned();
+        let log_det = 2.0 * (0..n).map(|i| l[(i, i)].ln()).sum::<f64>();
+        Ok(Self { l, jitter, log_det })
+    }
+
+    /// The jitter added to the diagonal (0 when none was needed).
+    pub fn jitter(&self) -> f64 {
+        self.jitter
+    }
+
+    /// The lower-triangular factor `L`.
+    pub fn factor(&self) -> MatRef<'_, f64> {
+        self.l.as_ref()
+    }
+
+    /// Dimension of the factored matrix.
+    pub fn dim(&self) -> usize {
+        self.l.nrows()
+    }
+
+    /// `log |K|`.
+    pub fn log_det(&self) -> f64 {
+        self.log_det
+    }
+
+    /// `log |K_00|` of the leading `m × m` block (its factor is the leading block of `L`).
+    ///
+    /// # Panics
+    /// If `m > dim`.
+    pub fn log_det_leading(&self, m: usize) -> f64 {
+        assert!(m <= self.dim());
+        2.0 * (0..m).map(|i| self.l[(i, i)].ln()).sum::<f64>()
+    }
+
+    /// Replaces `b` by `L⁻¹ b` (each column).
+    pub fn solve_lower_in_place(&self, b: faer::MatMut<'_, f64>) {
+        solve_lower_triangular_in_place(self.l.as_ref(), b, Par::Seq);
+    }
+
+    /// `K⁻¹ b` for a matrix of right-hand sides.
+    ///
+    /// # Panics
+    /// If `b` has the wrong number of rows.
+    pub fn solve(&self, b: MatRef<'_, f64>) -> Mat<f64> {
+        let mut x = b.to_owned();
+        solve_lower_triangular_in_place(self.l.as_ref(), x.as_mut(), Par::Seq);
+        solve_upper_triangular_in_place(self.l.transpose(), x.as_mut(), Par::Seq);
+        x
+    }
+
+    /// `K⁻¹`, symmetric to the last bit.
+    pub fn inverse(&self) -> Mat<f64> {
+        let n = self.dim();
+        let mut x = Mat::<f64>::identity(n, n);
+        solve_lower_triangular_in_place(self.l.as_ref(), x.as_mut(), Par::Seq);
+        // K⁻¹ = L⁻ᵀ L⁻¹ = Xᵀ X with X = L⁻¹.
+        let mut inv = x.transpose() * &x;
+        symmetrize(&mut inv);
+        inv
+    }
+
+    /// `log N(y; 0, K)`.
+    ///
+    /// # Errors
+    /// [`LfmError::ShapeMismatch`] if `y.len() != dim`, [`LfmError::NonFinite`] for NaN/inf.
+    pub fn log_density(&self, y: &[f64]) -> Result<f64, LfmError> {
+        let ys = MatRef::from_column_major_slice(y, y.len(), 1);
+        Ok(self.log_density_many(ys)?[0])
+    }
+
+    /// `log N(y_k; 0, K)` for every column `y_k` of `ys` (`dim × m`), with one triangular solve.
+    ///
+    /// # Errors
+    /// As [`Cholesky::log_density`].
+    pub fn log_density_many(&self, ys: MatRef<'_, f64>) -> Result<Vec<f64>, LfmError> {
+        let n = self.dim();
+        if ys.nrows() != n {
+            return Err(LfmError::ShapeMismatch { name: "vector", expected: n, found: ys.nrows() });
+        }
+        for j in 0..ys.ncols() {
+            for i in 0..n {
+                let v = ys[(i, j)];
+                if !v.is_finite() {
+                    return Err(LfmError::NonFinite { name: "vector", index: j * n + i, value: v });
+                }
+            }
+        }
+        let mut z = ys.to_owned();
+        self.solve_lower_in_place(z.as_mut());
+        let c = -0.5 * (self.log_det + n as f64 * LN_2PI);
+        Ok((0..z.ncols())
+            .map(|j| {
+                let q: f64 = (0..n).map(|i| z[(i, j)] * z[(i, j)]).sum();
+                c - 0.5 * q
+            })
+            .collect())
+    }
+}
+
+fn check_square(k: MatRef<'_, f64>) -> Result<(), LfmError> {
+    if k.nrows() != k.ncols() {
+        return Err(LfmError::ShapeMismatch {
+            name: "covariance (must be square)",
+            expected: k.nrows(),
+            found: k.ncols(),
+        });
+    }
+    Ok(())
+}
+
+fn symmetrize(m: &mut Mat<f64>) {
+    let n = m.nrows();
+    for i in 0..n {
+        for j in 0..i {
+            let v = 0.5 * (m[(i, j)] + m[(j, i)]);
+            m[(i, j)] = v;
+            m[(j, i)] = v;
+        }
+    }
+}
+
+/// The Gaussian log-density summed over vectors given only their sufficient statistics.
+///
+/// # Formula
+/// For `n` (possibly fractional, e.g. posterior-weighted) vectors with scatter
+/// `Σ = Σ_k r_k r_kᵀ` under `N(0, K)`:
+///
+/// ```text
+/// L = −½ tr(K⁻¹ Σ) − ½ n log|K| − ½ n p log 2π
+/// ∂L/∂K = W = ½ (K⁻¹ Σ K⁻¹ − n K⁻¹)        (so dL = tr(W dK) for symmetric dK)
+/// ```
+///
+/// Returns `(L, W)`; `W` is symmetric to the last bit.
+///
+/// # Errors
+/// [`LfmError::ShapeMismatch`] if `scatter` is not `dim × dim`.
+pub fn log_density_stats(
+    chol: &Cholesky,
+    n: f64,
+    scatter: MatRef<'_, f64>,
+) -> Result<(f64, Mat<f64>), LfmError> {
+    let p = chol.dim();
+    if scatter.nrows() != p || scatter.ncols() != p {
+        return Err(LfmError::ShapeMismatch { name: "scatter", expected: p, found: scatter.nrows() });
+    }
+    let kinv = chol.inverse();
+    let ks = &kinv * scatter; // K⁻¹ Σ
+    let tr: f64 = (0..p).map(|i| ks[(i, i)]).sum();
+    let value = -0.5 * tr - 0.5 * n * (chol.log_det() + p as f64 * LN_2PI);
+    let mut w = &ks * &kinv; // K⁻¹ Σ K⁻¹
+    for i in 0..p {
+        for j in 0..p {
+            w[(i, j)] = 0.5 * (w[(i, j)] - n * kinv[(i, j)]);
+        }
+    }
+    symmetrize(&mut w);
+    Ok((value, w))
+}
+
+/// The Gaussian conditional of the entries not in `observed` given the entries in `observed`
+/// take `values`, under `N(0, K)`.
+///
+/// Returns `(free, mean, cov)`: the indices of the free entries in increasing order, their
+/// conditional mean and covariance `K_ff − K_fo K_oo⁻¹ K_of`.
+///
+/// # Errors
+/// [`LfmError::BadIndex`] for a repeated or out-of-range index, [`LfmError::ShapeMismatch`]
+/// when `values` and `observed` differ in length, and the errors of [`Cholesky::new`] for
+/// `K_oo`.
+pub fn condition(
+    k: MatRef<'_, f64>,
+    observed: &[usize],
+    values: &[f64],
+) -> Result<(Vec<usize>, Vec<f64>, Mat<f64>), LfmError> {
+    check_square(k)?;
+    let n = k.nrows();
+    if values.len() != observed.len() {
+        return Err(LfmError::ShapeMismatch {
+            name: "values",
+            expected: observed.len(),
+            found: values.len(),
+        });
+    }
+    let mut seen = vec![false; n];
+    for &i in observed {
+        if i >= n || seen[i] {
+            return Err(LfmError::BadIndex { name: "observed", index: i, size: n });
+        }
+        seen[i] = true;
+    }
+    let free: Vec<usize> = (0..n).filter(|&i| !seen[i]).collect();
+    let koo = Mat::<f64>::from_fn(observed.len(), observed.len(), |a, b| k[(observed[a], observed[b])]);
+    let kfo = Mat::<f64>::from_fn(free.len(), observed.len(), |a, b| k[(free[a], observed[b])]);
+    let kff = Mat::<f64>::from_fn(free.len(), free.len(), |a, b| k[(free[a], free[b])]);
+    let (mean, cov) = gaussian_predict(koo.as_ref(), kfo.as_ref(), kff.as_ref(), values)?;
+    Ok((free, mean, cov))
+}
+
+/// GP prediction: the mean `K_*o K_oo⁻¹ y` and covariance `K_** − K_*o K_oo⁻¹ K_o*` of new
+/// entries given observations `y` with covariance `k_oo` (noise included by the caller),
+/// cross-covariance `k_so` (`new × observed`) and prior covariance `k_ss` of the new entries.
+///
+/// # Errors
+/// Shape mismatches and the errors of [`Cholesky::new`] for `k_oo`.
+pub fn gaussian_predict(
+    k_oo: MatRef<'_, f64>,
+    k_so: MatRef<'_, f64>,
+    k_ss: MatRef<'_, f64>,
+    y: &[f64],
+) -> Result<(Vec<f64>, Mat<f64>), LfmError> {
+    let m = k_oo.nrows();
+    if y.len() != m {
+        return Err(LfmError::ShapeMismatch { name: "observations", expected: m, found: y.len() });
+    }
+    if k_so.ncols() != m {
+        return Err(LfmError::ShapeMismatch { name: "cross-covariance", expected: m, found: k_so.ncols() });
+    }
+    if k_ss.nrows() != k_so.nrows() || k_ss.ncols() != k_so.nrows() {
+        return Err(LfmError::ShapeMismatch {
+            name: "prior covariance of new points",
+            expected: k_so.nrows(),
+            found: k_ss.nrows(),
+        });
+    }
+    let ns = k_so.nrows();
+    if m == 0 {
+        return Ok((vec![0.0; ns], k_ss.to_owned()));
+    }
+    let chol = Cholesky::new(k_oo)?;
+    let alpha = chol.solve(MatRef::from_column_major_slice(y, m, 1));
+    let mean: Vec<f64> = (0..ns).map(|i| (0..m).map(|j| k_so[(i, j)] * alpha[(j, 0)]).sum()).collect();
+    // V = L⁻¹ K_o*, cov = K_** − Vᵀ V
+    let mut v = k_so.transpose().to_owned();
+    chol.solve_lower_in_place(v.as_mut());
+    let mut cov = k_ss.to_owned() - v.transpose() * &v;
+    symmetrize(&mut cov);
+    Ok((mean, cov))
+}
+
+/// Predictive mean and covariance of the noise-free LFM outputs at new points, given noisy
+/// observations `y` at `(obs_t[i], obs_outputs[i])` (any subset of outputs and times).
+///
+/// Returns `(mean, cov)` for the new points `(new_t[j], new_outputs[j])`.
+///
+/// # Errors
+/// Invalid times, outputs or shapes, and a non-positive-definite observation covariance.
+#[allow(clippy::too_many_arguments)]
+pub fn predict_lfm(
+    params: &LfmParams,
+    noise: &NoiseVar,
+    obs_t: &[f64],
+    obs_outputs: &[usize],
+    y: &[f64],
+    new_t: &[f64],
+    new_outputs: &[usize],
+) -> Result<(Vec<f64>, Mat<f64>), LfmError> {
+    let d = params.n_outputs();
+    let lo = Layout::symmetric(d, obs_t, obs_outputs)?;
+    let mut koo = KernelEval::new(params, &lo, false)?.matrix();
+    add_noise(&mut koo, noise, &lo);
+    let lso = Layout::new(d, new_t, new_outputs, obs_t, obs_outputs)?;
+    let kso = KernelEval::new(params, &lso, false)?.matrix();
+    let lss = Layout::symmetric(d, new_t, new_outputs)?;
+    let kss = KernelEval::new(params, &lss, false)?.matrix();
+    gaussian_predict(koo.as_ref(), kso.as_ref(), kss.as_ref(), y)
+}
+
+/// Draws `m` samples from `N(0, K)` as the columns of a `dim × m` matrix: `L z`, `z ~ N(0, I)`.
+pub fn sample<R: Rng + ?Sized>(chol: &Cholesky, m: usize, rng: &mut R) -> Mat<f64> {
+    let n = chol.dim();
+    let z = Mat::<f64>::from_fn(n, m, |_, _| rng.sample(StandardNormal));
+    chol.factor() * z
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spd(n: usize) -> Mat<f64> {
+        Mat::from_fn(n, n, |i, j| {
+            let (a, b) = (i as f64, j as f64);
+            (-(a - b) * (a - b) / 8.0).exp() + if i == j { 0.1 } else { 0.0 }
+        })
+    }
+
+    #[test]
+    fn log_density_matches_the_formula_in_one_dimension() {
+        let k = Mat::from_fn(1, 1, |_, _| 4.0);
+        let c = Cholesky::new(k.as_ref()).unwrap();
+        let got = c.log_density(&[1.0]).unwrap();
+        let want = -0.5 * (2.0 * std::f64::consts::PI * 4.0).ln() - 0.5 * 0.25;
+        assert!((got - want).abs() < 1e-15);
+    }
+
+    #[test]
+    fn stats_log_density_equals_the_sum_of_log_densities() {
+        let n = 6;
+        let k = spd(n);
+        let c = Cholesky::new(k.as_ref()).unwrap();
+        let ys = Mat::from_fn(n, 3, |i, j| ((i * 7 + j * 3) % 5) as f64 * 0.3 - 0.5);
+        let direct: f64 = c.log_density_many(ys.as_ref()).unwrap().iter().sum();
+        let scatter = &ys * ys.transpose();
+        let (stats, _) = log_density_stats(&c, 3.0, scatter.as_ref()).unwrap();
+        assert!((direct - stats).abs() < 1e-12 * direct.abs());
+    }
+
+    #[test]
+    fn stats_gradient_matches_central_differences() {
+        let n = 5;
+        let k = spd(n);
+        let ys = Mat::from_fn(n, 4, |i, j| ((i * 5 + j * 2) % 7) as f64 * 0.2 - 0.6);
+        let scatter = &ys * ys.transpose();
+        let c = Cholesky::new(k.as_ref()).unwrap();
+        let (_, w) = log_density_stats(&c, 4.0, scatter.as_ref()).unwrap();
+        let h = 1e-6;
+        for (i, j) in [(0, 0), (1, 3), (4, 2)] {
+            let mut kp = k.clone();
+            let mut km = k.clone();
+            kp[(i, j)] += h;
+            km[(i, j)] -= h;
+            if i != j {
+                kp[(j, i)] += h;
+                km[(j, i)] -= h;
+            }
+            let f = |m: &Mat<f64>| {
+                log_density_stats(&Cholesky::new(m.as_ref()).unwrap(), 4.0, scatter.as_ref()).unwrap().0
+            };
+            let fd = (f(&kp) - f(&km)) / (2.0 * h);
+            let an = if i == j { w[(i, j)] } else { w[(i, j)] + w[(j, i)] };
+            assert!((fd - an).abs() < 1e-6 * an.abs().max(1.0), "({i},{j}) fd {fd} an {an}");
+        }
+    }
+
+    #[test]
+    fn jitter_is_reported_and_bounded() {
+        // rank-one matrix: singular, needs jitter
+        let k = Mat::from_fn(3, 3, |_, _| 1.0);
+        assert!(matches!(Cholesky::new(k.as_ref()), Err(LfmError::NotPositiveDefinite { .. })));
+        let c = Cholesky::with_jitter(k.as_ref(), 1e-6).unwrap();
+        assert!(c.jitter() > 0.0 && c.jitter() <= 1e-6);
+        let neg = Mat::from_fn(2, 2, |i, j| if i == j { -1.0 } else { 0.0 });
+        assert!(matches!(
+            Cholesky::with_jitter(neg.as_ref(), 1e-6),
+            Err(LfmError::NotPositiveDefinite { .. })
+        ));
+    }
+
+    #[test]
+    fn conditioning_matches_the_two_by_two_formula() {
+        let k = Mat::from_fn(2, 2, |i, j| if i == j { 2.0 } else { 0.5 });
+        let (free, mean, cov) = condition(k.as_ref(), &[1], &[1.0]).unwrap();
+        assert_eq!(free, vec![0]);
+        assert!((mean[0] - 0.25).abs() < 1e-15);
+        assert!((cov[(0, 0)] - (2.0 - 0.125)).abs() < 1e-15);
+        assert!(condition(k.as_ref(), &[1, 1], &[1.0, 1.0]).is_err());
+        assert!(condition(k.as_ref(), &[2], &[1.0]).is_err());
+    }
+
+    #[test]
+    fn samples_have_the_right_covariance() {
+        use rand::SeedableRng;
+        let n = 3;
+        let k = spd(n);
+        let c = Cholesky::new(k.as_ref()).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let m = 40_000;
+        let s = sample(&c, m, &mut rng);
+        let emp = &s * s.transpose() * (1.0 / m as f64);
+        for i in 0..n {
+            for j in 0..n {
+                // standard error of a covariance estimate ≈ sqrt((K_ii K_jj + K_ij²)/m)
+                let se = ((k[(i, i)] * k[(j, j)] + k[(i, j)] * k[(i, j)]) / m as f64).sqrt();
+                assert!((emp[(i, j)] - k[(i, j)]).abs() < 5.0 * se, "({i},{j})");
+            }
+        }
+    }
+}
+
+/// The sufficient-statistics objective of one LFM state and its gradient with respect to every
+/// parameter, as the M-step needs it.
+///
+/// # Formula
+/// With `K = K_yy(θ)` on `layout` (symmetric, `p × p`), `n = Σ γ` and `Σ = Σ γ r rᵀ`:
+///
+/// ```text
+/// L(θ) = −½ tr(K⁻¹ Σ) − ½ n log|K| − ½ n p log 2π
+///        + [½ n log|K_00| + ½ n m log 2π]                 (when leading = m > 0)
+/// ∂L/∂θ = tr(W ∂K/∂θ),  W = ½(K⁻¹ Σ K⁻¹ − n K⁻¹) + [½ n K_00⁻¹ on the leading block]
+/// ```
+///
+/// The bracketed terms turn the joint density into the conditional density of the remaining
+/// entries given the first `m` (the first sample of a segment, whose residual is zero); the
+/// factor of `K_00` is the leading block of the factor of `K`, so one factorisation serves both.
+///
+/// Returns `(L, grad)` with `grad` in the order of [`LfmParams::to_vec`] followed by the `D`
+/// noise variances. `jitter` is added to the diagonal (use the same value for a whole fit).
+///
+/// # Errors
+/// Shape mismatches, and [`LfmError::NotPositiveDefinite`] if `K + jitter·I` is not
+/// positive definite.
+pub fn stats_objective(
+    params: &LfmParams,
+    noise: &NoiseVar,
+    layout: &Layout,
+    n: f64,
+    scatter: MatRef<'_, f64>,
+    leading: usize,
+    jitter: f64,
+) -> Result<(f64, Vec<f64>), LfmError> {
+    let ev = KernelEval::new(params, layout, true)?;
+    let mut k = ev.matrix();
+    if !layout.is_symmetric() || noise.len() != params.n_outputs() {
+        return Err(LfmError::ShapeMismatch {
+            name: "noise_var or layout",
+            expected: params.n_outputs(),
+            found: noise.len(),
+        });
+    }
+    add_noise(&mut k, noise, layout);
+    let chol = Cholesky::with_fixed_jitter(k.as_ref(), jitter)?;
+    let (mut value, mut w) = log_density_stats(&chol, n, scatter)?;
+    if leading > 0 {
+        let m = leading.min(chol.dim());
+        value += 0.5 * n * (chol.log_det_leading(m) + m as f64 * LN_2PI);
+        let l00 = chol.factor().submatrix(0, 0, m, m).to_owned();
+        let c00 = Cholesky { log_det: 0.0, jitter, l: l00 };
+        let inv00 = c00.inverse();
+        for i in 0..m {
+            for j in 0..m {
+                w[(i, j)] += 0.5 * n * inv00[(i, j)];
+            }
+        }
+    }
+    let mut grad = ev.contract(w.as_ref());
+    grad.extend(crate::kernel::noise_contract(w.as_ref(), layout));
+    Ok((value, grad))
 }

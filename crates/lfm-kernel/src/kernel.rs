@@ -256,6 +256,11 @@ impl Layout {
         &self.row_out
     }
 
+    /// Output index of each column.
+    pub fn col_outputs(&self) -> &[usize] {
+        &self.col_out
+    }
+
     fn row_time(&self, i: usize) -> f64 {
         self.u[self.row_u[i]]
     }
@@ -840,9 +845,9 @@ mod tests {
     #[test]
     fn contour_and_explicit_rules_agree_on_an_exponential() {
         // F = e^{−gs}: the divided difference at (g1, g2) has the closed form.
-        let (b, c) = (1.0, 2.02);
+        let (b, c) = (1.0_f64, 2.02_f64);
         let s = 1.7;
-        let t_max = 1.0;
+        let t_max = 1.0_f64;
         let a = 0.5 * c;
         let d2 = 0.25 * c.mul_add(c, -4.0 * b);
         let ex = Rule::explicit(a, b, d2);
