@@ -21,7 +21,12 @@ fn params_away() -> LfmParams {
     LfmParams::new(
         vec![2.0, 4.5, 8.0, 12.0],
         vec![1.0, 2.5, 1.5, 3.0],
-        vec![vec![1.0, -0.5, 0.3], vec![0.2, 0.8, -0.4], vec![-0.7, 0.1, 0.9], vec![0.5, 0.5, 0.5]],
+        vec![
+            vec![1.0, -0.5, 0.3],
+            vec![0.2, 0.8, -0.4],
+            vec![-0.7, 0.1, 0.9],
+            vec![0.5, 0.5, 0.5],
+        ],
         vec![1.0, 2.0, 0.5],
     )
     .expect("valid")
@@ -30,11 +35,21 @@ fn params_away() -> LfmParams {
 /// The same with two outputs near critical damping (gap 1e-9) and one over-damped.
 fn params_mixed() -> LfmParams {
     let b = [2.0, 4.5, 8.0, 12.0];
-    let c = vec![1.0, 2.0 * (4.5f64 * (1.0 + 1e-9)).sqrt(), 2.0 * (8.0f64 * (1.0 - 1e-9)).sqrt(), 9.0];
+    let c = vec![
+        1.0,
+        2.0 * (4.5f64 * (1.0 + 1e-9)).sqrt(),
+        2.0 * (8.0f64 * (1.0 - 1e-9)).sqrt(),
+        9.0,
+    ];
     LfmParams::new(
         b.to_vec(),
         c,
-        vec![vec![1.0, -0.5, 0.3], vec![0.2, 0.8, -0.4], vec![-0.7, 0.1, 0.9], vec![0.5, 0.5, 0.5]],
+        vec![
+            vec![1.0, -0.5, 0.3],
+            vec![0.2, 0.8, -0.4],
+            vec![-0.7, 0.1, 0.9],
+            vec![0.5, 0.5, 0.5],
+        ],
         vec![1.0, 2.0, 0.5],
     )
     .expect("valid")
@@ -42,7 +57,11 @@ fn params_mixed() -> LfmParams {
 
 fn scatter(n: usize, d: usize) -> Mat<f64> {
     let r = Mat::<f64>::from_fn(n, 200, |i, j| {
-        if i < d { 0.0 } else { (((i * 7919 + j * 104_729) % 1000) as f64 / 1000.0 - 0.5) * 0.2 }
+        if i < d {
+            0.0
+        } else {
+            (((i * 7919 + j * 104_729) % 1000) as f64 / 1000.0 - 0.5) * 0.2
+        }
     });
     &r * r.transpose()
 }
@@ -57,7 +76,25 @@ fn bench(c: &mut Criterion) {
             b.iter(|| kyy(black_box(&p), &noise, &layout).expect("kyy"))
         });
         c.bench_function(&format!("kff_tables_with_gradients/{name}"), |b| {
-            b.iter(|| KernelEval::new(black_box(&p), &layout, true).expect("eval").matrix())
+            b.iter(|| {
+                KernelEval::new(black_box(&p), &layout, true)
+                    .expect("eval")
+                    .matrix()
+            })
+        });
+        let ev = KernelEval::new(&p, &layout, true).expect("eval");
+        let w = Mat::<f64>::from_fn(layout.n_rows(), layout.n_rows(), |i, j| {
+            1.0 / (1.0 + (i + j) as f64)
+        });
+        c.bench_function(&format!("contract_only/{name}"), |b| {
+            b.iter(|| ev.contract(black_box(w.as_ref())))
+        });
+        let kmat = kyy(&p, &noise, &layout).expect("kyy");
+        c.bench_function(&format!("linalg_only/{name}"), |b| {
+            b.iter(|| {
+                let ch = lfm_kernel::Cholesky::new(black_box(kmat.as_ref())).expect("chol");
+                lfm_kernel::gp::log_density_stats(&ch, 200.0, sc.as_ref()).expect("stats")
+            })
         });
         c.bench_function(&format!("objective_and_gradient_27/{name}"), |b| {
             b.iter(|| {
@@ -66,7 +103,9 @@ fn bench(c: &mut Criterion) {
             })
         });
     }
-    c.bench_function("layout_grid_80", |b| b.iter(|| Layout::grid(4, black_box(&times))));
+    c.bench_function("layout_grid_80", |b| {
+        b.iter(|| Layout::grid(4, black_box(&times)))
+    });
 }
 
 criterion_group!(benches, bench);

@@ -36,16 +36,25 @@ struct Case {
 
 fn run() -> Result<String, String> {
     let mut input = String::new();
-    std::io::stdin().read_to_string(&mut input).map_err(|e| format!("reading stdin: {e}"))?;
+    std::io::stdin()
+        .read_to_string(&mut input)
+        .map_err(|e| format!("reading stdin: {e}"))?;
     let case: Case =
         serde_json::from_str(&input).map_err(|e| format!("stdin is not a kernel case: {e}"))?;
     let p = case.params;
     let params = LfmParams::new(p.spring, p.damper, p.sensitivity, p.lengthscale)
         .map_err(|e| format!("invalid params: {e}"))?;
-    let k = kff(&params, &case.t, &case.outputs_t, &case.tp, &case.outputs_tp)
-        .map_err(|e| format!("invalid case: {e}"))?;
-    let rows: Vec<Vec<f64>> =
-        (0..k.nrows()).map(|i| (0..k.ncols()).map(|j| k[(i, j)]).collect()).collect();
+    let k = kff(
+        &params,
+        &case.t,
+        &case.outputs_t,
+        &case.tp,
+        &case.outputs_tp,
+    )
+    .map_err(|e| format!("invalid case: {e}"))?;
+    let rows: Vec<Vec<f64>> = (0..k.nrows())
+        .map(|i| (0..k.ncols()).map(|j| k[(i, j)]).collect())
+        .collect();
     serde_json::to_string(&serde_json::json!({ "K": rows })).map_err(|e| e.to_string())
 }
 

@@ -80,11 +80,14 @@ CONVENTION = (
     "damper = C, sensitivity[d][q] = S_dq"
 )
 
-CFG_A1 = dict(name="A1", outer_dps=25, inner_dps=50, split=None, maxdeg=6, rtol=1e-21)
-CFG_A2 = dict(name="A2", outer_dps=30, inner_dps=60, split=0.41421356, maxdeg=7, rtol=1e-25)
+# A2 is stored; A1 (lower precision, every interval split at 0.4142, so all nodes differ)
+# is the comparison run.
+CFG_A1 = dict(name="A1", outer_dps=22, inner_dps=44, split=0.41421356, maxdeg=6, rtol=1e-19)
+CFG_A2 = dict(name="A2", outer_dps=30, inner_dps=56, split=None, maxdeg=7, rtol=1e-25)
 
 V_GAUSS = 10.0  # Gaussian window half-width in units of l (exp(-100))
-T_DECAY = 75.0  # Green's-function window in units of 1/rho (method B only)
+T_DECAY = 75.0  # Green's-function window in units of 1/rho (method B truncation)
+T_DENSE = 62.0  # method A: max spacing enforced only within 62/rho of t (exp(-62) = 1e-27)
 GRADE = 4.0  # geometric grading ratio of the breakpoints
 
 
@@ -154,14 +157,102 @@ def _re(z):
     return z.real if isinstance(z, mpc) else z
 
 
+# --------------------------------------------------------------------------------------
+# erfc of complex argument.  mpmath's own complex erfc (1F1 / U series with automatic
+# precision control) is exact but slow (1-3 ms) for 2 < |z| < 12.  There we use a Taylor
+# expansion about the nearest point z_c of the lattice (h Z) + i (h Z),
+#     erfc(z_c + d) = exp(-z_c^2) sum_n b_n d^n,  b_0 = erfc(z_c) exp(z_c^2),
+#     b_n = -(2/sqrt(pi)) H_{n-1}(-z_c) / n!   (n >= 1, Hermite polynomials),
+# with the centre value erfc(z_c) from mpmath, the coefficients at 80 extra bits and the
+# polynomial evaluated in fixed point with W = prec + 100 bits; |d| <= h/sqrt(2) = 0.177.
+# Truncation at 2^-(prec+40) of a lower bound of |sum|; the terms never exceed the sum by
+# more than exp(4 |z| |d|) |z| sqrt(pi) < 2^20 on |z| <= 16, so the result is accurate to
+# the working precision (checked against mpmath.erfc by `--selftest`).
+# --------------------------------------------------------------------------------------
+
+TAY_H = 0.25
+TAY_RMIN = 0.75
+TAY_RMAX = 16.0
+_TAYLOR = {}
+
+
+def _taylor_centre(kx, ky, prec):
+    h = mpf(TAY_H)
+    W = prec + 100
+    with mp.workprec(prec + 80):
+        zc = mpc(kx * h, ky * h)
+        Ec = mp.erfc(zc) if ky else mpc(mp.erfc(zc.real), 0)
+        mc = mp.exp(-zc * zc)
+        r = h / mp.sqrt(2) * mpf("1.001")
+        L = mpf(1) / (4 * (abs(zc) + 1)) * mp.exp(-2 * abs(zc) * r - r * r)
+        thresh = mp.ldexp(L, -(prec + 40))
+        u = -zc
+        c = -2 / mp.sqrt(mp.pi)
+        coefs = [Ec / mc]
+        Hm, H = mpc(0), mpc(1)  # H_{-1} (unused), H_0
+        fact = mpf(1)
+        rn = mpf(1)
+        small = 0
+        n = 0
+        while True:
+            n += 1
+            fact *= n
+            rn *= r
+            b = c * H / fact
+            coefs.append(b)
+            if abs(b) * rn < thresh and n > 2 * abs(zc) * r + 4:
+                small += 1
+                if small >= 4:
+                    break
+            else:
+                small = 0
+            # H_n from H_{n-1}, H_{n-2}
+            Hm, H = H, 2 * u * H - 2 * (n - 1) * Hm
+            if n > 400:
+                raise RuntimeError("erfc Taylor series did not converge")
+        to_fixed = mp.libmp.to_fixed
+        cr = [to_fixed(mpf(b.real)._mpf_, W) for b in coefs]
+        ci = [to_fixed(mpf(b.imag)._mpf_, W) for b in coefs]
+    ent = (W, cr, ci, zc, mc)
+    _TAYLOR[(kx, ky, prec)] = ent
+    return ent
+
+
+def erfc_c(z):
+    """erfc(z), real or complex z, to the working precision."""
+    if not isinstance(z, mpc):
+        return mp.erfc(z)
+    az = abs(z)
+    if az < TAY_RMIN or az > TAY_RMAX:
+        return mp.erfc(z)
+    prec = mp.mp.prec
+    kx = int(mp.nint(z.real / TAY_H))
+    ky = int(mp.nint(z.imag / TAY_H))
+    ent = _TAYLOR.get((kx, ky, prec))
+    if ent is None:
+        ent = _taylor_centre(kx, ky, prec)
+    W, cr, ci, zc, mc = ent
+    to_fixed = mp.libmp.to_fixed
+    with mp.workprec(prec + 20):
+        dz = z - zc
+        dr = to_fixed(dz.real._mpf_, W)
+        di = to_fixed(dz.imag._mpf_, W)
+        ar, ai = cr[-1], ci[-1]
+        for n in range(len(cr) - 2, -1, -1):
+            ar, ai = ((ar * dr - ai * di) >> W) + cr[n], ((ar * di + ai * dr) >> W) + ci[n]
+        S = mpc(mpf((ar, -W)), mpf((ai, -W)))
+        res = mc * S
+    return +res
+
+
 def exp_times_erfdiff(P, z0, z1):
     """exp(P) * (erf(z1) - erf(z0)) with Re z1 >= Re z0, using erfc on Re >= 0 only."""
     eP = mp.exp(P)
     if _re(z0) >= 0:
-        return eP * mp.erfc(z0) - eP * mp.erfc(z1)
+        return eP * erfc_c(z0) - eP * erfc_c(z1)
     if _re(z1) <= 0:
-        return eP * mp.erfc(-z1) - eP * mp.erfc(-z0)
-    return 2 * eP - eP * mp.erfc(-z0) - eP * mp.erfc(z1)
+        return eP * erfc_c(-z1) - eP * erfc_c(-z0)
+    return 2 * eP - eP * erfc_c(-z0) - eP * erfc_c(z1)
 
 
 def J_root(g, tp, l, tau):
@@ -191,9 +282,10 @@ def J_crit(a, tp, l, tau):
 # --------------------------------------------------------------------------------------
 
 
-def make_points(lo, hi, feats, sigma0, hmax, ratio=GRADE):
+def make_points(lo, hi, feats, sigma0, hmax, ratio=GRADE, dense=None):
     """Breakpoints on [lo, hi] (floats): the feature points, geometric grading away from each
-    feature point starting at sigma0, and a maximum spacing hmax."""
+    feature point starting at sigma0, and a maximum spacing hmax (only on segments meeting
+    one of the windows in `dense`, if given)."""
     if not hi > lo:
         return [lo, hi]
     fs = sorted(set([lo, hi] + [f for f in feats if lo < f < hi]))
@@ -209,7 +301,7 @@ def make_points(lo, hi, feats, sigma0, hmax, ratio=GRADE):
     for p in pts[1:]:
         q0 = out[-1]
         gap = p - q0
-        if gap > hmax:
+        if gap > hmax and (dense is None or any(a < p and q0 < b for a, b in dense)):
             k = int(math.ceil(gap / hmax))
             for s in range(1, k):
                 out.append(q0 + gap * s / k)
@@ -322,7 +414,12 @@ def compute_A(case, cfg, pairs=None, swap=False):
             sigma0, hmax = column_scales(orows, ocol, L[q])
             tmax = max(r[3] for r in rows)
             feats = [0.0, tc] + [r[3] for r in rows]
-            base = make_points(0.0, tmax, feats, sigma0, hmax)
+            # where the integrand can matter: within T_DENSE/rho below each row time (G decays
+            # like exp(-rho s)), and around the column time (J decays like the column's G
+            # below t' and like the Gaussian above t')
+            dense = [(r[3] - T_DENSE / float(outs[r[2]].rho), r[3]) for r in rows]
+            dense.append((tc - T_DENSE / float(ocol.rho) - V_GAUSS * L[q], tc + V_GAUSS * L[q]))
+            base = make_points(0.0, tmax, feats, sigma0, hmax, dense=dense)
             if cfg["split"]:
                 base = split_points(base, cfg["split"])
             with mp.workdps(dps):

@@ -56,7 +56,9 @@ pub enum LfmError {
         value: f64,
     },
     /// An output index is out of range.
-    #[error("{name}[{index}] = {output} is not an output index (the model has {n_outputs} outputs)")]
+    #[error(
+        "{name}[{index}] = {output} is not an output index (the model has {n_outputs} outputs)"
+    )]
     OutputOutOfRange {
         /// Which output list.
         name: &'static str,

@@ -24,7 +24,11 @@ pub fn w(z: Complex64) -> Complex64 {
 /// `erfc(z) = 2 − erfc(−z)` gives `2·exp(p) − x·erfcx(−z)`.
 #[inline]
 pub fn exp_erfc(x: Complex64, z: Complex64, exp_p: impl FnOnce() -> Complex64) -> Complex64 {
-    if z.re >= 0.0 { x * erfcx(z) } else { 2.0 * exp_p() - x * erfcx(-z) }
+    if z.re >= 0.0 {
+        x * erfcx(z)
+    } else {
+        2.0 * exp_p() - x * erfcx(-z)
+    }
 }
 
 #[cfg(test)]
@@ -39,7 +43,10 @@ mod tests {
         assert!((v.re - 0.427_583_576_155_807).abs() < 1e-15 && v.im.abs() < 1e-15);
         // w(1+i) = 0.30474420525691259245 + 0.20821893820283162728 i (Abramowitz & Stegun 7.1)
         let w11 = w(Complex64::new(1.0, 1.0));
-        assert!((w11 - Complex64::new(0.304_744_205_256_912_6, 0.208_218_938_202_831_63)).norm() < 1e-15);
+        assert!(
+            (w11 - Complex64::new(0.304_744_205_256_912_6, 0.208_218_938_202_831_63)).norm()
+                < 1e-15
+        );
     }
 
     #[test]

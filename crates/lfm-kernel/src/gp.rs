@@ -51,7 +51,11 @@ impl Cholesky {
     pub fn with_jitter(k: MatRef<'_, f64>, max_rel_jitter: f64) -> Result<Self, LfmError> {
         check_square(k)?;
         let n = k.nrows();
-        let mean_diag = if n == 0 { 0.0 } else { (0..n).map(|i| k[(i, i)]).sum::<f64>() / n as f64 };
+        let mean_diag = if n == 0 {
+            0.0
+        } else {
+            (0..n).map(|i| k[(i, i)]).sum::<f64>() / n as f64
+        };
         let mut jitter = 0.0;
         loop {
             match Self::with_fixed_jitter(k, jitter) {
@@ -87,7 +91,11 @@ impl Cholesky {
             for j in 0..=i {
                 let v = k[(i, j)];
                 if !v.is_finite() {
-                    return Err(LfmError::NonFinite { name: "covariance", index: i * n + j, value: v });
+                    return Err(LfmError::NonFinite {
+                        name: "covariance",
+                        index: i * n + j,
+                        value: v,
+                    });
                 }
             }
         }
@@ -99,7 +107,11 @@ impl Cholesky {
         }
         let llt = a.llt(Side::Lower).map_err(|e| match e {
             faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => {
-                LfmError::NotPositiveDefinite { size: n, pivot: index, max_jitter: jitter }
+                LfmError::NotPositiveDefinite {
+                    size: n,
+                    pivot: index,
+                    max_jitter: jitter,
+                }
             }
         })?;
         let l = llt.L().to_owned();
@@ -179,13 +191,21 @@ impl Cholesky {
     pub fn log_density_many(&self, ys: MatRef<'_, f64>) -> Result<Vec<f64>, LfmError> {
         let n = self.dim();
         if ys.nrows() != n {
-            return Err(LfmError::ShapeMismatch { name: "vector", expected: n, found: ys.nrows() });
+            return Err(LfmError::ShapeMismatch {
+                name: "vector",
+                expected: n,
+                found: ys.nrows(),
+            });
         }
         for j in 0..ys.ncols() {
             for i in 0..n {
                 let v = ys[(i, j)];
                 if !v.is_finite() {
-                    return Err(LfmError::NonFinite { name: "vector", index: j * n + i, value: v });
+                    return Err(LfmError::NonFinite {
+                        name: "vector",
+                        index: j * n + i,
+                        value: v,
+                    });
                 }
             }
         }
@@ -245,7 +265,11 @@ pub fn log_density_stats(
 ) -> Result<(f64, Mat<f64>), LfmError> {
     let p = chol.dim();
     if scatter.nrows() != p || scatter.ncols() != p {
-        return Err(LfmError::ShapeMismatch { name: "scatter", expected: p, found: scatter.nrows() });
+        return Err(LfmError::ShapeMismatch {
+            name: "scatter",
+            expected: p,
+            found: scatter.nrows(),
+        });
     }
     let kinv = chol.inverse();
     let ks = &kinv * scatter; // K⁻¹ Σ
@@ -288,12 +312,18 @@ pub fn condition(
     let mut seen = vec![false; n];
     for &i in observed {
         if i >= n || seen[i] {
-            return Err(LfmError::BadIndex { name: "observed", index: i, size: n });
+            return Err(LfmError::BadIndex {
+                name: "observed",
+                index: i,
+                size: n,
+            });
         }
         seen[i] = true;
     }
     let free: Vec<usize> = (0..n).filter(|&i| !seen[i]).collect();
-    let koo = Mat::<f64>::from_fn(observed.len(), observed.len(), |a, b| k[(observed[a], observed[b])]);
+    let koo = Mat::<f64>::from_fn(observed.len(), observed.len(), |a, b| {
+        k[(observed[a], observed[b])]
+    });
     let kfo = Mat::<f64>::from_fn(free.len(), observed.len(), |a, b| k[(free[a], observed[b])]);
     let kff = Mat::<f64>::from_fn(free.len(), free.len(), |a, b| k[(free[a], free[b])]);
     let (mean, cov) = gaussian_predict(koo.as_ref(), kfo.as_ref(), kff.as_ref(), values)?;
@@ -314,10 +344,18 @@ pub fn gaussian_predict(
 ) -> Result<(Vec<f64>, Mat<f64>), LfmError> {
     let m = k_oo.nrows();
     if y.len() != m {
-        return Err(LfmError::ShapeMismatch { name: "observations", expected: m, found: y.len() });
+        return Err(LfmError::ShapeMismatch {
+            name: "observations",
+            expected: m,
+            found: y.len(),
+        });
     }
     if k_so.ncols() != m {
-        return Err(LfmError::ShapeMismatch { name: "cross-covariance", expected: m, found: k_so.ncols() });
+        return Err(LfmError::ShapeMismatch {
+            name: "cross-covariance",
+            expected: m,
+            found: k_so.ncols(),
+        });
     }
     if k_ss.nrows() != k_so.nrows() || k_ss.ncols() != k_so.nrows() {
         return Err(LfmError::ShapeMismatch {
@@ -332,7 +370,9 @@ pub fn gaussian_predict(
     }
     let chol = Cholesky::new(k_oo)?;
     let alpha = chol.solve(MatRef::from_column_major_slice(y, m, 1));
-    let mean: Vec<f64> = (0..ns).map(|i| (0..m).map(|j| k_so[(i, j)] * alpha[(j, 0)]).sum()).collect();
+    let mean: Vec<f64> = (0..ns)
+        .map(|i| (0..m).map(|j| k_so[(i, j)] * alpha[(j, 0)]).sum())
+        .collect();
     // V = L⁻¹ K_o*, cov = K_** − Vᵀ V
     let mut v = k_so.transpose().to_owned();
     chol.solve_lower_in_place(v.as_mut());
@@ -427,11 +467,20 @@ mod tests {
                 km[(j, i)] -= h;
             }
             let f = |m: &Mat<f64>| {
-                log_density_stats(&Cholesky::new(m.as_ref()).unwrap(), 4.0, scatter.as_ref()).unwrap().0
+                log_density_stats(&Cholesky::new(m.as_ref()).unwrap(), 4.0, scatter.as_ref())
+                    .unwrap()
+                    .0
             };
             let fd = (f(&kp) - f(&km)) / (2.0 * h);
-            let an = if i == j { w[(i, j)] } else { w[(i, j)] + w[(j, i)] };
-            assert!((fd - an).abs() < 1e-6 * an.abs().max(1.0), "({i},{j}) fd {fd} an {an}");
+            let an = if i == j {
+                w[(i, j)]
+            } else {
+                w[(i, j)] + w[(j, i)]
+            };
+            assert!(
+                (fd - an).abs() < 1e-6 * an.abs().max(1.0),
+                "({i},{j}) fd {fd} an {an}"
+            );
         }
     }
 
@@ -439,7 +488,10 @@ mod tests {
     fn jitter_is_reported_and_bounded() {
         // rank-one matrix: singular, needs jitter
         let k = Mat::from_fn(3, 3, |_, _| 1.0);
-        assert!(matches!(Cholesky::new(k.as_ref()), Err(LfmError::NotPositiveDefinite { .. })));
+        assert!(matches!(
+            Cholesky::new(k.as_ref()),
+            Err(LfmError::NotPositiveDefinite { .. })
+        ));
         let c = Cholesky::with_jitter(k.as_ref(), 1e-6).unwrap();
         assert!(c.jitter() > 0.0 && c.jitter() <= 1e-6);
         let neg = Mat::from_fn(2, 2, |i, j| if i == j { -1.0 } else { 0.0 });
@@ -527,7 +579,11 @@ pub fn stats_objective(
         let m = leading.min(chol.dim());
         value += 0.5 * n * (chol.log_det_leading(m) + m as f64 * LN_2PI);
         let l00 = chol.factor().submatrix(0, 0, m, m).to_owned();
-        let c00 = Cholesky { log_det: 0.0, jitter, l: l00 };
+        let c00 = Cholesky {
+            log_det: 0.0,
+            jitter,
+            l: l00,
+        };
         let inv00 = c00.inverse();
         for i in 0..m {
             for j in 0..m {

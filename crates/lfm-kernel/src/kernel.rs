@@ -23,7 +23,9 @@
 //!   `2e^P − exp(P − z²)·erfcx(−z)` when `Re z < 0`, where `Re P ≤ 0`: nothing overflows.
 //! - The divided difference is taken with the explicit two-node rule when the roots are well
 //!   separated, and by Cauchy's integral `F[g₁,g₂] = (1/2πi)∮ F(z)/(z² − Cz + B) dz` on a circle
-//!   around `a` (32-point trapezoidal rule, spectrally accurate) when `|δ|` is small, including
+//!   around `a` (32-point trapezoidal rule, spectrally accurate: the error is about `(|δ|/r)^32`, and the
+//!   switch to it at `|δ| = 0.3 r`, `r = min(2/t_max, C/4)`, keeps the explicit rule's
+//!   cancellation below about `1e-14`) when `|δ|` is small, including
 //!   `δ = 0` (critical damping). No branch divides by `ω`.
 //! - Derivatives with respect to `B` and `C` act on the rule's weights (and, for the explicit
 //!   rule, on its nodes through `∂H/∂g`); derivatives with respect to `l` are analytic.
@@ -43,7 +45,10 @@ const INV_SQRT_PI: f64 = 0.564_189_583_547_756_3;
 /// Number of trapezoidal nodes of the Cauchy-integral rule near critical damping.
 const CONTOUR_NODES: usize = 32;
 /// The contour rule is used when `|δ| < CONTOUR_SWITCH · r`.
-const CONTOUR_SWITCH: f64 = 1.0 / 3.0;
+const CONTOUR_SWITCH: f64 = 0.3;
+/// Contour radius `r = min(CONTOUR_RADIUS_T / t_max, a/2)`: large enough that the explicit rule
+/// is accurate beyond the switch, small enough that `F` grows only by `e^{r t_max}` on it.
+const CONTOUR_RADIUS_T: f64 = 2.0;
 
 /// Where a covariance is evaluated: a list of `(time, output)` points for the rows and one for
 /// the columns, with the shared bookkeeping (distinct times, distinct time differences) that
@@ -85,7 +90,12 @@ fn check_times(name: &'static str, t: &[f64]) -> Result<(), LfmError> {
 fn check_outputs(name: &'static str, o: &[usize], n_outputs: usize) -> Result<(), LfmError> {
     for (index, &output) in o.iter().enumerate() {
         if output >= n_outputs {
-            return Err(LfmError::OutputOutOfRange { name, index, output, n_outputs });
+            return Err(LfmError::OutputOutOfRange {
+                name,
+                index,
+                output,
+                n_outputs,
+            });
         }
     }
     Ok(())
@@ -168,7 +178,10 @@ impl Layout {
         let mut u: Vec<f64> = t.iter().chain(tp.iter()).copied().collect();
         u.sort_by(f64::total_cmp);
         u.dedup();
-        let index_of = |x: f64| u.binary_search_by(|p| p.total_cmp(&x)).expect("time in union");
+        let index_of = |x: f64| {
+            u.binary_search_by(|p| p.total_cmp(&x))
+                .expect("time in union")
+        };
         let row_u: Vec<usize> = t.iter().map(|&x| index_of(x)).collect();
         let col_u: Vec<usize> = tp.iter().map(|&x| index_of(x)).collect();
         let t_max = u.last().copied().unwrap_or(0.0);
@@ -306,7 +319,11 @@ impl Rule {
     fn new(b: f64, c: f64, t_max: f64) -> Self {
         let a = 0.5 * c;
         let delta2 = 0.25 * c.mul_add(c, -4.0 * b); // a² − B without cancellation
-        let r = if t_max > 0.0 { (1.0 / t_max).min(0.5 * a) } else { 0.5 * a };
+        let r = if t_max > 0.0 {
+            (CONTOUR_RADIUS_T / t_max).min(0.5 * a)
+        } else {
+            0.5 * a
+        };
         if delta2.abs().sqrt() < CONTOUR_SWITCH * r {
             Self::contour(a, b, c, delta2, r)
         } else {
@@ -317,12 +334,24 @@ impl Rule {
     fn explicit(a: f64, b: f64, delta2: f64) -> Self {
         let (delta, g1, g2, conj_of, half) = if delta2 < 0.0 {
             let om = (-delta2).sqrt();
-            (C64::new(0.0, om), C64::new(a, -om), C64::new(a, om), vec![None, Some(0)], Some(1))
+            (
+                C64::new(0.0, om),
+                C64::new(a, -om),
+                C64::new(a, om),
+                vec![None, Some(0)],
+                Some(1),
+            )
         } else {
             let beta = delta2.sqrt();
             let g2 = a + beta;
             let g1 = b / g2; // the slow root a − β without cancellation
-            (C64::new(beta, 0.0), C64::new(g1, 0.0), C64::new(g2, 0.0), vec![None, None], None)
+            (
+                C64::new(beta, 0.0),
+                C64::new(g1, 0.0),
+                C64::new(g2, 0.0),
+                vec![None, None],
+                None,
+            )
         };
         let inv2d = 1.0 / (2.0 * delta);
         let inv4d3 = 1.0 / (4.0 * delta * delta * delta);
@@ -409,7 +438,9 @@ impl Table {
         for &dv in &layout.diffs {
             let x = (-(dv * inv_l) * (dv * inv_l)).exp();
             let za = nu_ - dv * inv_l;
-            e1.push(exp_erfc(C64::new(x, 0.0), za, || (z * (z * l2q - dv)).exp()));
+            e1.push(exp_erfc(C64::new(x, 0.0), za, || {
+                (z * (z * l2q - dv)).exp()
+            }));
             xa.push(x);
         }
         // Time-dependent parts.
@@ -437,7 +468,12 @@ impl Table {
                 a[k] = e1[layout.diff_idx[k] as usize] - eg[y] * eb[x];
             }
         }
-        let mut t = Self { a, b, eg, ..Self::default() };
+        let mut t = Self {
+            a,
+            b,
+            eg,
+            ..Self::default()
+        };
         if !grads {
             return t;
         }
@@ -456,8 +492,7 @@ impl Table {
                 let xbv = t.eg[y] * gx[x];
                 ag[k] = av * (nul - dv) - (l * INV_SQRT_PI) * (xav - xbv);
                 al[k] = av * nuz
-                    - two_over
-                        * (xav * (0.5 * z + dv * inv_l2) - xbv * (0.5 * z - u[x] * inv_l2));
+                    - two_over * (xav * (0.5 * z + dv * inv_l2) - xbv * (0.5 * z - u[x] * inv_l2));
             }
         }
         let mut bg = Vec::with_capacity(nu);
@@ -487,6 +522,16 @@ impl Table {
             bg: c(&self.bg),
             bl: c(&self.bl),
         }
+    }
+}
+
+/// Which nodes of the two rules to sum over, and the factor: a rule whose nodes come in
+/// conjugate pairs is summed over one half and doubled (the sum is real).
+fn fold_ranges(r1: &Rule, r2: &Rule) -> (std::ops::Range<usize>, std::ops::Range<usize>, f64) {
+    match (r1.half, r2.half) {
+        (Some(h), _) => (0..h, 0..r2.len(), 2.0),
+        (None, Some(h)) => (0..r1.len(), 0..h, 2.0),
+        (None, None) => (0..r1.len(), 0..r2.len(), 1.0),
     }
 }
 
@@ -531,8 +576,9 @@ impl<'a> KernelEval<'a> {
             .map(|k| Rule::new(params.spring()[k], params.damper()[k], layout.t_max))
             .collect();
         // Only outputs that appear in the layout need tables.
-        let used: Vec<bool> =
-            (0..d).map(|k| !layout.rows_of[k].is_empty() || !layout.cols_of[k].is_empty()).collect();
+        let used: Vec<bool> = (0..d)
+            .map(|k| !layout.rows_of[k].is_empty() || !layout.cols_of[k].is_empty())
+            .collect();
         let mut tables = Vec::with_capacity(d * q);
         for (k, rule) in rules.iter().enumerate() {
             for qi in 0..q {
@@ -550,26 +596,87 @@ impl<'a> KernelEval<'a> {
                 tables.push(ts);
             }
         }
-        Ok(Self { params, layout, rules, tables, grads })
+        Ok(Self {
+            params,
+            layout,
+            rules,
+            tables,
+            grads,
+        })
     }
 
     /// The noise-free covariance matrix `K_ff` (`n_rows × n_cols`).
     pub fn matrix(&self) -> Mat<f64> {
-        let mut k = Mat::<f64>::zeros(self.layout.n_rows(), self.layout.n_cols());
-        struct M<'m> {
-            k: &'m mut Mat<f64>,
-            sym: bool,
+        let lay = self.layout;
+        let p = self.params;
+        let nq = p.n_forces();
+        let nu = lay.u.len();
+        let mut k = Mat::<f64>::zeros(lay.n_rows(), lay.n_cols());
+        // One term of an entry: tables (d, q, m) and (d2, q, n) with their coefficient.
+        struct Term {
+            t1: usize,
+            m: usize,
+            t2: usize,
+            n: usize,
+            coef: C64,
         }
-        impl Sink for M<'_> {
-            fn entry(&mut self, i: usize, j: usize, v: f64, _: &[(usize, f64)]) {
-                self.k[(i, j)] = v;
-                if self.sym {
-                    self.k[(j, i)] = v;
+        let mut terms: Vec<Term> = Vec::new();
+        for d in 0..lay.n_outputs {
+            if lay.rows_of[d].is_empty() {
+                continue;
+            }
+            for d2 in 0..lay.n_outputs {
+                if lay.cols_of[d2].is_empty() {
+                    continue;
+                }
+                let (r1, r2) = (&self.rules[d], &self.rules[d2]);
+                let (m_range, n_range, fold) = fold_ranges(r1, r2);
+                // K_ij = Σ_q Σ_pairs Re(coef · Φ_ij), coef = fold S S' w w' c/(z + z')
+                terms.clear();
+                for q in 0..nq {
+                    let ss = p.sensitivity(d, q) * p.sensitivity(d2, q);
+                    let c = 0.5 * SQRT_PI * p.lengthscale()[q];
+                    for m in m_range.clone() {
+                        for n in n_range.clone() {
+                            let coef = (fold * ss * c) * r1.w[m] * r2.w[n] / (r1.z[m] + r2.z[n]);
+                            terms.push(Term {
+                                t1: d * nq + q,
+                                m,
+                                t2: d2 * nq + q,
+                                n,
+                                coef,
+                            });
+                        }
+                    }
+                }
+                for &i in &lay.rows_of[d] {
+                    let ti = lay.row_time(i);
+                    let x = lay.row_u[i];
+                    for &j in &lay.cols_of[d2] {
+                        if lay.symmetric && j < i {
+                            continue;
+                        }
+                        let tj = lay.col_time(j);
+                        let mut v = 0.0;
+                        if ti != 0.0 && tj != 0.0 {
+                            let y = lay.col_u[j];
+                            let (kxy, kyx) = (x * nu + y, y * nu + x);
+                            for t in &terms {
+                                let tm = &self.tables[t.t1][t.m];
+                                let tn = &self.tables[t.t2][t.n];
+                                let phi =
+                                    tn.a[kxy] + tm.a[kyx] - tm.eg[x] * tn.b[y] - tn.eg[y] * tm.b[x];
+                                v += t.coef.re * phi.re - t.coef.im * phi.im;
+                            }
+                        }
+                        k[(i, j)] = v;
+                        if lay.symmetric {
+                            k[(j, i)] = v;
+                        }
+                    }
                 }
             }
         }
-        let sym = self.layout.symmetric;
-        self.assemble(&mut M { k: &mut k, sym }, false);
         k
     }
 
@@ -580,23 +687,109 @@ impl<'a> KernelEval<'a> {
     /// If the evaluation was built with `grads = false` or `w` has the wrong shape.
     pub fn contract(&self, w: MatRef<'_, f64>) -> Vec<f64> {
         assert!(self.grads, "KernelEval::contract needs grads = true");
-        assert!(w.nrows() == self.layout.n_rows() && w.ncols() == self.layout.n_cols());
-        struct C<'m> {
-            w: MatRef<'m, f64>,
-            g: Vec<f64>,
-            sym: bool,
-        }
-        impl Sink for C<'_> {
-            fn entry(&mut self, i: usize, j: usize, _: f64, grads: &[(usize, f64)]) {
-                let wt = if self.sym && i != j { self.w[(i, j)] + self.w[(j, i)] } else { self.w[(i, j)] };
-                for &(p, v) in grads {
-                    self.g[p] += wt * v;
+        let lay = self.layout;
+        assert!(w.nrows() == lay.n_rows() && w.ncols() == lay.n_cols());
+        let p = self.params;
+        let nq = p.n_forces();
+        let nu = lay.u.len();
+        let mut g = vec![0.0; p.n_params()];
+        // The contraction is linear in the entries, so within a block of outputs (d, d2) and a
+        // force q, Σ_ij W_ij ∂K_ij/∂θ is formed from four weighted sums per node pair
+        // (Φ, ∂Φ/∂l and the two ∂Φ/∂g parts) instead of per-entry derivatives.
+        let zero = C64::new(0.0, 0.0);
+        let mut entries: Vec<(usize, usize, f64, f64, f64)> = Vec::new();
+        for d in 0..lay.n_outputs {
+            for d2 in 0..lay.n_outputs {
+                // the weighted entries of this block: (x, y, t_i, t_j, ω)
+                entries.clear();
+                for &i in &lay.rows_of[d] {
+                    let ti = lay.row_time(i);
+                    for &j in &lay.cols_of[d2] {
+                        if lay.symmetric && j < i {
+                            continue;
+                        }
+                        let tj = lay.col_time(j);
+                        if ti == 0.0 || tj == 0.0 {
+                            continue;
+                        }
+                        let om = if lay.symmetric && i != j {
+                            w[(i, j)] + w[(j, i)]
+                        } else {
+                            w[(i, j)]
+                        };
+                        entries.push((lay.row_u[i], lay.col_u[j], ti, tj, om));
+                    }
+                }
+                if entries.is_empty() {
+                    continue;
+                }
+                let (r1, r2) = (&self.rules[d], &self.rules[d2]);
+                let (m_range, n_range, fold) = fold_ranges(r1, r2);
+                for q in 0..nq {
+                    let l = p.lengthscale()[q];
+                    let c = 0.5 * SQRT_PI * l;
+                    let t1 = &self.tables[d * nq + q];
+                    let t2 = &self.tables[d2 * nq + q];
+                    let (mut sk, mut sl, mut sb1, mut sc1, mut sb2, mut sc2) =
+                        (zero, zero, zero, zero, zero, zero);
+                    for m in m_range.clone() {
+                        for n in n_range.clone() {
+                            let (tm, tn) = (&t1[m], &t2[n]);
+                            let (mut s_phi, mut s_phil, mut s_psi1, mut s_psi2) =
+                                (zero, zero, zero, zero);
+                            for &(x, y, ti, tj, om) in &entries {
+                                let kxy = x * nu + y;
+                                let kyx = y * nu + x;
+                                let (egx, egy, bx, by) = (tm.eg[x], tn.eg[y], tm.b[x], tn.b[y]);
+                                s_phi += om * (tn.a[kxy] + tm.a[kyx] - egx * by - egy * bx);
+                                s_phil += om
+                                    * (tn.al[kxy] + tm.al[kyx] - egx * tn.bl[y] - egy * tm.bl[x]);
+                                if r1.moving {
+                                    s_psi1 += om * (tm.ag[kyx] + ti * egx * by - egy * tm.bg[x]);
+                                }
+                                if r2.moving {
+                                    s_psi2 += om * (tn.ag[kxy] + tj * egy * bx - egx * tn.bg[y]);
+                                }
+                            }
+                            let inv_s = 1.0 / (r1.z[m] + r2.z[n]);
+                            let cs = c * inv_s;
+                            let h = cs * s_phi; // Σ ω H
+                            let (w1, w2) = (r1.w[m], r2.w[n]);
+                            let ww = w1 * w2;
+                            sk += ww * h;
+                            sl += ww * (h / l + cs * s_phil);
+                            if r1.moving {
+                                let hz = -h * inv_s + cs * s_psi1;
+                                sb1 += (r1.wb[m] * h + w1 * r1.zb[m] * hz) * w2;
+                                sc1 += (r1.wc[m] * h + w1 * r1.zc[m] * hz) * w2;
+                            } else {
+                                sb1 += r1.wb[m] * w2 * h;
+                                sc1 += r1.wc[m] * w2 * h;
+                            }
+                            if r2.moving {
+                                let hz2 = -h * inv_s + cs * s_psi2;
+                                sb2 += w1 * (r2.wb[n] * h + w2 * r2.zb[n] * hz2);
+                                sc2 += w1 * (r2.wc[n] * h + w2 * r2.zc[n] * hz2);
+                            } else {
+                                sb2 += w1 * r2.wb[n] * h;
+                                sc2 += w1 * r2.wc[n] * h;
+                            }
+                        }
+                    }
+                    let (s1, s2) = (p.sensitivity(d, q), p.sensitivity(d2, q));
+                    let ss = s1 * s2;
+                    let k0 = fold * sk.re;
+                    g[p.index_sensitivity(d, q)] += s2 * k0;
+                    g[p.index_sensitivity(d2, q)] += s1 * k0;
+                    g[p.index_lengthscale(q)] += ss * fold * sl.re;
+                    g[p.index_spring(d)] += ss * fold * sb1.re;
+                    g[p.index_damper(d)] += ss * fold * sc1.re;
+                    g[p.index_spring(d2)] += ss * fold * sb2.re;
+                    g[p.index_damper(d2)] += ss * fold * sc2.re;
                 }
             }
         }
-        let mut c = C { w, g: vec![0.0; self.params.n_params()], sym: self.layout.symmetric };
-        self.assemble(&mut c, true);
-        c.g
+        g
     }
 
     /// The derivative matrices `∂K/∂θ_p`, one per LFM parameter in the order of
@@ -623,7 +816,9 @@ impl<'a> KernelEval<'a> {
             }
         }
         let mut s = J {
-            j: (0..self.params.n_params()).map(|_| Mat::zeros(nr, nc)).collect(),
+            j: (0..self.params.n_params())
+                .map(|_| Mat::zeros(nr, nc))
+                .collect(),
             sym: self.layout.symmetric,
         };
         self.assemble(&mut s, true);
@@ -652,16 +847,17 @@ impl<'a> KernelEval<'a> {
                     continue;
                 }
                 let (r1, r2) = (&self.rules[d], &self.rules[d2]);
-                let (m_range, n_range, fold) = match (r1.half, r2.half) {
-                    (Some(h), _) => (0..h, 0..r2.len(), 2.0),
-                    (None, Some(h)) => (0..r1.len(), 0..h, 2.0),
-                    (None, None) => (0..r1.len(), 0..r2.len(), 1.0),
-                };
+                let (m_range, n_range, fold) = fold_ranges(r1, r2);
                 let mut pairs = Vec::with_capacity(m_range.len() * n_range.len());
                 for m in m_range.clone() {
                     for n in n_range.clone() {
                         let s = r1.z[m] + r2.z[n];
-                        pairs.push(Pair { m, n, inv_s: 1.0 / s, ww: r1.w[m] * r2.w[n] });
+                        pairs.push(Pair {
+                            m,
+                            n,
+                            inv_s: 1.0 / s,
+                            ww: r1.w[m] * r2.w[n],
+                        });
                     }
                 }
                 let (ib, ic) = (p.index_spring(d), p.index_damper(d));
@@ -694,7 +890,8 @@ impl<'a> KernelEval<'a> {
                             for pr in &pairs {
                                 let tm = &t1[pr.m];
                                 let tn = &t2[pr.n];
-                                let phi = tn.a[kxy] + tm.a[kyx] - tm.eg[x] * tn.b[y] - tn.eg[y] * tm.b[x];
+                                let phi =
+                                    tn.a[kxy] + tm.a[kyx] - tm.eg[x] * tn.b[y] - tn.eg[y] * tm.b[x];
                                 let cs = c * pr.inv_s;
                                 let h = cs * phi;
                                 val += pr.ww * h;

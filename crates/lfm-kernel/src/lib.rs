@@ -46,7 +46,5 @@ mod params;
 
 pub use error::LfmError;
 pub use gp::Cholesky;
-pub use kernel::{
-    KernelEval, Layout, grid_points, kff, kff_grid, kyy, kyy_grid, noise_contract,
-};
+pub use kernel::{KernelEval, Layout, grid_points, kff, kff_grid, kyy, kyy_grid, noise_contract};
 pub use params::{LfmParams, NoiseVar};

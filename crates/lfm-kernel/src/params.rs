@@ -106,10 +106,16 @@ impl LfmParams {
             return Err(LfmError::Empty { name: "spring" });
         }
         if q == 0 {
-            return Err(LfmError::Empty { name: "lengthscale" });
+            return Err(LfmError::Empty {
+                name: "lengthscale",
+            });
         }
         if damper.len() != d {
-            return Err(LfmError::ShapeMismatch { name: "damper", expected: d, found: damper.len() });
+            return Err(LfmError::ShapeMismatch {
+                name: "damper",
+                expected: d,
+                found: damper.len(),
+            });
         }
         if sensitivity.len() != d * q {
             return Err(LfmError::ShapeMismatch {
@@ -122,7 +128,12 @@ impl LfmParams {
         check_positive("damper", &damper)?;
         check_finite("sensitivity", &sensitivity)?;
         check_positive("lengthscale", &lengthscale)?;
-        Ok(Self { spring, damper, sensitivity, lengthscale })
+        Ok(Self {
+            spring,
+            damper,
+            sensitivity,
+            lengthscale,
+        })
     }
 
     /// Rebuilds parameters of `d` outputs and `q` forces from a flat vector in the documented
@@ -134,7 +145,11 @@ impl LfmParams {
     pub fn from_vec(d: usize, q: usize, v: &[f64]) -> Result<Self, LfmError> {
         let n = 2 * d + d * q + q;
         if v.len() != n {
-            return Err(LfmError::ShapeMismatch { name: "parameter vector", expected: n, found: v.len() });
+            return Err(LfmError::ShapeMismatch {
+                name: "parameter vector",
+                expected: n,
+                found: v.len(),
+            });
         }
         Self::from_flat(
             v[..d].to_vec(),
@@ -190,7 +205,10 @@ impl LfmParams {
     /// # Panics
     /// If `d` or `q` is out of range.
     pub fn sensitivity(&self, d: usize, q: usize) -> f64 {
-        assert!(d < self.n_outputs() && q < self.n_forces(), "sensitivity index out of range");
+        assert!(
+            d < self.n_outputs() && q < self.n_forces(),
+            "sensitivity index out of range"
+        );
         self.sensitivity[d * self.n_forces() + q]
     }
 

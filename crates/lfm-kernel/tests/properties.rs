@@ -9,10 +9,10 @@ use proptest::prelude::*;
 /// A damping regime, as the relative gap `(C² − 4B)/4B`.
 fn gap() -> impl Strategy<Value = f64> {
     prop_oneof![
-        (-0.95..-0.05f64),                          // under-damped
-        (0.05..8.0f64),                             // over-damped
-        Just(0.0),                                  // critical
-        (-12.0..-3.0f64).prop_map(|e| 10f64.powf(e)),  // just over-damped
+        (-0.95..-0.05f64),                               // under-damped
+        (0.05..8.0f64),                                  // over-damped
+        Just(0.0),                                       // critical
+        (-12.0..-3.0f64).prop_map(|e| 10f64.powf(e)),    // just over-damped
         (-12.0..-3.0f64).prop_map(|e| -(10f64.powf(e))), // just under-damped
     ]
 }
@@ -137,23 +137,32 @@ proptest! {
 
 #[test]
 fn continuous_across_the_switch_between_rules() {
-    // The Cauchy rule is used for |δ| < r/3 with r = min(1/t_max, C/4); scan δ across it.
+    // The Cauchy rule is used for |δ| < 0.3 r with r = min(2/t_max, C/4), the explicit two-root
+    // rule above. Scan |δ| across the switch in relative steps of 1e-6, on both sides of
+    // critical damping: second differences of a smooth K are ~1e-15 of K, a disagreement
+    // between the rules would show as a jump.
     let times = [0.1, 1.0, 2.5, 5.0];
     let b: f64 = 1.0;
-    let r = (1.0 / 5.0f64).min(0.25 * 2.0);
-    let mut prev: Option<Mat<f64>> = None;
-    for k in -20..=20 {
-        let delta = r / 3.0 * (1.0 + k as f64 * 1e-3);
-        // δ² = a² − B, a = C/2 (over-damped side)
-        let c = 2.0 * (b + delta * delta).sqrt();
-        let p = LfmParams::new(vec![b], vec![c], vec![vec![1.0]], vec![1.0]).unwrap();
-        let m = kff_grid(&p, &times).unwrap();
-        if let Some(q) = prev {
-            let jump = max_abs(&(&m - &q)) / max_abs(&m);
-            // neighbouring C differ by ~1e-6 relative: K changes smoothly, no jump at the switch
-            assert!(jump < 1e-5, "jump {jump:e} at step {k}");
+    let r = (2.0 / 5.0f64).min(0.25 * 2.0);
+    for sign in [1.0, -1.0] {
+        let ks: Vec<Mat<f64>> = (-6..=6)
+            .map(|k| {
+                let delta = 0.3 * r * (1.0 + k as f64 * 1e-6);
+                // δ² = a² − B with a = C/2
+                let c = 2.0 * (b + sign * delta * delta).sqrt();
+                let p = LfmParams::new(vec![b], vec![c], vec![vec![1.0]], vec![1.0]).unwrap();
+                kff_grid(&p, &times).unwrap()
+            })
+            .collect();
+        let scale = max_abs(&ks[6]);
+        for w in ks.windows(3) {
+            let second = max_abs(&(&(&w[0] + &w[2]) - &(&w[1] * 2.0)));
+            assert!(
+                second <= 1e-13 * scale,
+                "sign {sign}: second difference {:e}",
+                second / scale
+            );
         }
-        prev = Some(m);
     }
 }
 
@@ -176,14 +185,26 @@ fn bad_parameters_give_typed_errors() {
     ));
     assert!(matches!(
         LfmParams::new(b.clone(), c.clone(), s.clone(), vec![0.0]),
-        Err(LfmError::NonPositive { name: "lengthscale", .. })
+        Err(LfmError::NonPositive {
+            name: "lengthscale",
+            ..
+        })
     ));
     assert!(matches!(
         LfmParams::new(b.clone(), c.clone(), vec![vec![f64::INFINITY]], l.clone()),
-        Err(LfmError::NonFinite { name: "sensitivity", .. })
+        Err(LfmError::NonFinite {
+            name: "sensitivity",
+            ..
+        })
     ));
-    assert!(matches!(LfmParams::new(vec![], vec![], vec![], vec![1.0]), Err(LfmError::Empty { .. })));
-    assert!(matches!(NoiseVar::new(vec![0.0]), Err(LfmError::NonPositive { .. })));
+    assert!(matches!(
+        LfmParams::new(vec![], vec![], vec![], vec![1.0]),
+        Err(LfmError::Empty { .. })
+    ));
+    assert!(matches!(
+        NoiseVar::new(vec![0.0]),
+        Err(LfmError::NonPositive { .. })
+    ));
     let p = LfmParams::new(b, c, s, l).unwrap();
     assert!(matches!(
         lfm_kernel::kff(&p, &[-1.0], &[0], &[1.0], &[0]),
@@ -197,7 +218,10 @@ fn bad_parameters_give_typed_errors() {
         lfm_kernel::kff(&p, &[f64::NAN], &[0], &[1.0], &[0]),
         Err(LfmError::NonFinite { .. })
     ));
-    assert!(matches!(lfm_kernel::kff(&p, &[1.0, 2.0], &[0], &[1.0], &[0]), Err(LfmError::ShapeMismatch { .. })));
+    assert!(matches!(
+        lfm_kernel::kff(&p, &[1.0, 2.0], &[0], &[1.0], &[0]),
+        Err(LfmError::ShapeMismatch { .. })
+    ));
 }
 
 #[test]
@@ -205,18 +229,37 @@ fn finite_over_the_whole_supported_range() {
     // lengthscales 1e-4 … 1e4, springs and dampers up to 1e4, times up to 1e3
     let times = [0.001, 0.5, 10.0, 300.0, 1000.0];
     for &l in &[1e-4, 1e-2, 1.0, 1e2, 1e4] {
-        for &(b, c) in &[(1e-2, 1e-2), (1.0, 2.0), (1e4, 1.0), (1e4, 1e4), (1.0, 1e4), (2.5e7, 1e4), (1e4, 200.0)] {
-            let p = LfmParams::new(vec![b, 1.0], vec![c, 0.5], vec![vec![1.0], vec![-1.0]], vec![l]).unwrap();
+        for &(b, c) in &[
+            (1e-2, 1e-2),
+            (1.0, 2.0),
+            (1e4, 1.0),
+            (1e4, 1e4),
+            (1.0, 1e4),
+            (2.5e7, 1e4),
+            (1e4, 200.0),
+        ] {
+            let p = LfmParams::new(
+                vec![b, 1.0],
+                vec![c, 0.5],
+                vec![vec![1.0], vec![-1.0]],
+                vec![l],
+            )
+            .unwrap();
             let k = kff_grid(&p, &times).unwrap();
             let scale = max_abs(&k);
             for i in 0..k.nrows() {
                 for j in 0..k.ncols() {
-                    assert!(k[(i, j)].is_finite(), "l={l} B={b} C={c}: K[{i},{j}] = {}", k[(i, j)]);
+                    assert!(
+                        k[(i, j)].is_finite(),
+                        "l={l} B={b} C={c}: K[{i},{j}] = {}",
+                        k[(i, j)]
+                    );
                 }
                 // accurate in absolute terms: tiny variances at tiny times are ~t⁴/4
                 assert!(
                     k[(i, i)] >= -1e-14 * scale,
-                    "l={l} B={b} C={c}: variance {} (max |K| {scale})", k[(i, i)]
+                    "l={l} B={b} C={c}: variance {} (max |K| {scale})",
+                    k[(i, i)]
                 );
             }
         }
@@ -231,9 +274,21 @@ fn stats_objective_gradient_matches_central_differences() {
     let layout = Layout::grid(d, &times).unwrap();
     let n = layout.n_rows();
     // a made-up scatter of 3 residual vectors whose first sample is zero
-    let r = Mat::<f64>::from_fn(n, 3, |i, j| if i < d { 0.0 } else { ((i * 7 + j * 3) % 5) as f64 * 0.1 - 0.2 });
+    let r = Mat::<f64>::from_fn(n, 3, |i, j| {
+        if i < d {
+            0.0
+        } else {
+            ((i * 7 + j * 3) % 5) as f64 * 0.1 - 0.2
+        }
+    });
     let scatter = &r * r.transpose();
-    let p = LfmParams::new(vec![3.0, 1.0], vec![1.0, 2.0], vec![vec![1.0], vec![0.5]], vec![1.3]).unwrap();
+    let p = LfmParams::new(
+        vec![3.0, 1.0],
+        vec![1.0, 2.0],
+        vec![vec![1.0], vec![0.5]],
+        vec![1.3],
+    )
+    .unwrap();
     let noise = vec![0.01, 0.02];
     for leading in [0, d] {
         let f = |v: &[f64]| {
@@ -251,7 +306,11 @@ fn stats_objective_gradient_matches_central_differences() {
             vp[k] += h;
             vm[k] -= h;
             let fd = (f(&vp).0 - f(&vm).0) / (2.0 * h);
-            assert!((fd - g[k]).abs() <= 1e-6 * g[k].abs().max(1e-3), "leading {leading} param {k}: fd {fd} an {}", g[k]);
+            assert!(
+                (fd - g[k]).abs() <= 1e-6 * g[k].abs().max(1e-3),
+                "leading {leading} param {k}: fd {fd} an {}",
+                g[k]
+            );
         }
     }
 }

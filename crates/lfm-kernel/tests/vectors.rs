@@ -28,8 +28,15 @@ fn check_quadrature_case(path: &std::path::Path) -> f64 {
     let max = truth.iter().flatten().fold(0.0_f64, |m, &x| m.max(x.abs()));
     let stated = case.get("abs_accuracy").map(num).unwrap_or(0.0) / max;
     let bound = TOL.max(4.0 * stated);
-    eprintln!("{:<48} max|K−K_true|/max|K_true| = {err:.2e} (bound {bound:.0e})", path.display());
-    assert!(err <= bound, "{}: relative error {err:e} > {bound:e}", path.display());
+    eprintln!(
+        "{:<48} max|K−K_true|/max|K_true| = {err:.2e} (bound {bound:.0e})",
+        path.display()
+    );
+    assert!(
+        err <= bound,
+        "{}: relative error {err:e} > {bound:e}",
+        path.display()
+    );
     err
 }
 
@@ -71,14 +78,18 @@ fn matches_every_shared_reference_matrix() {
         let err = rel_err(&k, &quad);
         let self_conv = num(&case["quadrature"]["self_convergence_rel_to_max"]);
         let bound = TOL.max(4.0 * self_conv);
-        eprintln!("{:<48} vs quadrature {err:.2e} (bound {bound:.0e})", path.display());
+        eprintln!(
+            "{:<48} vs quadrature {err:.2e} (bound {bound:.0e})",
+            path.display()
+        );
         assert!(err <= bound, "{}: {err:e}", path.display());
 
         let noise = NoiseVar::new(vec_f(&p["noise_var"])).expect("noise");
         let kyy = kyy_grid(&params, &noise, &times).expect("kyy");
         let kyy_ref = mat_f(&case["Kyy"]);
         let kff_ref = mat_f(&case["Kff"]);
-        let ref_ok = kff_ref.iter().flatten().all(|x| x.is_finite()) && rel_err(&k, &kff_ref) < 1e-11;
+        let ref_ok =
+            kff_ref.iter().flatten().all(|x| x.is_finite()) && rel_err(&k, &kff_ref) < 1e-11;
         if ref_ok {
             let e = rel_err(&kyy, &kyy_ref);
             assert!(e < 1e-11, "{}: K_yy vs original {e:e}", path.display());
@@ -101,7 +112,10 @@ fn the_original_returns_nan_at_critical_damping_and_we_do_not() {
     let case: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(path).expect("read")).expect("json");
     let kff_ref = mat_f(&case["Kff"]);
-    assert!(kff_ref.iter().flatten().any(|x| x.is_nan()), "fixture documents the original's NaN");
+    assert!(
+        kff_ref.iter().flatten().any(|x| x.is_nan()),
+        "fixture documents the original's NaN"
+    );
     let params: LfmParams = params_of(&case["params"]);
     let k = kff_grid(&params, &vec_f(&case["times"])).expect("kff");
     assert!((0..k.nrows()).all(|i| (0..k.ncols()).all(|j| k[(i, j)].is_finite())));

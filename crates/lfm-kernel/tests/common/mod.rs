@@ -15,9 +15,15 @@ pub fn shared_dir() -> Option<PathBuf> {
         return Some(dir);
     }
     if std::env::var("HMMLFM_REQUIRE_SHARED").as_deref() == Ok("1") {
-        panic!("HMMLFM_REQUIRE_SHARED=1 but the shared folder {} is missing", dir.display());
+        panic!(
+            "HMMLFM_REQUIRE_SHARED=1 but the shared folder {} is missing",
+            dir.display()
+        );
     }
-    eprintln!("SKIPPED: shared folder {} not found (set HMMLFM_SHARED to point at it)", dir.display());
+    eprintln!(
+        "SKIPPED: shared folder {} not found (set HMMLFM_SHARED to point at it)",
+        dir.display()
+    );
     None
 }
 
@@ -55,7 +61,11 @@ pub fn mat_f(v: &serde_json::Value) -> Vec<Vec<f64>> {
 }
 
 pub fn vec_u(v: &serde_json::Value) -> Vec<usize> {
-    v.as_array().expect("array").iter().map(|x| x.as_u64().expect("index") as usize).collect()
+    v.as_array()
+        .expect("array")
+        .iter()
+        .map(|x| x.as_u64().expect("index") as usize)
+        .collect()
 }
 
 pub fn params_of(v: &serde_json::Value) -> lfm_kernel::LfmParams {
