@@ -25,28 +25,38 @@ Method A (the stored values)
   where erf(z1) - erf(z0) is written with erfc on the right half-plane only
   (erfc(z0)-erfc(z1), erfc(-z1)-erfc(-z0) or 2-erfc(-z0)-erfc(z1)), so that every product
   exp(P) erfc(.) is bounded; evaluated with mpmath (no overflow) at `inner_dps` digits.
+  erfc of complex argument: mpmath.erfc, except for 0.75 <= |z| <= 16 where a Taylor
+  expansion about the nearest lattice point (centre value from mpmath.erfc, Hermite
+  coefficients) is used for speed; it agrees with mpmath.erfc to the working precision
+  (`--selftest`).
   Under-damped roots are a conjugate pair, so J = Im(J_{g1}) / omega.  At exact critical
   damping J = -dJ_g/dg at g = C/2, also in closed form (erfc plus two Gaussians).
 * The outer integral over tau by mpmath.quad (tanh-sinh) at `outer_dps` digits on a
   breakpoint grid: the feature points 0, t (all row times of the column) and t', geometric
   grading (ratio 4) away from every feature point starting at the smallest scale
-  min(l, 1/|g|), and a maximum spacing of one period of the fastest oscillation.  Each
+  min(l, 1/|g|), and a maximum spacing of one period of the fastest oscillation (within
+  62/rho below each t, where the integrand can matter).  Each
   entry's integrand is normalised by a coarse estimate of its size; sub-intervals whose
   tanh-sinh error estimate exceeds `rtol` are bisected.
-* Run twice: A1 (outer 25 digits, inner 50 digits) and A2 (outer 32 digits, inner 66 digits,
-  every interval additionally split at 0.4142 of its length, so all nodes differ).  A2 is
-  stored; max|A1 - A2| is the quadrature self-agreement.
+* Run twice: A2 (stored; outer 30 digits, inner 56 digits, rtol 1e-25) and A1 (outer 22
+  digits, inner 44 digits, rtol 1e-19, every interval additionally split at 0.4142 of its
+  length, so all nodes differ).  max|A1 - A2| bounds the error of the cruder A1 and hence,
+  conservatively, of A2.
 
 Method B (cross-check of a few entries per case)
 ------------------------------------------------
 A plain composite Gauss-Legendre double integral (own Legendre nodes, mpmath at 32 digits)
 of the raw integrand G_d(t-tau) G_d'(t'-x) exp(-(tau-x)^2/l^2), G evaluated directly from
 its roots (no special functions).  The region is truncated where the integrand is provably
-negligible: |tau - x| <= 10 l (exp(-100)) and s <= 75/rho for a Green's function decaying
-like exp(-rho s).  Inner panels follow the Gaussian ridge x = tau.
+negligible: |tau - x| <= 10 l (exp(-100)) and s <= 60/rho for a Green's function decaying
+like exp(-rho s) (relative 1e-26).  Inner x panels: a fixed grid of width <= l when that
+needs <= 400 panels, else panels that follow the Gaussian ridge x = tau.  Entries entirely
+outside the truncated region (negligible, e.g. K(0.5, 1000) ~ 1e-66) are not checked.
+In symmetric cases one off-diagonal entry is also recomputed with the roles of t and t'
+exchanged (closed form in the other variable) -- `symmetry_check`.
 
-abs_accuracy = max(max|A1 - A2|, max over checked entries |A2 - B|, 2^-52 max|K|), the last
-term covering the rounding of the stored doubles.
+abs_accuracy = max(max|A1 - A2|, max over checked entries |A2 - B|, summed tanh-sinh error
+estimate, 2^-52 max|K|), the last term covering the rounding of the stored doubles.
 
 Usage
 -----
@@ -55,10 +65,13 @@ Usage
     python3 quadrature.py --check         # recompute existing fixture files (from their own
                                           # params) with method A1 and compare
     python3 quadrature.py --list          # list the cases
+    python3 quadrature.py --selftest      # erfc and closed-form J against mpmath.erfc/quad
+    python3 quadrature.py --readme        # rewrite tests/fixtures/README.md from the files
 Only mpmath is required.
 """
 
 import argparse
+import bisect
 import json
 import math
 import os
@@ -86,7 +99,7 @@ CFG_A1 = dict(name="A1", outer_dps=22, inner_dps=44, split=0.41421356, maxdeg=6,
 CFG_A2 = dict(name="A2", outer_dps=30, inner_dps=56, split=None, maxdeg=7, rtol=1e-25)
 
 V_GAUSS = 10.0  # Gaussian window half-width in units of l (exp(-100))
-T_DECAY = 75.0  # Green's-function window in units of 1/rho (method B truncation)
+T_DECAY = 60.0  # Green's-function window in units of 1/rho (method B truncation)
 T_DENSE = 62.0  # method A: max spacing enforced only within 62/rho of t (exp(-62) = 1e-27)
 GRADE = 4.0  # geometric grading ratio of the breakpoints
 
@@ -522,6 +535,9 @@ def B_window(o, T=T_DECAY):
 
 
 def method_B_entry(case, i, j, n=16, dps=32, cost_only=False):
+    """Composite Gauss-Legendre double integral of the raw integrand for entry (i, j).
+    Inner x panels: a fixed grid of width <= l over [0, t'] (Green's-function values cached)
+    when that takes <= 400 panels, else panels that follow the ridge x = tau."""
     P = case["params"]
     outs = [Output(P["spring"][d], P["damper"][d], dps) for d in range(len(P["spring"]))]
     S = P["sensitivity"]
@@ -529,6 +545,7 @@ def method_B_entry(case, i, j, n=16, dps=32, cost_only=False):
     d2, tp = case["outputs_tp"][j], case["tp"][j]
     o1, o2 = outs[d], outs[d2]
     cost = 0
+    nonempty = False
     total = mpf(0)
     for q, l in enumerate(P["lengthscale"]):
         ss = S[d][q] * S[d2][q]
@@ -539,35 +556,56 @@ def method_B_entry(case, i, j, n=16, dps=32, cost_only=False):
         hi = min(t, tp + V_GAUSS * l)
         if not hi > lo:
             continue
+        nonempty = True
         # the inner integral varies on the scale max(l, 1/|g|): cap the outer panels there
         sig_g = min(1.0 / float(g) for o in (o1, o2) for g in o.gabs)
         tpts = make_points(lo, hi, [0.0, t, tp], sigma0, min(hmax, max(l, sig_g)))
         xlo_all = max(0.0, tp - B_window(o2))
+        fixed = (tp - xlo_all) / l <= 400
+        if fixed:
+            xpts = make_points(xlo_all, tp, [0.0, tp], sigma0, min(hmax, l))
         hx = min(hmax, 2 * l)
         if cost_only:
-            # rough count of inner panels
-            xp = make_points(max(xlo_all, (lo + hi) / 2 - V_GAUSS * l),
-                             min(tp, (lo + hi) / 2 + V_GAUSS * l),
-                             [0.0, tp, (lo + hi) / 2], sigma0, hx)
-            cost += (len(tpts) - 1) * (len(xp) - 1) * n * n
+            # number of integrand evaluations, inner nodes counted at three tau values
+            nx = 0
+            for ftau in (lo, (lo + hi) / 2, hi):
+                xlo = max(xlo_all, ftau - V_GAUSS * l)
+                xhi = min(tp, ftau + V_GAUSS * l)
+                if xhi > xlo:
+                    if fixed:
+                        nx += n * sum(1 for a, b in zip(xpts[:-1], xpts[1:])
+                                      if b > xlo and a < xhi)
+                    else:
+                        nx += n * (len(make_points(xlo, xhi, [0.0, tp, ftau], sigma0, hx)) - 1)
+            cost += (len(tpts) - 1) * n * nx / 3.0
             continue
         with mp.workdps(dps):
             lm = mpf(l)
             tm, tpm = mpf(t), mpf(tp)
             acc = mpf(0)
+            if fixed:
+                xn = [(x, wx * o2.G(tpm - x)) for x, wx in gl_panels(xpts, n, dps)]
+                xf = [float(x) for x, _ in xn]
             for tau, wt in gl_panels(tpts, n, dps):
                 ftau = float(tau)
                 xlo = max(xlo_all, ftau - V_GAUSS * l)
                 xhi = min(tp, ftau + V_GAUSS * l)
                 if not xhi > xlo:
                     continue
-                xpts = make_points(xlo, xhi, [0.0, tp, ftau], sigma0, hx)
                 inner = mpf(0)
-                for x, wx in gl_panels(xpts, n, dps):
-                    inner += wx * o2.G(tpm - x) * mp.exp(-(((tau - x) / lm) ** 2))
+                if fixed:
+                    for k in range(bisect.bisect_left(xf, xlo), bisect.bisect_right(xf, xhi)):
+                        x, wg = xn[k]
+                        inner += wg * mp.exp(-(((tau - x) / lm) ** 2))
+                else:
+                    xpts_r = make_points(xlo, xhi, [0.0, tp, ftau], sigma0, hx)
+                    for x, wx in gl_panels(xpts_r, n, dps):
+                        inner += wx * o2.G(tpm - x) * mp.exp(-(((tau - x) / lm) ** 2))
                 acc += wt * o1.G(tm - tau) * inner
             total += ss * acc
-    return cost if cost_only else total
+    if cost_only:
+        return cost if nonempty else None
+    return total
 
 
 # --------------------------------------------------------------------------------------
@@ -722,9 +760,11 @@ def cases():
 # --------------------------------------------------------------------------------------
 
 
-def choose_check_entries(case, K, budget=2.5e6, maxn=4):
+def choose_check_entries(case, K, budgets=(1.5e6, 1.0e6, 3e5, 3e5)):
     """A few entries for method B: largest |K|, an off-diagonal / cross-output entry,
-    the smallest-time entry, the largest |t - t'|; skipping too expensive ones."""
+    the smallest-time entry, the largest |t - t'|; skipping too expensive ones (cost in
+    integrand evaluations; the first two may cost more) and entries outside B's
+    truncated region (negligible entries)."""
     n, m = len(case["t"]), len(case["tp"])
     nz = [(i, j) for i in range(n) for j in range(m)
           if case["t"][i] > 0 and case["tp"][j] > 0 and K[i][j] != 0]
@@ -748,20 +788,40 @@ def choose_check_entries(case, K, budget=2.5e6, maxn=4):
         cands.append(max(off, key=lambda e: abs(case["t"][e[0]] - case["tp"][e[1]])))
     cands.append(min(nz, key=lambda e: case["t"][e[0]] + case["tp"][e[1]]))
     # fill with cheapest remaining
-    cands += sorted(nz, key=c)
+    cands += sorted(nz, key=lambda e: c(e) if c(e) is not None else float("inf"))
     out = []
     for e in cands:
-        if e in out:
+        if e in out or c(e) is None:
             continue
-        if c(e) <= budget:
+        if c(e) <= budgets[len(out)]:
             out.append(e)
-        if len(out) >= maxn:
+        if len(out) >= len(budgets):
             break
     return out
 
 
 def fl(x):
     return float(x)
+
+
+def method_text():
+    a1, a2 = CFG_A1, CFG_A2
+    return (
+        "A (stored): mpmath; inner integral over x in closed form (erf/erfc of complex "
+        "argument, erfc used on Re >= 0 only so every exp(P) erfc(z) is bounded; exact "
+        "critical damping via -d/dg of the same closed form) at %d digits; outer integral over "
+        "tau by mpmath.quad tanh-sinh at %d digits on breakpoints at 0, t, t', geometric "
+        "grading (ratio %g) from the smallest scale min(l, 1/|g|), spacing <= one period of "
+        "the fastest oscillation where the integrand matters, integrand normalised by a "
+        "coarse estimate, bisection where the tanh-sinh error estimate exceeds %g. "
+        "A1 (comparison, all entries): the same at %d/%d digits with every interval split at "
+        "0.4142 (different nodes). B (entries in 'crosscheck'): composite Gauss-Legendre "
+        "(16 nodes/panel, own Legendre nodes, 32 digits) on the raw 2-D integrand "
+        "G_d(t-tau) G_d'(t'-x) exp(-(tau-x)^2/l^2) with G evaluated directly from its roots, "
+        "region truncated at |tau-x| <= %g l and s <= %g/decay rate. "
+        "abs_accuracy = max(max|A1-A2|, max|A-B|, tanh-sinh error estimate, 2^-52 max|K|)"
+        % (a2["inner_dps"], a2["outer_dps"], GRADE, a2["rtol"], a1["outer_dps"],
+           a1["inner_dps"], V_GAUSS, T_DECAY))
 
 
 def run_case(case, do_B=True):
@@ -810,26 +870,23 @@ def run_case(case, do_B=True):
         log("%s: B done in %.1fs" % (name, time.time() - t2))
     floor = 2.0 ** -52 * maxK
     absacc = max(d12, dB, floor, qerr)
+    # elementwise: quadrature agreement (and B where checked) plus rounding of the double
+    relel = 0.0
+    bdiff = {(c["i"], c["j"]): c["abs_diff"] for c in checks}
+    for k in r2:
+        if r2[k][0] != 0:
+            e = max(abs(fl(r1[k][0] - r2[k][0])), bdiff.get(k, 0.0))
+            relel = max(relel, e / abs(fl(r2[k][0])) + 2.0 ** -53)
     out = dict(case)
     out["K"] = [[fl(K2[i][j]) for j in range(m)] for i in range(n)]
-    out["method"] = (
-        "A: mpmath; inner integral over x in closed form (erfc of complex argument, only on "
-        "Re >= 0, each exp(P) erfc(z) bounded; exact critical damping via d/dg of the same "
-        "closed form) at 66 digits; outer integral over tau by mpmath.quad tanh-sinh at 32 "
-        "digits on breakpoints at 0, t, t', geometric grading (ratio 4) from the smallest "
-        "scale min(l, 1/|g|) and spacing <= one period of the fastest oscillation, "
-        "normalised integrand, bisection where the error estimate exceeds 1e-26. Compared "
-        "with A1 = same at 25/50 digits on a different breakpoint set (all entries). "
-        "Cross-checked on the entries in 'crosscheck' against B: composite Gauss-Legendre "
-        "(16 nodes/panel, own nodes, 32 digits) on the raw 2-D integrand with G evaluated "
-        "directly, region truncated at |tau-x| <= 10 l and s <= 75/decay rate. "
-        "abs_accuracy = max(max|A1-A2|, max|A-B|, tanh-sinh error estimate, 2^-52 max|K|)")
+    out["method"] = method_text()
     out["abs_accuracy"] = absacc
     out["convention"] = CONVENTION
     out["max_abs_K"] = maxK
     out["abs_accuracy_over_maxK"] = absacc / maxK if maxK else None
     out["quad_self_agreement_A1_A2"] = d12
     out["quad_self_agreement_rel_elementwise"] = rel12
+    out["rel_accuracy_elementwise"] = relel
     out["mp_quad_error_estimate"] = qerr
     out["crosscheck"] = checks
     out["crosscheck_max_abs_diff"] = dB
@@ -875,7 +932,8 @@ def check_file(path):
     n, m = len(fx["t"]), len(fx["tp"])
     diff = max(abs(fl(K[i][j]) - fx["K"][i][j]) for i in range(n) for j in range(m))
     maxK = max(abs(v) for row in fx["K"] for v in row)
-    ok = diff <= fx["abs_accuracy"] and diff <= 1e-14 * maxK
+    # A1 differs from the stored (rounded) A2 by at most |A1-A2| + half an ulp
+    ok = diff <= fx["abs_accuracy"] + 2.0 ** -53 * maxK and diff <= 1e-14 * maxK
     # the stored matrix must itself be symmetric when it should be
     if is_symmetric(case):
         ok = ok and all(fx["K"][i][j] == fx["K"][j][i] for i in range(n) for j in range(m))
@@ -902,6 +960,150 @@ def select(cs, only):
     return sel
 
 
+def selftest():
+    """erfc_c against mpmath.erfc, and the closed-form J against mpmath.quad of the raw
+    x-integral, at a sample of points/parameters."""
+    import random
+    random.seed(7)
+    ok = True
+    for dps in (CFG_A1["inner_dps"], CFG_A2["inner_dps"]):
+        with mp.workdps(dps):
+            worst = mpf(0)
+            for k in range(400):
+                r = random.uniform(0.5, 17.0)
+                th = random.uniform(-1.5708, 1.5708)
+                if k % 8 == 0:
+                    th = random.choice([-1, 1]) * random.uniform(1.55, 1.5708)
+                if k % 8 == 1:
+                    th = random.uniform(-1e-7, 1e-7)
+                z = mpc(mpf(r) * mp.cos(th), mpf(r) * mp.sin(th))
+                a = erfc_c(z)
+                with mp.workdps(dps + 30):
+                    b = mp.erfc(z)
+                worst = max(worst, abs(a - b) / abs(b))
+            good = worst < 8 * mp.eps
+            ok = ok and good
+            print("erfc_c at %d digits: max rel err %s (eps %s) %s" % (
+                dps, mp.nstr(worst, 3), mp.nstr(mp.eps, 3), "OK" if good else "FAIL"))
+    dps = CFG_A1["inner_dps"]
+    worst, where = 0.0, None
+    for (B, C) in [(1.0, 2.0), (1.0, 2.2), (1e4, 1.0), (2.5e7, 1e4), (1.0, 1e4),
+                   (1.0, crit_C(1, "1e-12", -1))]:
+        for l in [1e-2, 1.0, 30.0]:
+            for (tp, tau) in [(0.7, 0.2), (0.7, 1.5), (3.1, 3.1)]:
+                o = Output(B, C, dps)
+                with mp.workdps(dps):
+                    a = o.J(mpf(tp), mpf(l), mpf(tau))
+                with mp.workdps(30):
+                    o2 = Output(B, C, 40)
+                    feats = [0.0, tp] + [min(tp, max(0.0, tau + k * l)) for k in (-3, -1, 0, 1, 3)]
+                    gmax = max(float(g) for g in o2.gabs)
+                    pts = make_points(0.0, tp, feats, min(l, 1 / gmax), 4.0 / gmax)
+                    b = mp.quad(lambda x: o2.G(mpf(tp) - x) * mp.exp(-((tau - x) / mpf(l)) ** 2),
+                                [mpf(p) for p in pts])
+                err = float(abs(a - b) / max(abs(b), mpf(10) ** -300))
+                if err > worst:
+                    worst, where = err, (B, C, l, tp, tau)
+    good = worst < 1e-22
+    ok = ok and good
+    print("closed-form J vs mpmath.quad (30 digits): max rel err %.2e at (B, C, l, t', tau) = %s "
+          "%s" % (worst, where, "OK" if good else "FAIL"))
+    return 0 if ok else 1
+
+
+README_HEAD = """# Kernel ground-truth fixtures
+
+Independent high-precision reference values of the second-order LFM covariance
+`K[i][j] = cov(y_{outputs_t[i]}(t[i]), y_{outputs_tp[j]}(tp[j]))`, noise-free, in the same JSON
+layout as `../shared/vectors/kernel/quadrature/c*.json`: `name`, `regime`, `notes`, `params`
+(`spring` = B, `damper` = C, `sensitivity` = S (D x Q), `lengthscale` (Q)), `t`, `tp`,
+`outputs_t`, `outputs_tp` (0-based, time-major interleaved for D > 1), `K`, `method`,
+`abs_accuracy`, `convention`.  Extra keys: `max_abs_K`, `abs_accuracy_over_maxK`,
+`quad_self_agreement_A1_A2`, `rel_accuracy_elementwise`, `mp_quadrature_error_estimate`,
+`crosscheck` (the entries recomputed by method B), `symmetry_check`, `runtime_seconds`.
+
+Convention: `y_d'' + C_d y_d' + B_d y_d = sum_q S[d][q] u_q`, `y_d(0) = y_d'(0) = 0` (unit mass),
+`u_q` independent GPs with covariance `exp(-(t-t')^2 / l_q^2)` (unit variance, `l^2` not `2 l^2`).
+Compare with an absolute tolerance relative to `max|K|` (`abs_accuracy` is an absolute bound;
+tiny-time and far-apart entries are small).  For the critical-gap files, `C` is the double
+nearest to `2 sqrt(B (1 +- gap))` and the truth is for exactly that double (the realised gap
+is given in `notes`).
+
+## How they were made
+
+    python3 crates/lfm-kernel/scripts/quadrature.py            # all files, ~%(mins)s min on 2 cores
+    python3 crates/lfm-kernel/scripts/quadrature.py --only NAME
+    python3 crates/lfm-kernel/scripts/quadrature.py --check    # recompute every file (method A1)
+    python3 crates/lfm-kernel/scripts/quadrature.py --selftest # erfc / closed-form checks
+
+Only `mpmath` (1.3) is needed.  Method (details in the script's docstring):
+
+* **A (stored)**: the inner integral over `x` in closed form, per root `g` of the inner
+  output, `(l sqrt(pi)/2) exp(P) [erf(z1) - erf(z0)]` written with `erfc` on `Re >= 0` only
+  (every `exp(P) erfc(z)` bounded, no cancellation other than the true one), at
+  %(in2)d digits (mpmath has no overflow); under-damped roots as a conjugate pair, exact
+  critical damping as `-d/dg` of the same closed form.  The outer integral over `tau` by
+  `mpmath.quad` (tanh-sinh) at %(out2)d digits on breakpoints at `0`, `t`, `t'`, geometric
+  grading from the smallest scale `min(l, 1/|g|)` and at most one oscillation period per
+  interval, normalised integrand, bisection on the tanh-sinh error estimate.
+* **A1 (comparison, every entry)**: the same at %(out1)d/%(in1)d digits on a grid with every
+  interval split (all nodes different).
+* **B (cross-check, up to 4 entries per file)**: composite Gauss-Legendre (16 nodes/panel,
+  32 digits) of the raw 2-D integrand `G_d(t-tau) G_d'(t'-x) exp(-(tau-x)^2/l^2)` with `G`
+  evaluated directly from its roots — no error functions at all.
+* `abs_accuracy = max(max|A1-A2|, max|A-B|, tanh-sinh error estimate, 2^-52 max|K|)`.
+  %(dominant)s
+
+## Files
+
+| file | regime | size | max\|K\| | abs_accuracy | acc / max\|K\| | \|A1-A2\| / max\|K\| | \|A-B\| / max\|K\| (entries) | time [s] |
+|---|---|---|---|---|---|---|---|---|
+"""
+
+
+def write_readme(outdir):
+    files = sorted(f for f in os.listdir(outdir) if f.endswith(".json"))
+    rows = []
+    total = 0.0
+    worst = 0.0
+    accs = []
+    names = []
+    for f in files:
+        with open(os.path.join(outdir, f)) as fh:
+            fx = json.load(fh)
+        mk_ = fx.get("max_abs_K") or max(abs(v) for r in fx["K"] for v in r)
+        rt = fx.get("runtime_seconds", 0.0)
+        total += rt
+        worst = max(worst, fx["abs_accuracy"] / mk_)
+        accs.append((fx["abs_accuracy"], mk_))
+        names.append(f)
+        rows.append("| `%s` | %s | %dx%d | %.3e | %.2e | %.2e | %.1e | %.1e (%d) | %.0f |" % (
+            f, fx["regime"], len(fx["t"]), len(fx["tp"]), mk_, fx["abs_accuracy"],
+            fx["abs_accuracy"] / mk_, fx.get("quad_self_agreement_A1_A2", float("nan")) / mk_,
+            fx.get("crosscheck_max_abs_diff", float("nan")) / mk_, len(fx.get("crosscheck", [])),
+            rt))
+    if all(abs(fx_acc - 2.0 ** -52 * m_) <= 1e-3 * fx_acc for fx_acc, m_ in accs):
+        dominant = ("In every file the last term (rounding of the stored doubles) dominates: "
+                    "the quadrature itself agrees to far better than 1e-16 max|K|.")
+    else:
+        dominant = ("The last term (rounding of the stored doubles) dominates except in: " +
+                    ", ".join("`%s`" % n for (n, (a_, m_)) in zip(names, accs)
+                              if abs(a_ - 2.0 ** -52 * m_) > 1e-3 * a_) + ".")
+    head = README_HEAD % {"mins": "%d" % max(1, round(total / 2 / 60)), "dominant": dominant,
+                          "in2": CFG_A2["inner_dps"], "out2": CFG_A2["outer_dps"],
+                          "in1": CFG_A1["inner_dps"], "out1": CFG_A1["outer_dps"]}
+    tail = ("\n%d files; largest abs_accuracy / max|K| = %.2e; summed single-case run time "
+            "%.0f s.\n" % (len(files), worst, total))
+    with open(os.path.join(outdir, "README.md"), "w") as fh:
+        fh.write(head + "\n".join(rows) + "\n" + tail)
+    return os.path.join(outdir, "README.md")
+
+
+ORDER = ["large_t_D1", "general_D3_Q2_cross", "tiny_l1e-3_D2_cross", "tiny_l1e-3_D2",
+         "heavy_B1e4_C1_osc", "tiny_l1e-4_D1", "nearcrit_D2_Q2", "heavy_B2.5e7_C1e4_critical",
+         "heavy_B1_C1e4_over", "heavy_B1e4_C1e4", "mixed_D2_Q1_nearcrit_1e-11"]
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--only", action="append", default=[],
@@ -912,11 +1114,20 @@ def main():
     ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1))
     ap.add_argument("--outdir", default=FIXDIR)
     ap.add_argument("--no-crosscheck", action="store_true", help="skip method B")
+    ap.add_argument("--selftest", action="store_true",
+                    help="check erfc and the closed-form inner integral, then exit")
+    ap.add_argument("--readme", action="store_true",
+                    help="only rewrite README.md from the fixture files")
     args = ap.parse_args()
     cs = cases()
     if args.list:
         for c in cs:
             print(c["name"])
+        return 0
+    if args.selftest:
+        return selftest()
+    if args.readme:
+        log("wrote %s" % write_readme(args.outdir))
         return 0
     t0 = time.time()
     if args.check:
@@ -943,14 +1154,16 @@ def main():
         log("no case matches %s" % args.only)
         return 2
     # heavy cases first for load balance
-    heavy = ["large_t", "heavy_B1e4_C1_osc", "tiny", "general", "nearcrit_D2_Q2"]
-    sel.sort(key=lambda c: -max([len(h) * (h in c["name"]) for h in heavy] + [0]))
+    # expensive cases first for load balance
+    sel.sort(key=lambda c: ORDER.index(c["name"]) if c["name"] in ORDER else len(ORDER))
     jobs = [(c, args.outdir, not args.no_crosscheck) for c in sel]
     results = []
     with Pool(max(1, args.jobs)) as pool:
         for r in pool.imap_unordered(_job, jobs):
             results.append(r)
             log("wrote %s" % r[1])
+    if not args.only:
+        log("wrote %s" % write_readme(args.outdir))
     print("%-34s %11s %11s %11s %11s %11s %8s" % (
         "name", "abs_acc", "max|K|", "acc/max|K|", "|A1-A2|", "|A-B|", "time_s"))
     for name, path, acc, maxK, rt, d12, dB in sorted(results):

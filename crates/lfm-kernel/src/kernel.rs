@@ -948,7 +948,8 @@ impl<'a> KernelEval<'a> {
 }
 
 /// The noise-free covariance `K_ff` between the points `(t[i], outputs_t[i])` and
-/// `(tp[j], outputs_tp[j])`.
+/// `(tp[j], outputs_tp[j])`. When both lists are the same points the result is symmetric to
+/// the last bit.
 ///
 /// # Errors
 /// As [`Layout::new`].
@@ -971,7 +972,12 @@ pub fn kff(
     tp: &[f64],
     outputs_tp: &[usize],
 ) -> Result<Mat<f64>, LfmError> {
-    let layout = Layout::new(params.n_outputs(), t, outputs_t, tp, outputs_tp)?;
+    // The same points on both sides: compute one triangle and mirror it (exact symmetry).
+    let layout = if t == tp && outputs_t == outputs_tp {
+        Layout::symmetric(params.n_outputs(), t, outputs_t)?
+    } else {
+        Layout::new(params.n_outputs(), t, outputs_t, tp, outputs_tp)?
+    };
     Ok(KernelEval::new(params, &layout, false)?.matrix())
 }
 

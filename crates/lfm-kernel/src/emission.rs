@@ -1,0 +1,694 @@
+//! The autoregressive LFM emission (SPEC §3) for the `hmm` engine, with its
+//! sufficient-statistics M-step (SPEC §5).
+
+use std::sync::Mutex;
+
+use argmin::core::{CostFunction, Executor, Gradient};
+use argmin::solver::linesearch::MoreThuenteLineSearch;
+use argmin::solver::quasinewton::LBFGS;
+use faer::Mat;
+use hmm::{Emission, LearnEmission, MStep, RowMatrix};
+use nalgebra::DVector;
+use rand::Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+use crate::error::LfmError;
+use crate::gp::{Cholesky, stats_objective};
+use crate::kernel::{Layout, kyy};
+use crate::params::{LfmParams, NoiseVar};
+use crate::trajectory::Trajectory;
+
+const LN_2PI: f64 = 1.837_877_066_409_345_5;
+
+/// How the first sample of a segment enters its density (SPEC §3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FirstPoint {
+    /// `p(r[D..] | r[..D] = 0)`: the remaining samples given the first (default).
+    #[default]
+    Condition,
+    /// `N(r; 0, K_yy)` over all `S·D` entries (compatibility with the original code).
+    Joint,
+}
+
+impl std::fmt::Display for FirstPoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Condition => "condition",
+            Self::Joint => "joint",
+        })
+    }
+}
+
+impl std::str::FromStr for FirstPoint {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "condition" => Ok(Self::Condition),
+            "joint" => Ok(Self::Joint),
+            other => Err(format!("unknown first_point {other:?}: expected \"condition\" or \"joint\"")),
+        }
+    }
+}
+
+/// The parameters of one state: an LFM and its per-output noise variances.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LfmState {
+    /// The LFM parameters `B, C, S, l`.
+    pub params: LfmParams,
+    /// Noise variances `σ²_d`.
+    pub noise: NoiseVar,
+}
+
+impl LfmState {
+    /// Number of free parameters, `2D + DQ + Q + D`.
+    pub fn n_free_params(&self) -> usize {
+        self.params.n_params() + self.noise.len()
+    }
+}
+
+/// Settings of the M-step optimiser.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MStepOptions {
+    /// L-BFGS iterations per state and EM iteration.
+    pub max_iter: u64,
+    /// L-BFGS memory.
+    pub memory: usize,
+}
+
+impl Default for MStepOptions {
+    fn default() -> Self {
+        Self { max_iter: 25, memory: 7 }
+    }
+}
+
+/// How [`LearnEmission::initialize`] chooses the starting parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum InitStrategy {
+    /// Plausible random parameters for the data (see [`LfmInit`]).
+    Random,
+    /// Cluster the segments' residuals (seeded k-means++), then fit each state to its
+    /// cluster with one M-step from plausible random parameters (default).
+    #[default]
+    Cluster,
+}
+
+/// Options of the LFM emission's initialisation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LfmInit {
+    /// Number of latent forces `Q`.
+    pub n_forces: usize,
+    /// Sample locations `χ` (one per sample of a segment).
+    pub sample_locations: Vec<f64>,
+    /// First-point mode of the emission.
+    pub first_point: FirstPoint,
+    /// Starting-point strategy.
+    pub strategy: InitStrategy,
+    /// M-step settings of the fitted emission.
+    pub m_step: MStepOptions,
+}
+
+/// The autoregressive LFM emission: each step is one segment of a trajectory; state `k` models
+/// the segment's residual (the segment minus its first sample) as a GP with covariance
+/// `K_yy(θ_k)` on the sample locations.
+///
+/// One Cholesky factor per state is kept up to date (one factorisation per state per
+/// E-step); all segments of a sequence are solved at once.
+#[derive(Debug, Clone)]
+pub struct LfmEmission {
+    chi: Vec<f64>,
+    layout: Layout,
+    first_point: FirstPoint,
+    states: Vec<LfmState>,
+    factors: Vec<Cholesky>,
+    m_step: MStepOptions,
+    noise_floor: f64,
+}
+
+/// Posterior-weighted sufficient statistics of every state: `N_k = Σ γ` and
+/// `Σ_k = Σ γ r rᵀ` (`SD × SD`).
+#[derive(Debug, Clone)]
+pub struct LfmStats {
+    /// `N_k` per state.
+    pub weights: Vec<f64>,
+    /// `Σ_k` per state.
+    pub scatter: Vec<Mat<f64>>,
+}
+
+impl LfmEmission {
+    /// Builds the emission from validated states on the sample locations `chi`.
+    ///
+    /// # Errors
+    /// [`LfmError::Empty`] without states, [`LfmError::ShapeMismatch`] when the states differ
+    /// in outputs or forces, bad sample locations, and [`LfmError::NotPositiveDefinite`] when a
+    /// state's `K_yy` cannot be factorised.
+    pub fn new(chi: Vec<f64>, first_point: FirstPoint, states: Vec<LfmState>) -> Result<Self, LfmError> {
+        let first = states.first().ok_or(LfmError::Empty { name: "states" })?;
+        let (d, q) = (first.params.n_outputs(), first.params.n_forces());
+        if chi.len() < 2 {
+            return Err(LfmError::ShapeMismatch { name: "sample_locations", expected: 2, found: chi.len() });
+        }
+        for w in chi.windows(2) {
+            if !(w[1] > w[0]) {
+                return Err(LfmError::NotIncreasing { name: "sample_locations", value: w[1] });
+            }
+        }
+        for s in &states {
+            if s.params.n_outputs() != d || s.noise.len() != d {
+                return Err(LfmError::ShapeMismatch { name: "state outputs", expected: d, found: s.params.n_outputs() });
+            }
+            if s.params.n_forces() != q {
+                return Err(LfmError::ShapeMismatch { name: "state forces", expected: q, found: s.params.n_forces() });
+            }
+        }
+        let layout = Layout::grid(d, &chi)?;
+        let factors = states.iter().map(|s| factor(s, &layout)).collect::<Result<Vec<_>, _>>()?;
+        Ok(Self { chi, layout, first_point, states, factors, m_step: MStepOptions::default(), noise_floor: 0.0 })
+    }
+
+    /// The same emission with other M-step settings.
+    pub fn with_m_step(mut self, m_step: MStepOptions) -> Self {
+        self.m_step = m_step;
+        self
+    }
+
+    /// The same emission with another first-point mode.
+    pub fn with_first_point(mut self, first_point: FirstPoint) -> Self {
+        self.first_point = first_point;
+        self
+    }
+
+    /// Sample locations `χ`.
+    pub fn sample_locations(&self) -> &[f64] {
+        &self.chi
+    }
+
+    /// Segment length `S`.
+    pub fn segment_len(&self) -> usize {
+        self.chi.len()
+    }
+
+    /// Number of outputs `D`.
+    pub fn n_outputs(&self) -> usize {
+        self.states[0].params.n_outputs()
+    }
+
+    /// Number of latent forces `Q`.
+    pub fn n_forces(&self) -> usize {
+        self.states[0].params.n_forces()
+    }
+
+    /// First-point mode.
+    pub fn first_point(&self) -> FirstPoint {
+        self.first_point
+    }
+
+    /// The states' parameters.
+    pub fn states(&self) -> &[LfmState] {
+        &self.states
+    }
+
+    /// The grid layout on `χ` (time-major interleaved, `S·D` points).
+    pub fn layout(&self) -> &Layout {
+        &self.layout
+    }
+
+    /// Emission log-densities of every segment (column) under every state: an `N × K`
+    /// matrix of `log p(r_n | θ_k)` in this emission's first-point mode.
+    fn fill(&self, seq: &Trajectory, out: &mut RowMatrix) -> Result<(), LfmError> {
+        if seq.n_outputs() != self.n_outputs() {
+            return Err(LfmError::ShapeMismatch {
+                name: "trajectory outputs",
+                expected: self.n_outputs(),
+                found: seq.n_outputs(),
+            });
+        }
+        let r = seq.residuals(self.segment_len());
+        let d = self.n_outputs();
+        for (k, chol) in self.factors.iter().enumerate() {
+            let ll = chol.log_density_many(r.as_ref())?;
+            let extra = match self.first_point {
+                FirstPoint::Joint => 0.0,
+                FirstPoint::Condition => 0.5 * (chol.log_det_leading(d) + d as f64 * LN_2PI),
+            };
+            for (n, v) in ll.iter().enumerate() {
+                out.row_mut(n)[k] = v + extra;
+            }
+        }
+        Ok(())
+    }
+
+    /// Draws the residual of one segment from state `k`: zero at the first sample and the
+    /// Gaussian conditional of the rest given it (`x₂ = L₁₁ z`).
+    fn sample_residual<R: Rng + ?Sized>(&self, k: usize, rng: &mut R) -> Vec<f64> {
+        let l = self.factors[k].factor();
+        let (n, d) = (l.nrows(), self.n_outputs());
+        let z: Vec<f64> = (0..n).map(|i| if i < d { 0.0 } else { rng.sample(StandardNormal) }).collect();
+        (0..n)
+            .map(|i| if i < d { 0.0 } else { (d..=i).map(|j| l[(i, j)] * z[j]).sum() })
+            .collect()
+    }
+}
+
+fn factor(s: &LfmState, layout: &Layout) -> Result<Cholesky, LfmError> {
+    let k = kyy(&s.params, &s.noise, layout)?;
+    Cholesky::new(k.as_ref())
+}
+
+impl Emission for LfmEmission {
+    type Sequence = Trajectory;
+    type SequenceBuf = Trajectory;
+    type Observation = Vec<f64>;
+    type Error = LfmError;
+
+    fn n_states(&self) -> usize {
+        self.states.len()
+    }
+
+    fn n_steps(&self, sequence: &Trajectory) -> usize {
+        sequence.n_segments(self.segment_len())
+    }
+
+    fn log_likelihoods(&self, sequence: &Trajectory, out: &mut RowMatrix) -> Result<(), LfmError> {
+        self.fill(sequence, out)
+    }
+
+    fn sample<R: Rng + ?Sized>(
+        &self,
+        state: usize,
+        previous: Option<&Vec<f64>>,
+        rng: &mut R,
+    ) -> Result<Vec<f64>, LfmError> {
+        let d = self.n_outputs();
+        let start: Vec<f64> = match previous {
+            Some(p) => p[p.len() - d..].to_vec(),
+            None => vec![0.0; d],
+        };
+        let mut r = self.sample_residual(state, rng);
+        for (i, v) in r.iter_mut().enumerate() {
+            *v += start[i % d];
+        }
+        Ok(r)
+    }
+
+    fn assemble_sequence(&self, observations: Vec<Vec<f64>>) -> Result<Trajectory, LfmError> {
+        let d = self.n_outputs();
+        let mut data = Vec::new();
+        for (n, seg) in observations.iter().enumerate() {
+            let skip = if n == 0 { 0 } else { d };
+            data.extend_from_slice(&seg[skip..]);
+        }
+        Trajectory::new(d, data)
+    }
+
+    fn n_free_params(&self) -> usize {
+        self.states.iter().map(LfmState::n_free_params).sum()
+    }
+}
+
+/// The M-step problem of one state: minimise `−L(θ)/N` over
+/// `x = (log B, log C, S, log l, log(σ² − floor))`, remembering the best point evaluated.
+struct MStepProblem<'a> {
+    layout: &'a Layout,
+    n: f64,
+    scatter: &'a Mat<f64>,
+    leading: usize,
+    d: usize,
+    q: usize,
+    floor: f64,
+    cache: Mutex<Option<(Vec<f64>, f64, Vec<f64>)>>,
+    best: Mutex<Option<(f64, Vec<f64>)>>,
+}
+
+impl MStepProblem<'_> {
+    fn state_of(&self, x: &[f64]) -> Result<LfmState, LfmError> {
+        let (d, q) = (self.d, self.q);
+        let np = 2 * d + d * q + q;
+        let mut v = x[..np].to_vec();
+        for (i, vi) in v.iter_mut().enumerate() {
+            let is_sens = i >= 2 * d && i < 2 * d + d * q;
+            if !is_sens {
+                *vi = vi.exp();
+            }
+        }
+        let params = LfmParams::from_vec(d, q, &v)?;
+        let noise = NoiseVar::new(x[np..].iter().map(|&z| self.floor + z.exp()).collect())?;
+        Ok(LfmState { params, noise })
+    }
+
+    fn eval(&self, x: &[f64]) -> Result<(f64, Vec<f64>), LfmError> {
+        if let Some((cx, f, g)) = self.cache.lock().expect("cache lock").as_ref() {
+            if cx.as_slice() == x {
+                return Ok((*f, g.clone()));
+            }
+        }
+        let st = self.state_of(x)?;
+        let (value, grad) =
+            stats_objective(&st.params, &st.noise, self.layout, self.n, self.scatter.as_ref(), self.leading, 0.0)?;
+        if !value.is_finite() || grad.iter().any(|g| !g.is_finite()) {
+            return Err(LfmError::NonFinite { name: "m-step objective", index: 0, value });
+        }
+        let (d, q) = (self.d, self.q);
+        let np = 2 * d + d * q + q;
+        let f = -value / self.n;
+        let g: Vec<f64> = grad
+            .iter()
+            .enumerate()
+            .map(|(i, gi)| {
+                let chain = if i < np {
+                    let is_sens = i >= 2 * d && i < 2 * d + d * q;
+                    if is_sens { 1.0 } else { x[i].exp() }
+                } else {
+                    x[i].exp()
+                };
+                -gi * chain / self.n
+            })
+            .collect();
+        *self.cache.lock().expect("cache lock") = Some((x.to_vec(), f, g.clone()));
+        let mut best = self.best.lock().expect("best lock");
+        if best.as_ref().is_none_or(|(bf, _)| f < *bf) {
+            *best = Some((f, x.to_vec()));
+        }
+        Ok((f, g))
+    }
+}
+
+impl CostFunction for MStepProblem<'_> {
+    type Param = DVector<f64>;
+    type Output = f64;
+    fn cost(&self, x: &DVector<f64>) -> Result<f64, argmin::core::Error> {
+        Ok(self.eval(x.as_slice()).map_err(argmin::core::Error::new)?.0)
+    }
+}
+
+impl Gradient for MStepProblem<'_> {
+    type Param = DVector<f64>;
+    type Gradient = DVector<f64>;
+    fn gradient(&self, x: &DVector<f64>) -> Result<DVector<f64>, argmin::core::Error> {
+        Ok(DVector::from_vec(self.eval(x.as_slice()).map_err(argmin::core::Error::new)?.1))
+    }
+}
+
+impl LfmEmission {
+    fn to_unconstrained(&self, s: &LfmState) -> Vec<f64> {
+        let (d, q) = (self.n_outputs(), self.n_forces());
+        let mut x: Vec<f64> = s
+            .params
+            .to_vec()
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| if i >= 2 * d && i < 2 * d + d * q { v } else { v.ln() })
+            .collect();
+        // noise above the floor; a state below it (a loaded model) starts just above it
+        x.extend(s.noise.as_slice().iter().map(|&v| (v - self.noise_floor).max(1e-300).ln()));
+        x
+    }
+
+    /// Optimises one state's parameters on the statistics `(n, scatter)` from `start`.
+    /// Returns the best state evaluated if it improves on `start`, else `None`.
+    fn optimise(&self, start: &LfmState, n: f64, scatter: &Mat<f64>) -> Result<Option<LfmState>, LfmError> {
+        let leading = match self.first_point {
+            FirstPoint::Condition => self.n_outputs(),
+            FirstPoint::Joint => 0,
+        };
+        let problem = MStepProblem {
+            layout: &self.layout,
+            n,
+            scatter,
+            leading,
+            d: self.n_outputs(),
+            q: self.n_forces(),
+            floor: self.noise_floor,
+            cache: Mutex::new(None),
+            best: Mutex::new(None),
+        };
+        let x0 = self.to_unconstrained(start);
+        let f0 = match problem.eval(&x0) {
+            Ok((f, _)) => f,
+            // The current parameters cannot be evaluated here (e.g. a loaded model below the
+            // noise floor): nothing to compare against, keep them.
+            Err(_) => return Ok(None),
+        };
+        let solver = LBFGS::new(MoreThuenteLineSearch::new(), self.m_step.memory)
+            .with_tolerance_grad(1e-9)
+            .and_then(|s| s.with_tolerance_cost(1e-13))
+            .expect("valid L-BFGS tolerances");
+        let max_iter = self.m_step.max_iter;
+        // A failed run (e.g. a line search that leaves the valid region) is not an error: the
+        // best point evaluated so far is still a valid candidate.
+        let _ = Executor::new(&problem, solver)
+            .configure(|st| st.param(DVector::from_vec(x0.clone())).max_iters(max_iter))
+            .run();
+        let best = problem.best.lock().expect("best lock").take();
+        match best {
+            Some((f, x)) if f < f0 => Ok(Some(problem.state_of(&x)?)),
+            _ => Ok(None),
+        }
+    }
+}
+
+impl CostFunction for &MStepProblem<'_> {
+    type Param = DVector<f64>;
+    type Output = f64;
+    fn cost(&self, x: &DVector<f64>) -> Result<f64, argmin::core::Error> {
+        (*self).cost(x)
+    }
+}
+
+impl Gradient for &MStepProblem<'_> {
+    type Param = DVector<f64>;
+    type Gradient = DVector<f64>;
+    fn gradient(&self, x: &DVector<f64>) -> Result<DVector<f64>, argmin::core::Error> {
+        (*self).gradient(x)
+    }
+}
+
+/// Per-output variance of the residuals at the last sample, and over all samples.
+fn residual_scale(seqs: &[&Trajectory], s: usize, d: usize) -> (Vec<f64>, f64) {
+    let mut end = vec![0.0; d];
+    let mut all = 0.0;
+    let mut n = 0usize;
+    for seq in seqs {
+        let r = seq.residuals(s);
+        for c in 0..r.ncols() {
+            for o in 0..d {
+                let v = r[((s - 1) * d + o, c)];
+                end[o] += v * v;
+            }
+            for i in 0..r.nrows() {
+                all += r[(i, c)] * r[(i, c)];
+            }
+            n += 1;
+        }
+    }
+    let n = n.max(1) as f64;
+    (end.iter().map(|v| v / n).collect(), all / (n * (s * d) as f64))
+}
+
+fn log_uniform<R: Rng + ?Sized>(rng: &mut R, lo: f64, hi: f64) -> f64 {
+    (lo.ln() + rng.random::<f64>() * (hi.ln() - lo.ln())).exp()
+}
+
+/// Plausible random parameters for data whose residuals have per-output end variance `end_var`.
+fn random_state<R: Rng + ?Sized>(
+    rng: &mut R,
+    chi: &[f64],
+    d: usize,
+    q: usize,
+    end_var: &[f64],
+    floor: f64,
+) -> Result<LfmState, LfmError> {
+    let span = chi[chi.len() - 1] - chi[0];
+    let spring: Vec<f64> = (0..d).map(|_| log_uniform(rng, 0.5, 15.0)).collect();
+    let damper: Vec<f64> = (0..d).map(|_| log_uniform(rng, 0.5, 10.0)).collect();
+    let lengthscale: Vec<f64> = (0..q).map(|_| span * log_uniform(rng, 0.2, 1.0)).collect();
+    let unit: Vec<f64> = (0..d * q).map(|_| 1.0 / (q as f64).sqrt()).collect();
+    let p1 = LfmParams::from_flat(spring.clone(), damper.clone(), unit, lengthscale.clone())?;
+    // scale the sensitivities so that the prior variance at the last sample matches the data
+    let layout = Layout::grid(d, chi)?;
+    let k = crate::kernel::KernelEval::new(&p1, &layout, false)?.matrix();
+    let s = chi.len();
+    let mut sens = Vec::with_capacity(d * q);
+    for o in 0..d {
+        let prior = k[((s - 1) * d + o, (s - 1) * d + o)].max(f64::MIN_POSITIVE);
+        let scale = (end_var[o].max(floor) / prior).sqrt();
+        for _ in 0..q {
+            let sign = if rng.random::<bool>() { 1.0 } else { -1.0 };
+            sens.push(sign * scale * (0.5 + rng.random::<f64>()) / (q as f64).sqrt());
+        }
+    }
+    let params = LfmParams::from_flat(spring, damper, sens, lengthscale)?;
+    let noise = NoiseVar::new(
+        end_var.iter().map(|&v| floor + 0.02 * v.max(floor) * log_uniform(rng, 0.5, 2.0)).collect(),
+    )?;
+    Ok(LfmState { params, noise })
+}
+
+/// Seeded k-means++ on the columns of `x`; returns the cluster of every column.
+fn kmeans<R: Rng + ?Sized>(x: &Mat<f64>, k: usize, rng: &mut R) -> Vec<usize> {
+    let (p, n) = (x.nrows(), x.ncols());
+    let dist = |a: usize, c: &[f64]| (0..p).map(|i| (x[(i, a)] - c[i]).powi(2)).sum::<f64>();
+    let col = |a: usize| (0..p).map(|i| x[(i, a)]).collect::<Vec<f64>>();
+    let mut centres: Vec<Vec<f64>> = vec![col(rng.random_range(0..n))];
+    while centres.len() < k {
+        let d2: Vec<f64> =
+            (0..n).map(|a| centres.iter().map(|c| dist(a, c)).fold(f64::INFINITY, f64::min)).collect();
+        let total: f64 = d2.iter().sum();
+        let pick = if total > 0.0 {
+            let mut u = rng.random::<f64>() * total;
+            let mut chosen = n - 1;
+            for (a, &w) in d2.iter().enumerate() {
+                if u < w {
+                    chosen = a;
+                    break;
+                }
+                u -= w;
+            }
+            chosen
+        } else {
+            rng.random_range(0..n)
+        };
+        centres.push(col(pick));
+    }
+    let mut assign = vec![0usize; n];
+    for _ in 0..50 {
+        let mut changed = false;
+        for (a, slot) in assign.iter_mut().enumerate() {
+            let best = (0..k)
+                .min_by(|&i, &j| dist(a, &centres[i]).total_cmp(&dist(a, &centres[j])))
+                .expect("k > 0");
+            if *slot != best {
+                *slot = best;
+                changed = true;
+            }
+        }
+        for (c, centre) in centres.iter_mut().enumerate() {
+            let members: Vec<usize> = (0..n).filter(|&a| assign[a] == c).collect();
+            if members.is_empty() {
+                continue;
+            }
+            for (i, v) in centre.iter_mut().enumerate() {
+                *v = members.iter().map(|&a| x[(i, a)]).sum::<f64>() / members.len() as f64;
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    assign
+}
+
+impl LearnEmission for LfmEmission {
+    type InitOptions = LfmInit;
+    type Stats = LfmStats;
+    type StateParams = LfmState;
+
+    fn initialize<R: Rng + ?Sized>(
+        options: &LfmInit,
+        sequences: &[&Trajectory],
+        n_states: usize,
+        rng: &mut R,
+    ) -> Result<Self, LfmError> {
+        let first = sequences.first().ok_or(LfmError::Empty { name: "sequences" })?;
+        let d = first.n_outputs();
+        let q = options.n_forces;
+        if q == 0 {
+            return Err(LfmError::Empty { name: "latent forces" });
+        }
+        let chi = options.sample_locations.clone();
+        let s = chi.len();
+        let (end_var, all_var) = residual_scale(sequences, s, d);
+        if !(all_var > 0.0) {
+            return Err(LfmError::ConstantData);
+        }
+        let floor = 1e-6 * all_var;
+        let mut states = Vec::with_capacity(n_states);
+        for _ in 0..n_states {
+            states.push(random_state(rng, &chi, d, q, &end_var, floor)?);
+        }
+        let mut em = Self::new(chi, options.first_point, states)?.with_m_step(options.m_step);
+        em.noise_floor = floor;
+        if options.strategy == InitStrategy::Cluster {
+            let cols: Vec<Mat<f64>> = sequences.iter().map(|t| t.residuals(s)).collect();
+            let total: usize = cols.iter().map(|c| c.ncols()).sum();
+            if total >= n_states {
+                let mut x = Mat::<f64>::zeros(s * d, total);
+                let mut c0 = 0;
+                for c in &cols {
+                    for j in 0..c.ncols() {
+                        for i in 0..c.nrows() {
+                            x[(i, c0 + j)] = c[(i, j)];
+                        }
+                    }
+                    c0 += c.ncols();
+                }
+                let assign = kmeans(&x, n_states, rng);
+                for k in 0..n_states {
+                    let members: Vec<usize> = (0..total).filter(|&a| assign[a] == k).collect();
+                    if members.is_empty() {
+                        continue;
+                    }
+                    let xm = Mat::<f64>::from_fn(s * d, members.len(), |i, j| x[(i, members[j])]);
+                    let scatter = &xm * xm.transpose();
+                    if let Some(st) = em.optimise(&em.states[k].clone(), members.len() as f64, &scatter)? {
+                        em.set_state(k, st)?;
+                    }
+                }
+            }
+        }
+        Ok(em)
+    }
+
+    fn new_stats(&self) -> LfmStats {
+        let p = self.segment_len() * self.n_outputs();
+        LfmStats { weights: vec![0.0; self.n_states()], scatter: vec![Mat::zeros(p, p); self.n_states()] }
+    }
+
+    fn accumulate(
+        &self,
+        stats: &mut LfmStats,
+        sequence: &Trajectory,
+        gamma: &RowMatrix,
+        _log_likelihoods: &RowMatrix,
+    ) -> Result<(), LfmError> {
+        let r = sequence.residuals(self.segment_len());
+        for k in 0..self.n_states() {
+            let g: Vec<f64> = (0..r.ncols()).map(|n| gamma.row(n)[k]).collect();
+            stats.weights[k] += g.iter().sum::<f64>();
+            let rw = Mat::<f64>::from_fn(r.nrows(), r.ncols(), |i, n| r[(i, n)] * g[n]);
+            stats.scatter[k] += &rw * r.transpose();
+        }
+        Ok(())
+    }
+
+    fn merge_stats(&self, total: &mut LfmStats, part: LfmStats) {
+        for k in 0..total.weights.len() {
+            total.weights[k] += part.weights[k];
+            total.scatter[k] += &part.scatter[k];
+        }
+    }
+
+    fn m_step_state(&self, state: usize, stats: &LfmStats) -> Result<MStep<LfmState>, LfmError> {
+        let mut scatter = stats.scatter[state].clone();
+        // symmetric to the bit
+        for i in 0..scatter.nrows() {
+            for j in 0..i {
+                let v = 0.5 * (scatter[(i, j)] + scatter[(j, i)]);
+                scatter[(i, j)] = v;
+                scatter[(j, i)] = v;
+            }
+        }
+        Ok(match self.optimise(&self.states[state], stats.weights[state], &scatter)? {
+            Some(s) => MStep::Update(s),
+            None => MStep::Keep,
+        })
+    }
+
+    fn set_state(&mut self, state: usize, params: LfmState) -> Result<(), LfmError> {
+        let f = factor(&params, &self.layout)?;
+        self.states[state] = params;
+        self.factors[state] = f;
+        Ok(())
+    }
+}
