@@ -320,7 +320,10 @@ impl HmmError {
     where
         E: std::error::Error + Send + Sync + 'static,
     {
-        HmmError::Emission { stage, source: Box::new(source) }
+        HmmError::Emission {
+            stage,
+            source: Box::new(source),
+        }
     }
 
     /// Replaces the sequence index of sequence-level errors (used when a routine that sees one
@@ -329,12 +332,18 @@ impl HmmError {
     pub(crate) fn in_sequence(self, index: usize) -> Self {
         match self {
             HmmError::EmptySequence { .. } => HmmError::EmptySequence { sequence: index },
-            HmmError::ImpossibleObservation { step, .. } => {
-                HmmError::ImpossibleObservation { sequence: index, step }
-            }
-            HmmError::NonFiniteLogLikelihood { step, state, value, .. } => {
-                HmmError::NonFiniteLogLikelihood { sequence: index, step, state, value }
-            }
+            HmmError::ImpossibleObservation { step, .. } => HmmError::ImpossibleObservation {
+                sequence: index,
+                step,
+            },
+            HmmError::NonFiniteLogLikelihood {
+                step, state, value, ..
+            } => HmmError::NonFiniteLogLikelihood {
+                sequence: index,
+                step,
+                state,
+                value,
+            },
             HmmError::Emission { stage, source } => {
                 let stage = match stage {
                     EmissionStage::LogLikelihoods { .. } => {

@@ -118,7 +118,10 @@ impl BaumWelchParams {
         check(Setting::PseudoCount, self.pseudo_count)?;
         check(Setting::MinResponsibility, self.min_responsibility)?;
         if self.n_init == 0 {
-            return Err(HmmError::InvalidSetting { setting: Setting::Restarts, value: 0.0 });
+            return Err(HmmError::InvalidSetting {
+                setting: Setting::Restarts,
+                value: 0.0,
+            });
         }
         Ok(BaumWelch { params: self })
     }
@@ -250,6 +253,10 @@ pub struct FitReport {
     pub bic: f64,
 }
 
+/// The M-step outcome of one state (`None`: dead, not called).
+type StateUpdate<E> =
+    Option<Result<MStep<<E as LearnEmission>::StateParams>, <E as crate::Emission>::Error>>;
+
 /// Expected counts of one E-step.
 struct Counts<S> {
     log_likelihood: f64,
@@ -272,7 +279,10 @@ struct Run<E> {
 
 impl<E> Run<E> {
     fn objective(&self) -> f64 {
-        *self.objective_history.last().expect("at least the starting model")
+        *self
+            .objective_history
+            .last()
+            .expect("at least the starting model")
     }
 }
 
@@ -358,7 +368,11 @@ impl BaumWelch {
         }
         // Strictly better replaces: ties go to the earliest restart.
         let best = (1..runs.len()).fold(0, |b, i| {
-            if runs[i].objective() > runs[b].objective() { i } else { b }
+            if runs[i].objective() > runs[b].objective() {
+                i
+            } else {
+                b
+            }
         });
         Ok(Self::finish(runs, best))
     }
@@ -460,7 +474,12 @@ impl BaumWelch {
         }
         let pos_log = |p: &f64| if *p > 0.0 { p.ln() } else { 0.0 };
         let s: f64 = model.initial_probs().iter().map(pos_log).sum::<f64>()
-            + model.transition_matrix().as_slice().iter().map(pos_log).sum::<f64>();
+            + model
+                .transition_matrix()
+                .as_slice()
+                .iter()
+                .map(pos_log)
+                .sum::<f64>();
         c * s
     }
 
@@ -495,13 +514,21 @@ impl BaumWelch {
             }
         }
 
-        let live: Vec<bool> = counts.n.iter().map(|&n| n >= threshold && n > 0.0).collect();
+        let live: Vec<bool> = counts
+            .n
+            .iter()
+            .map(|&n| n >= threshold && n > 0.0)
+            .collect();
         for (state, (&alive, &n)) in live.iter().zip(&counts.n).enumerate() {
             if !alive {
-                warnings.push(FitWarning::DeadState { iteration, state, responsibility: n });
+                warnings.push(FitWarning::DeadState {
+                    iteration,
+                    state,
+                    responsibility: n,
+                });
             }
         }
-        let updates: Vec<Option<Result<MStep<E::StateParams>, E::Error>>> = {
+        let updates: Vec<StateUpdate<E>> = {
             let em = &emission;
             (0..k)
                 .into_par_iter()
@@ -523,10 +550,13 @@ impl BaumWelch {
 
 /// `p_k ∝ counts_k + c` on the support of `old` (zeros stay zero); `None` if the total is 0.
 fn normalised(old: &[f64], counts: &[f64], c: f64) -> Option<Vec<f64>> {
-    let mut new: Vec<f64> =
-        old.iter().zip(counts).map(|(&o, &x)| if o > 0.0 { x + c } else { 0.0 }).collect();
+    let mut new: Vec<f64> = old
+        .iter()
+        .zip(counts)
+        .map(|(&o, &x)| if o > 0.0 { x + c } else { 0.0 })
+        .collect();
     let total: f64 = new.iter().sum();
-    if !(total > 0.0) || !total.is_finite() {
+    if total <= 0.0 || !total.is_finite() {
         return None;
     }
     for v in &mut new {

@@ -21,9 +21,7 @@ use rand::Rng;
 use rand_distr::StandardNormal;
 use rayon::prelude::*;
 
-use crate::{
-    Emission, GaussianParameter, HmmError, LearnEmission, MStep, RowMatrix, Setting,
-};
+use crate::{Emission, GaussianParameter, HmmError, LearnEmission, MStep, RowMatrix, Setting};
 
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
 /// Rows per parallel task when evaluating log-likelihoods.
@@ -64,7 +62,7 @@ impl GaussianState {
                 chol[i * d + j] = l[(i, j)];
             }
         }
-        if (0..d).any(|i| !(chol[i * d + i] > 0.0) || !chol[i * d + i].is_finite()) {
+        if (0..d).any(|i| chol[i * d + i] <= 0.0 || !chol[i * d + i].is_finite()) {
             return None;
         }
         // L⁻¹ by forward substitution on the columns of the identity.
@@ -83,7 +81,13 @@ impl GaussianState {
         if !log_norm.is_finite() || inv.iter().any(|v| !v.is_finite()) {
             return None;
         }
-        Some(GaussianState { mean, covariance, chol, inv_chol: inv, log_norm })
+        Some(GaussianState {
+            mean,
+            covariance,
+            chol,
+            inv_chol: inv,
+            log_norm,
+        })
     }
 
     /// The mean (`D` values).
@@ -105,9 +109,8 @@ impl GaussianState {
             *t = a - b;
         }
         let mut q = 0.0;
-        for i in 0..d {
-            let row = &self.inv_chol[i * d..i * d + i + 1];
-            let z: f64 = row.iter().zip(&diff[..=i]).map(|(a, b)| a * b).sum();
+        for (i, row) in self.inv_chol.chunks_exact(d).enumerate() {
+            let z: f64 = row[..=i].iter().zip(&diff[..=i]).map(|(a, b)| a * b).sum();
             q += z * z;
         }
         self.log_norm - 0.5 * q
@@ -156,7 +159,11 @@ fn checked_covariance(state: usize, dim: usize, c: &RowMatrix) -> Result<Vec<f64
     for i in 0..dim {
         for j in 0..i {
             if (c[(i, j)] - c[(j, i)]).abs() > 1e-10 * scale {
-                return Err(HmmError::CovarianceNotSymmetric { state, row: i, column: j });
+                return Err(HmmError::CovarianceNotSymmetric {
+                    state,
+                    row: i,
+                    column: j,
+                });
             }
             let s = 0.5 * (c[(i, j)] + c[(j, i)]);
             out[i * dim + j] = s;
@@ -170,7 +177,10 @@ fn check_floor(floor: f64) -> Result<f64, HmmError> {
     if floor.is_finite() && floor >= 0.0 {
         Ok(floor)
     } else {
-        Err(HmmError::InvalidSetting { setting: Setting::CovarianceFloor, value: floor })
+        Err(HmmError::InvalidSetting {
+            setting: Setting::CovarianceFloor,
+            value: floor,
+        })
     }
 }
 
@@ -299,12 +309,54 @@ impl GaussianEmission {
         Ok(())
     }
 
+    /// Fills `out` (`rows.len() × K`, row-major) for rows already checked.
     fn fill_rows(&self, rows: &[Vec<f64>], out: &mut [f64]) {
+        match self.dim {
+            1 => self.fill_rows_fixed::<1>(rows, out),
+            2 => self.fill_rows_fixed::<2>(rows, out),
+            3 => self.fill_rows_fixed::<3>(rows, out),
+            4 => self.fill_rows_fixed::<4>(rows, out),
+            5 => self.fill_rows_fixed::<5>(rows, out),
+            6 => self.fill_rows_fixed::<6>(rows, out),
+            8 => self.fill_rows_fixed::<8>(rows, out),
+            _ => {
+                let k = self.states.len();
+                let mut diff = vec![0.0; self.dim];
+                for (s, st) in self.states.iter().enumerate() {
+                    for (y, o) in rows.iter().zip(out.chunks_exact_mut(k)) {
+                        o[s] = st.log_density(y, &mut diff);
+                    }
+                }
+            }
+        }
+    }
+
+    /// [`fill_rows`](Self::fill_rows) for a dimension known at compile time (same arithmetic,
+    /// same order, unrolled): state-outer, so one state's parameters stay in registers.
+    #[allow(clippy::needless_range_loop)]
+    fn fill_rows_fixed<const D: usize>(&self, rows: &[Vec<f64>], out: &mut [f64]) {
         let k = self.states.len();
-        let mut diff = vec![0.0; self.dim];
-        for (y, o) in rows.iter().zip(out.chunks_exact_mut(k)) {
-            for (ok, st) in o.iter_mut().zip(&self.states) {
-                *ok = st.log_density(y, &mut diff);
+        for (s, st) in self.states.iter().enumerate() {
+            let mut mu = [0.0; D];
+            mu.copy_from_slice(&st.mean);
+            let mut l = [[0.0; D]; D];
+            for (i, li) in l.iter_mut().enumerate() {
+                li.copy_from_slice(&st.inv_chol[i * D..(i + 1) * D]);
+            }
+            for (y, o) in rows.iter().zip(out.chunks_exact_mut(k)) {
+                let mut diff = [0.0; D];
+                for i in 0..D {
+                    diff[i] = y[i] - mu[i];
+                }
+                let mut q = 0.0;
+                for i in 0..D {
+                    let mut z = 0.0;
+                    for j in 0..=i {
+                        z += l[i][j] * diff[j];
+                    }
+                    q += z * z;
+                }
+                o[s] = st.log_norm - 0.5 * q;
             }
         }
     }
@@ -379,7 +431,12 @@ fn sq_dist(a: &[f64], b: &[f64]) -> f64 {
 }
 
 /// k-means++ seeding then Lloyd iterations; returns `k` centres.
-fn kmeans<R: Rng + ?Sized>(points: &[&[f64]], k: usize, iters: usize, rng: &mut R) -> Vec<Vec<f64>> {
+fn kmeans<R: Rng + ?Sized>(
+    points: &[&[f64]],
+    k: usize,
+    iters: usize,
+    rng: &mut R,
+) -> Vec<Vec<f64>> {
     let n = points.len();
     let mut centres: Vec<Vec<f64>> = Vec::with_capacity(k);
     centres.push(points[rng.random_range(0..n)].to_vec());
@@ -513,8 +570,10 @@ impl LearnEmission for GaussianEmission {
         if n_states == 0 {
             return Err(HmmError::NoStates);
         }
-        let points: Vec<&[f64]> =
-            sequences.iter().flat_map(|s| s.iter().map(Vec::as_slice)).collect();
+        let points: Vec<&[f64]> = sequences
+            .iter()
+            .flat_map(|s| s.iter().map(Vec::as_slice))
+            .collect();
         let Some(first) = points.first() else {
             return Err(HmmError::NoObservations);
         };
@@ -574,7 +633,12 @@ impl LearnEmission for GaussianEmission {
 
     fn new_stats(&self) -> GaussianStats {
         let (k, d) = (self.states.len(), self.dim);
-        GaussianStats { dim: d, n: vec![0.0; k], first: vec![0.0; k * d], second: vec![0.0; k * d * d] }
+        GaussianStats {
+            dim: d,
+            n: vec![0.0; k],
+            first: vec![0.0; k * d],
+            second: vec![0.0; k * d * d],
+        }
     }
 
     fn accumulate(
@@ -624,7 +688,7 @@ impl LearnEmission for GaussianEmission {
     ) -> Result<MStep<GaussianState>, HmmError> {
         let d = stats.dim;
         let n = stats.n[state];
-        if !(n > 0.0) {
+        if n.is_nan() || n <= 0.0 {
             return Ok(MStep::Keep);
         }
         let old = &self.states[state];
@@ -656,7 +720,11 @@ impl LearnEmission for GaussianEmission {
         };
         let q_new = new.expected_log_likelihood(n, &w_new);
         let q_old = old.expected_log_likelihood(n, &w_old);
-        Ok(if q_new >= q_old { MStep::Update(new) } else { MStep::Keep })
+        Ok(if q_new >= q_old {
+            MStep::Update(new)
+        } else {
+            MStep::Keep
+        })
     }
 
     fn set_state(&mut self, state: usize, params: GaussianState) -> Result<(), HmmError> {
@@ -666,6 +734,7 @@ impl LearnEmission for GaussianEmission {
 }
 
 #[cfg(test)]
+#[allow(clippy::needless_range_loop)]
 mod tests {
     use super::*;
 
@@ -690,7 +759,11 @@ mod tests {
         let (x0, x1) = (0.7, -0.2);
         let q = (c * x0 * x0 - 2.0 * b * x0 * x1 + a * x1 * x1) / det;
         let want = -LN_2PI - 0.5 * det.ln() - 0.5 * q;
-        assert!((out[(0, 0)] - want).abs() < 1e-14, "{} vs {want}", out[(0, 0)]);
+        assert!(
+            (out[(0, 0)] - want).abs() < 1e-14,
+            "{} vs {want}",
+            out[(0, 0)]
+        );
     }
 
     #[test]
@@ -704,17 +777,28 @@ mod tests {
         let asym = RowMatrix::from_rows(&[vec![1.0, 0.2], vec![0.1, 1.0]]).unwrap();
         assert!(matches!(
             GaussianEmission::new(&means, &[asym]),
-            Err(HmmError::CovarianceNotSymmetric { state: 0, row: 1, column: 0 })
+            Err(HmmError::CovarianceNotSymmetric {
+                state: 0,
+                row: 1,
+                column: 0
+            })
         ));
         let e = emission();
         let mut out = RowMatrix::zeros(2, 2);
         assert!(matches!(
             e.log_likelihoods(&[vec![0.0, 0.0], vec![1.0]], &mut out),
-            Err(HmmError::ObservationDimension { step: 1, expected: 2, found: 1 })
+            Err(HmmError::ObservationDimension {
+                step: 1,
+                expected: 2,
+                found: 1
+            })
         ));
         assert!(matches!(
             e.log_likelihoods(&[vec![0.0, 0.0], vec![1.0, f64::NAN]], &mut out),
-            Err(HmmError::NonFiniteObservation { step: 1, component: 1 })
+            Err(HmmError::NonFiniteObservation {
+                step: 1,
+                component: 1
+            })
         ));
     }
 
@@ -722,7 +806,8 @@ mod tests {
     fn m_step_is_weighted_mean_and_covariance() {
         let e = emission();
         let seq = vec![vec![1.0, 2.0], vec![-1.0, 0.5], vec![0.5, 0.0]];
-        let gamma = RowMatrix::from_rows(&[vec![0.2, 0.8], vec![0.5, 0.5], vec![1.0, 0.0]]).unwrap();
+        let gamma =
+            RowMatrix::from_rows(&[vec![0.2, 0.8], vec![0.5, 0.5], vec![1.0, 0.0]]).unwrap();
         let mut stats = e.new_stats();
         let lb = RowMatrix::zeros(3, 2);
         e.accumulate(&mut stats, &seq, &gamma, &lb).unwrap();
@@ -731,14 +816,20 @@ mod tests {
         };
         let w = [0.2, 0.5, 1.0];
         let n: f64 = w.iter().sum();
-        let mu: Vec<f64> =
-            (0..2).map(|d| seq.iter().zip(&w).map(|(y, g)| g * y[d]).sum::<f64>() / n).collect();
+        let mu: Vec<f64> = (0..2)
+            .map(|d| seq.iter().zip(&w).map(|(y, g)| g * y[d]).sum::<f64>() / n)
+            .collect();
         for d in 0..2 {
             assert!((st.mean()[d] - mu[d]).abs() < 1e-14);
         }
         for i in 0..2 {
             for j in 0..2 {
-                let s: f64 = seq.iter().zip(&w).map(|(y, g)| g * (y[i] - mu[i]) * (y[j] - mu[j])).sum::<f64>() / n
+                let s: f64 = seq
+                    .iter()
+                    .zip(&w)
+                    .map(|(y, g)| g * (y[i] - mu[i]) * (y[j] - mu[j]))
+                    .sum::<f64>()
+                    / n
                     + if i == j { e.covariance_floor() } else { 0.0 };
                 assert!((st.covariance()[i * 2 + j] - s).abs() < 1e-14);
             }

@@ -23,9 +23,17 @@
 //!
 //! The shifts are always finite (a shift of `−∞` means the sequence is impossible, reported as
 //! [`HmmError::ImpossibleObservation`]), so `−∞ − (−∞)` never occurs and no NaN can arise.
-//! `ξ` is computed as the posterior of `z_{n−1}` times the conditional distribution of `z_n`
-//! given `z_{n−1}` and the future, which is normalised row by row and cannot underflow where
-//! it matters.
+//! `γ_n` is normalised per step (so rows sum to 1 to rounding even when `|log p(Y)|` is
+//! large), and `ξ` is computed as the posterior of `z_{n−1}` times the conditional
+//! distribution of `z_n` given `z_{n−1}` and the future.
+//!
+//! **Range guard.** A sum `Σ_j exp(α_{n−1}(j) − m) A_jk` (or its backward analogue) below
+//! `1e-290` may have lost terms that fell outside `exp`'s range although they matter (sparse
+//! `A`, log-likelihoods differing by more than ~700 between states). Such an entry is
+//! recomputed as an ordinary log-sum-exp with its own maximum,
+//! `log b_n(k) + logsumexp_j(α_{n−1}(j) + log A_jk)`: the same log-space recursion with a
+//! finer shift, used only where needed (e.g. for not-yet-reachable states of a
+//! left-to-right model), so the results stay exact to rounding over any dynamic range.
 //!
 //! Errors name sequence 0 (these functions see one sequence); methods of
 //! [`Hmm`](crate::Hmm) that take many sequences report the right index.
@@ -104,7 +112,10 @@ fn check(
     }
     for (state, &v) in log_initial.iter().enumerate() {
         if v.is_nan() || v > 0.0 {
-            return Err(HmmError::InvalidInitialProbability { state, value: v.exp() });
+            return Err(HmmError::InvalidInitialProbability {
+                state,
+                value: v.exp(),
+            });
         }
     }
     for (i, &v) in log_transition.as_slice().iter().enumerate() {
@@ -123,7 +134,10 @@ fn check(
 /// NaN or `+∞` in an emission matrix is an error (`−∞` is fine).
 pub(crate) fn check_log_emission(log_emission: &RowMatrix) -> Result<(), HmmError> {
     // Fast vectorisable scan first; locate the culprit only on failure.
-    let ok = log_emission.as_slice().iter().fold(true, |ok, &v| ok & (v < f64::INFINITY));
+    let ok = log_emission
+        .as_slice()
+        .iter()
+        .fold(true, |ok, &v| ok & (v < f64::INFINITY));
     if ok {
         return Ok(());
     }
@@ -143,7 +157,28 @@ pub(crate) fn check_log_emission(log_emission: &RowMatrix) -> Result<(), HmmErro
 
 #[inline]
 fn max_of(v: &[f64]) -> f64 {
-    v.iter().fold(f64::NEG_INFINITY, |m, &x| if x > m { x } else { m })
+    v.iter()
+        .fold(f64::NEG_INFINITY, |m, &x| if x > m { x } else { m })
+}
+
+/// Below this, a sum computed with the per-step shift may have lost terms that underflowed
+/// (each below `f64::MIN_POSITIVE`); the entry is then recomputed with its own shift.
+const RANGE_GUARD: f64 = 1e-290;
+
+/// `log Σ_i exp(x_i)` with its own max shift (`−∞` if every term is `−∞`).
+fn log_sum_exp_iter(terms: impl Iterator<Item = f64> + Clone) -> f64 {
+    let m = terms.clone().fold(f64::NEG_INFINITY, f64::max);
+    if m == f64::NEG_INFINITY {
+        return m;
+    }
+    m + terms.map(|x| (x - m).exp()).sum::<f64>().ln()
+}
+
+/// The transition matrix in both forms: `a = exp(log_a)`, both `K × K` row-major.
+#[derive(Clone, Copy)]
+pub(crate) struct Transitions<'a> {
+    pub(crate) a: &'a [f64],
+    pub(crate) log_a: &'a [f64],
 }
 
 /// One forward step: `next(k) = log_b(k) + m + log Σ_j exp(prev(j) − m) A_jk`, with `m` the
@@ -152,7 +187,7 @@ fn max_of(v: &[f64]) -> f64 {
 fn forward_step(
     prev: &[f64],
     m: f64,
-    a: &[f64],
+    tr: Transitions<'_>,
     log_b: &[f64],
     next: &mut [f64],
     p: &mut [f64],
@@ -164,14 +199,20 @@ fn forward_step(
     }
     s.fill(0.0);
     for (j, &pj) in p.iter().enumerate() {
-        let row = &a[j * k..(j + 1) * k];
+        let row = &tr.a[j * k..(j + 1) * k];
         for (sk, &ajk) in s.iter_mut().zip(row) {
             *sk += pj * ajk;
         }
     }
     let mut mx = f64::NEG_INFINITY;
-    for ((nk, &sk), &bk) in next.iter_mut().zip(s.iter()).zip(log_b) {
-        let v = bk + m + sk.ln();
+    for (kk, ((nk, &sk), &bk)) in next.iter_mut().zip(s.iter()).zip(log_b).enumerate() {
+        let v = if sk >= RANGE_GUARD || bk == f64::NEG_INFINITY {
+            bk + m + sk.ln()
+        } else {
+            // Rare: the state is reachable only through terms far below the step's maximum
+            // (or not at all); shift this entry by its own maximum.
+            bk + log_sum_exp_iter((0..k).map(|j| prev[j] + tr.log_a[j * k + kk]))
+        };
         *nk = v;
         if v > mx {
             mx = v;
@@ -180,20 +221,44 @@ fn forward_step(
     mx
 }
 
+/// Writes `exp(x − max)` normalised to sum 1 into `out`; returns `false` if every `x` is
+/// `−∞`.
 #[inline]
-fn log_sum_exp(v: &[f64], m: f64) -> f64 {
-    m + v.iter().map(|&x| (x - m).exp()).sum::<f64>().ln()
+fn normalised_exp(x: impl Iterator<Item = f64> + Clone, out: &mut [f64]) -> bool {
+    let m = x.clone().fold(f64::NEG_INFINITY, f64::max);
+    if m == f64::NEG_INFINITY {
+        return false;
+    }
+    let mut sum = 0.0;
+    for (o, v) in out.iter_mut().zip(x) {
+        *o = (v - m).exp();
+        sum += *o;
+    }
+    let inv = 1.0 / sum;
+    for o in out.iter_mut() {
+        *o *= inv;
+    }
+    true
 }
 
 /// The forward pass into `alpha` (`n_steps × K`, row-major). Returns `log p(Y)` or the first
 /// impossible step.
-fn forward(log_initial: &[f64], a: &[f64], log_emission: &RowMatrix, alpha: &mut [f64]) -> Result<f64, usize> {
+fn forward(
+    log_initial: &[f64],
+    tr: Transitions<'_>,
+    log_emission: &RowMatrix,
+    alpha: &mut [f64],
+) -> Result<f64, usize> {
     let k = log_initial.len();
     let t = log_emission.rows();
     let mut p = vec![0.0; k];
     let mut s = vec![0.0; k];
     let mut m = f64::NEG_INFINITY;
-    for ((ak, &pk), &bk) in alpha[..k].iter_mut().zip(log_initial).zip(log_emission.row(0)) {
+    for ((ak, &pk), &bk) in alpha[..k]
+        .iter_mut()
+        .zip(log_initial)
+        .zip(log_emission.row(0))
+    {
         *ak = pk + bk;
         if *ak > m {
             m = *ak;
@@ -206,18 +271,26 @@ fn forward(log_initial: &[f64], a: &[f64], log_emission: &RowMatrix, alpha: &mut
         let (done, rest) = alpha.split_at_mut(n * k);
         let prev = &done[(n - 1) * k..];
         let next = &mut rest[..k];
-        m = forward_step(prev, m, a, log_emission.row(n), next, &mut p, &mut s);
+        m = forward_step(prev, m, tr, log_emission.row(n), next, &mut p, &mut s);
         if m == f64::NEG_INFINITY {
             return Err(n);
         }
     }
-    Ok(log_sum_exp(&alpha[(t - 1) * k..], m))
+    Ok(log_sum_exp_iter(alpha[(t - 1) * k..].iter().copied()))
 }
 
 /// The forward pass keeping only the current row (for `log p(Y)` alone).
-fn forward_rolling(log_initial: &[f64], a: &[f64], log_emission: &RowMatrix) -> Result<f64, usize> {
+fn forward_rolling(
+    log_initial: &[f64],
+    tr: Transitions<'_>,
+    log_emission: &RowMatrix,
+) -> Result<f64, usize> {
     let k = log_initial.len();
-    let mut prev: Vec<f64> = log_initial.iter().zip(log_emission.row(0)).map(|(p, b)| p + b).collect();
+    let mut prev: Vec<f64> = log_initial
+        .iter()
+        .zip(log_emission.row(0))
+        .map(|(p, b)| p + b)
+        .collect();
     let mut next = vec![0.0; k];
     let mut p = vec![0.0; k];
     let mut s = vec![0.0; k];
@@ -226,78 +299,96 @@ fn forward_rolling(log_initial: &[f64], a: &[f64], log_emission: &RowMatrix) -> 
         return Err(0);
     }
     for n in 1..log_emission.rows() {
-        m = forward_step(&prev, m, a, log_emission.row(n), &mut next, &mut p, &mut s);
+        m = forward_step(&prev, m, tr, log_emission.row(n), &mut next, &mut p, &mut s);
         if m == f64::NEG_INFINITY {
             return Err(n);
         }
         std::mem::swap(&mut prev, &mut next);
     }
-    Ok(log_sum_exp(&prev, m))
+    Ok(log_sum_exp_iter(prev.iter().copied()))
 }
 
-/// The backward pass. `alpha_gamma` holds `α` on entry and `γ` on exit.
+/// The backward pass. `alpha_gamma` holds `α` on entry and `γ` on exit. Returns the step at
+/// which the backward recursion found no possible continuation (only reachable through
+/// inconsistent inputs; reported as an impossible sequence).
 fn backward(
-    a: &[f64],
+    tr: Transitions<'_>,
     log_emission: &RowMatrix,
-    log_p: f64,
     alpha_gamma: &mut [f64],
     mut xi_sum: Option<&mut [f64]>,
     mut xi_steps: Option<&mut [f64]>,
-) {
+) -> Result<(), usize> {
     let k = log_emission.cols();
     let t = log_emission.rows();
+    let (a, log_a) = (tr.a, tr.log_a);
     let mut beta = vec![0.0; k];
+    let mut beta_prev = vec![0.0; k];
+    let mut lbb = vec![0.0; k];
     let mut w = vec![0.0; k];
     let mut r = vec![0.0; k];
-    for g in &mut alpha_gamma[(t - 1) * k..] {
-        *g = (*g - log_p).exp();
+    let mut g = vec![0.0; k];
+    {
+        let last = &mut alpha_gamma[(t - 1) * k..];
+        let x: Vec<f64> = last.to_vec();
+        if !normalised_exp(x.iter().copied(), last) {
+            return Err(t - 1);
+        }
     }
     for n in (1..t).rev() {
-        let lb = log_emission.row(n);
-        let mut c = f64::NEG_INFINITY;
-        for (&b, &be) in lb.iter().zip(&beta) {
-            let v = b + be;
-            if v > c {
-                c = v;
-            }
+        // lbb_k = log b_n(k) + β_n(k); c its maximum.
+        for ((l, &b), &be) in lbb.iter_mut().zip(log_emission.row(n)).zip(&beta) {
+            *l = b + be;
         }
-        // c is finite: some state has γ_n(k) > 0, hence finite log b_n(k) + β_n(k).
-        for ((wk, &b), &be) in w.iter_mut().zip(lb).zip(&beta) {
-            *wk = (b + be - c).exp();
+        let c = max_of(&lbb);
+        if c == f64::NEG_INFINITY {
+            return Err(n);
         }
-        for (j, rj) in r.iter_mut().enumerate() {
+        for (wk, &l) in w.iter_mut().zip(&lbb) {
+            *wk = (l - c).exp();
+        }
+        for (j, (rj, bp)) in r.iter_mut().zip(beta_prev.iter_mut()).enumerate() {
             let row = &a[j * k..(j + 1) * k];
             *rj = row.iter().zip(&w).map(|(x, y)| x * y).sum::<f64>();
+            *bp = if *rj >= RANGE_GUARD {
+                c + rj.ln()
+            } else {
+                // Rare: every continuation from j is far below the step's maximum (or
+                // impossible); shift this entry by its own maximum.
+                log_sum_exp_iter((0..k).map(|kk| log_a[j * k + kk] + lbb[kk]))
+            };
         }
-        let g_prev = &mut alpha_gamma[(n - 1) * k..n * k];
-        for ((be, g), &rj) in beta.iter_mut().zip(g_prev.iter_mut()).zip(&r) {
-            *be = c + rj.ln();
-            *g = (*g + *be - log_p).exp();
+        // γ_{n−1} ∝ exp(α_{n−1} + β_{n−1}), normalised per step.
+        let g_row = &mut alpha_gamma[(n - 1) * k..n * k];
+        if !normalised_exp(g_row.iter().zip(&beta_prev).map(|(x, y)| x + y), &mut g) {
+            return Err(n - 1);
         }
-        if xi_sum.is_none() {
+        g_row.copy_from_slice(&g);
+        std::mem::swap(&mut beta, &mut beta_prev);
+        let Some(sum) = xi_sum.as_deref_mut() else {
             continue;
-        }
-        let g_prev = &alpha_gamma[(n - 1) * k..n * k];
-        let mut step = xi_steps.as_deref_mut().map(|x| &mut x[(n - 1) * k * k..n * k * k]);
-        let sum = xi_sum.as_deref_mut().expect("checked above");
+        };
+        // ξ_{n−1}(j, k) = γ_{n−1}(j) · A_jk exp(lbb_k) / exp(β_{n−1}(j)).
+        let mut step = xi_steps
+            .as_deref_mut()
+            .map(|x| &mut x[(n - 1) * k * k..n * k * k]);
         for j in 0..k {
-            let (gj, rj) = (g_prev[j], r[j]);
-            if gj == 0.0 || rj == 0.0 {
+            let gj = g[j];
+            if gj == 0.0 {
                 continue;
             }
-            let row = &a[j * k..(j + 1) * k];
             let out = &mut sum[j * k..(j + 1) * k];
-            if rj >= f64::MIN_POSITIVE {
-                // γ/r ≤ 1/MIN_POSITIVE is finite and A_jk w_k ≤ r, so no overflow.
-                let f = gj / rj;
-                match step.as_deref_mut() {
+            let mut st = step.as_deref_mut().map(|s| &mut s[j * k..(j + 1) * k]);
+            if r[j] >= RANGE_GUARD {
+                // γ/r ≤ 1/RANGE_GUARD is finite and A_jk w_k ≤ r: no overflow, no NaN.
+                let f = gj / r[j];
+                let row = &a[j * k..(j + 1) * k];
+                match st.as_deref_mut() {
                     None => {
                         for ((o, &ajk), &wk) in out.iter_mut().zip(row).zip(&w) {
                             *o += f * ajk * wk;
                         }
                     }
                     Some(st) => {
-                        let st = &mut st[j * k..(j + 1) * k];
                         for (((o, s), &ajk), &wk) in out.iter_mut().zip(st).zip(row).zip(&w) {
                             let v = f * ajk * wk;
                             *s = v;
@@ -306,16 +397,19 @@ fn backward(
                     }
                 }
             } else {
+                // β_{n−1}(j) is finite here since γ_{n−1}(j) > 0.
+                let bj = beta[j];
                 for kk in 0..k {
-                    let v = row[kk] * w[kk] / rj * gj;
+                    let v = gj * (log_a[j * k + kk] + lbb[kk] - bj).exp();
                     out[kk] += v;
-                    if let Some(st) = step.as_deref_mut() {
-                        st[j * k + kk] = v;
+                    if let Some(st) = st.as_deref_mut() {
+                        st[kk] = v;
                     }
                 }
             }
         }
     }
+    Ok(())
 }
 
 /// Forward–backward over one sequence: `log p(Y)`, the posteriors `γ` and, as asked, the
@@ -341,21 +435,25 @@ pub fn forward_backward(
 ) -> Result<Posteriors, HmmError> {
     check(log_initial, log_transition, log_emission)?;
     let a = log_transition.map(f64::exp);
-    forward_backward_unchecked(log_initial, a.as_slice(), log_emission, pairwise)
+    let tr = Transitions {
+        a: a.as_slice(),
+        log_a: log_transition.as_slice(),
+    };
+    forward_backward_unchecked(log_initial, tr, log_emission, pairwise)
 }
 
-/// Forward–backward with validated inputs and the linear transition matrix `a`.
+/// Forward–backward with validated inputs.
 pub(crate) fn forward_backward_unchecked(
     log_initial: &[f64],
-    a: &[f64],
+    tr: Transitions<'_>,
     log_emission: &RowMatrix,
     pairwise: Pairwise,
 ) -> Result<Posteriors, HmmError> {
     let k = log_initial.len();
     let t = log_emission.rows();
+    let impossible = |step| HmmError::ImpossibleObservation { sequence: 0, step };
     let mut alpha = vec![0.0; t * k];
-    let log_p = forward(log_initial, a, log_emission, &mut alpha)
-        .map_err(|step| HmmError::ImpossibleObservation { sequence: 0, step })?;
+    let log_p = forward(log_initial, tr, log_emission, &mut alpha).map_err(impossible)?;
     let mut xi_sum = match pairwise {
         Pairwise::None => None,
         _ => Some(vec![0.0; k * k]),
@@ -364,13 +462,20 @@ pub(crate) fn forward_backward_unchecked(
         Pairwise::PerStep => Some(vec![0.0; (t - 1) * k * k]),
         _ => None,
     };
-    backward(a, log_emission, log_p, &mut alpha, xi_sum.as_deref_mut(), xi.as_deref_mut());
-    let mat = |rows, data| RowMatrix::from_vec(rows, k * k, data).expect("sized above");
+    backward(
+        tr,
+        log_emission,
+        &mut alpha,
+        xi_sum.as_deref_mut(),
+        xi.as_deref_mut(),
+    )
+    .map_err(impossible)?;
+    let sized = |rows, cols, data| RowMatrix::from_vec(rows, cols, data).expect("sized above");
     Ok(Posteriors {
         log_likelihood: log_p,
-        gamma: RowMatrix::from_vec(t, k, alpha).expect("sized above"),
-        xi_sum: xi_sum.map(|d| RowMatrix::from_vec(k, k, d).expect("sized above")),
-        xi: xi.map(|d| mat(t - 1, d)),
+        gamma: sized(t, k, alpha),
+        xi_sum: xi_sum.map(|d| sized(k, k, d)),
+        xi: xi.map(|d| sized(t - 1, k * k, d)),
     })
 }
 
@@ -386,15 +491,19 @@ pub fn log_likelihood(
 ) -> Result<f64, HmmError> {
     check(log_initial, log_transition, log_emission)?;
     let a = log_transition.map(f64::exp);
-    log_likelihood_unchecked(log_initial, a.as_slice(), log_emission)
+    let tr = Transitions {
+        a: a.as_slice(),
+        log_a: log_transition.as_slice(),
+    };
+    log_likelihood_unchecked(log_initial, tr, log_emission)
 }
 
 pub(crate) fn log_likelihood_unchecked(
     log_initial: &[f64],
-    a: &[f64],
+    tr: Transitions<'_>,
     log_emission: &RowMatrix,
 ) -> Result<f64, HmmError> {
-    forward_rolling(log_initial, a, log_emission)
+    forward_rolling(log_initial, tr, log_emission)
         .map_err(|step| HmmError::ImpossibleObservation { sequence: 0, step })
 }
 
@@ -430,8 +539,11 @@ pub(crate) fn viterbi_unchecked(
     let t = log_emission.rows();
     let impossible = |step| HmmError::ImpossibleObservation { sequence: 0, step };
     let mut back = vec![0usize; t * k];
-    let mut delta: Vec<f64> =
-        log_initial.iter().zip(log_emission.row(0)).map(|(p, b)| p + b).collect();
+    let mut delta: Vec<f64> = log_initial
+        .iter()
+        .zip(log_emission.row(0))
+        .map(|(p, b)| p + b)
+        .collect();
     if max_of(&delta) == f64::NEG_INFINITY {
         return Err(impossible(0));
     }
@@ -474,7 +586,10 @@ pub(crate) fn viterbi_unchecked(
     for n in (1..t).rev() {
         states[n - 1] = back[n * k + states[n]];
     }
-    Ok(ViterbiPath { states, log_probability })
+    Ok(ViterbiPath {
+        states,
+        log_probability,
+    })
 }
 
 #[cfg(test)]
@@ -502,7 +617,7 @@ mod tests {
             (a1[0] * 0.7 + a1[1] * 0.4) * 0.1,
             (a1[0] * 0.3 + a1[1] * 0.6) * 0.6,
         ];
-        let p = a2[0] + a2[1];
+        let p: f64 = a2[0] + a2[1];
         let post = forward_backward(&pi, &a, &b, Pairwise::PerStep).unwrap();
         assert!((post.log_likelihood - p.ln()).abs() < 1e-14);
         assert!((log_likelihood(&pi, &a, &b).unwrap() - p.ln()).abs() < 1e-14);
@@ -520,16 +635,26 @@ mod tests {
         let b = RowMatrix::from_rows(&[vec![0.0, 0.0], vec![f64::NEG_INFINITY; 2]]).unwrap();
         assert!(matches!(
             forward_backward(&pi, &a, &b, Pairwise::Summed),
-            Err(HmmError::ImpossibleObservation { sequence: 0, step: 1 })
+            Err(HmmError::ImpossibleObservation {
+                sequence: 0,
+                step: 1
+            })
         ));
         assert!(matches!(
             viterbi(&pi, &a, &b),
-            Err(HmmError::ImpossibleObservation { sequence: 0, step: 1 })
+            Err(HmmError::ImpossibleObservation {
+                sequence: 0,
+                step: 1
+            })
         ));
         let b = RowMatrix::from_rows(&[vec![0.0, f64::NAN]]).unwrap();
         assert!(matches!(
             log_likelihood(&pi, &a, &b),
-            Err(HmmError::NonFiniteLogLikelihood { step: 0, state: 1, .. })
+            Err(HmmError::NonFiniteLogLikelihood {
+                step: 0,
+                state: 1,
+                ..
+            })
         ));
         let b = RowMatrix::zeros(0, 2);
         assert!(matches!(

@@ -63,7 +63,7 @@
 //! let post = model.posteriors(&sequences[0], Pairwise::Summed)?;
 //! assert_eq!(path.states.len(), 300);
 //! assert_eq!(post.gamma.rows(), 300);
-//! println!("log p(Y) = {}, BIC = {}", report.log_likelihood, report.bic);
+//! assert!(report.log_likelihood.is_finite() && report.bic.is_finite());
 //! # Ok(())
 //! # }
 //! ```
@@ -83,8 +83,6 @@ pub use fit::{
     FitReport, FitWarning, Progress, RestartSummary, Termination,
 };
 pub use gaussian::{GaussianEmission, GaussianInit, GaussianState, GaussianStats};
-pub use inference::{
-    Pairwise, Posteriors, ViterbiPath, forward_backward, log_likelihood, viterbi,
-};
+pub use inference::{Pairwise, Posteriors, ViterbiPath, forward_backward, log_likelihood, viterbi};
 pub use matrix::RowMatrix;
 pub use model::{Hmm, STOCHASTIC_TOLERANCE, Sample};

@@ -20,7 +20,11 @@ impl RowMatrix {
     /// A `rows × cols` matrix with every entry equal to `value`.
     #[must_use]
     pub fn filled(rows: usize, cols: usize, value: f64) -> Self {
-        RowMatrix { rows, cols, data: vec![value; rows * cols] }
+        RowMatrix {
+            rows,
+            cols,
+            data: vec![value; rows * cols],
+        }
     }
 
     /// A `rows × cols` matrix of zeros.
@@ -55,11 +59,19 @@ impl RowMatrix {
         for (i, r) in rows.iter().enumerate() {
             let r = r.as_ref();
             if r.len() != cols {
-                return Err(HmmError::RaggedRows { row: i, expected: cols, found: r.len() });
+                return Err(HmmError::RaggedRows {
+                    row: i,
+                    expected: cols,
+                    found: r.len(),
+                });
             }
             data.extend_from_slice(r);
         }
-        Ok(RowMatrix { rows: rows.len(), cols, data })
+        Ok(RowMatrix {
+            rows: rows.len(),
+            cols,
+            data,
+        })
     }
 
     /// Number of rows.
@@ -110,8 +122,7 @@ impl RowMatrix {
 
     /// Iterator over the rows, in order.
     pub fn iter_rows(&self) -> impl ExactSizeIterator<Item = &[f64]> + '_ {
-        // `max(1)` keeps `chunks_exact` valid for zero columns; it then yields no rows, which
-        // is wrong only for the degenerate `rows × 0` shape, handled by the `take`.
+        // `chunks_exact` needs a non-zero size; a `rows × 0` matrix yields no rows.
         let cols = self.cols.max(1);
         let rows = if self.cols == 0 { 0 } else { self.rows };
         self.data.chunks_exact(cols).take(rows)
@@ -126,7 +137,11 @@ impl RowMatrix {
     /// Applies `f` to every entry.
     #[must_use]
     pub fn map(&self, f: impl Fn(f64) -> f64) -> Self {
-        RowMatrix { rows: self.rows, cols: self.cols, data: self.data.iter().map(|&x| f(x)).collect() }
+        RowMatrix {
+            rows: self.rows,
+            cols: self.cols,
+            data: self.data.iter().map(|&x| f(x)).collect(),
+        }
     }
 }
 
@@ -134,14 +149,20 @@ impl Index<(usize, usize)> for RowMatrix {
     type Output = f64;
 
     fn index(&self, (i, j): (usize, usize)) -> &f64 {
-        assert!(i < self.rows && j < self.cols, "index ({i}, {j}) out of bounds");
+        assert!(
+            i < self.rows && j < self.cols,
+            "index ({i}, {j}) out of bounds"
+        );
         &self.data[i * self.cols + j]
     }
 }
 
 impl IndexMut<(usize, usize)> for RowMatrix {
     fn index_mut(&mut self, (i, j): (usize, usize)) -> &mut f64 {
-        assert!(i < self.rows && j < self.cols, "index ({i}, {j}) out of bounds");
+        assert!(
+            i < self.rows && j < self.cols,
+            "index ({i}, {j}) out of bounds"
+        );
         &mut self.data[i * self.cols + j]
     }
 }
@@ -164,11 +185,19 @@ mod tests {
     fn shape_errors() {
         assert!(matches!(
             RowMatrix::from_vec(2, 2, vec![0.0; 3]),
-            Err(HmmError::MatrixDataLength { expected: 4, found: 3, .. })
+            Err(HmmError::MatrixDataLength {
+                expected: 4,
+                found: 3,
+                ..
+            })
         ));
         assert!(matches!(
             RowMatrix::from_rows(&[vec![1.0], vec![1.0, 2.0]]),
-            Err(HmmError::RaggedRows { row: 1, expected: 1, found: 2 })
+            Err(HmmError::RaggedRows {
+                row: 1,
+                expected: 1,
+                found: 2
+            })
         ));
     }
 }

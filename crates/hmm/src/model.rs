@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::inference::{
-    Pairwise, Posteriors, ViterbiPath, check_log_emission, forward_backward_unchecked,
+    Pairwise, Posteriors, Transitions, ViterbiPath, check_log_emission, forward_backward_unchecked,
     log_likelihood_unchecked, viterbi_unchecked,
 };
 use crate::{Emission, EmissionStage, HmmError, Operand, RowMatrix};
@@ -47,7 +47,10 @@ fn validate(initial: &[f64], transition: &RowMatrix, n_emission: usize) -> Resul
         return Err(HmmError::NoStates);
     }
     if transition.rows() != transition.cols() {
-        return Err(HmmError::NotSquare { rows: transition.rows(), cols: transition.cols() });
+        return Err(HmmError::NotSquare {
+            rows: transition.rows(),
+            cols: transition.cols(),
+        });
     }
     if transition.rows() != k {
         return Err(HmmError::StateCountMismatch {
@@ -127,7 +130,13 @@ impl<E: Emission> Hmm<E> {
     ) -> Self {
         let log_initial = initial.iter().map(|p| p.ln()).collect();
         let log_transition = transition.map(f64::ln);
-        Hmm { initial, transition, log_initial, log_transition, emission }
+        Hmm {
+            initial,
+            transition,
+            log_initial,
+            log_transition,
+            emission,
+        }
     }
 
     /// Number of states `K`.
@@ -202,7 +211,9 @@ impl<E: Emission> Hmm<E> {
         let mut m = RowMatrix::zeros(t, k);
         self.emission
             .log_likelihoods(sequence, &mut m)
-            .map_err(|e| HmmError::emission(EmissionStage::LogLikelihoods { sequence: index }, e))?;
+            .map_err(|e| {
+                HmmError::emission(EmissionStage::LogLikelihoods { sequence: index }, e)
+            })?;
         if m.cols() != k {
             return Err(HmmError::StateCountMismatch {
                 operand: Operand::EmissionLogLikelihoods,
@@ -222,6 +233,13 @@ impl<E: Emission> Hmm<E> {
         Ok(m)
     }
 
+    fn transitions(&self) -> Transitions<'_> {
+        Transitions {
+            a: self.transition.as_slice(),
+            log_a: self.log_transition.as_slice(),
+        }
+    }
+
     /// Forward–backward on a checked emission matrix (sequence `index` for errors).
     pub(crate) fn posteriors_of_matrix(
         &self,
@@ -231,7 +249,7 @@ impl<E: Emission> Hmm<E> {
     ) -> Result<Posteriors, HmmError> {
         forward_backward_unchecked(
             &self.log_initial,
-            self.transition.as_slice(),
+            self.transitions(),
             log_emission,
             pairwise,
         )
@@ -248,7 +266,7 @@ impl<E: Emission> Hmm<E> {
 
     fn score_indexed(&self, sequence: &E::Sequence, index: usize) -> Result<f64, HmmError> {
         let m = self.emission_matrix(sequence, index)?;
-        log_likelihood_unchecked(&self.log_initial, self.transition.as_slice(), &m)
+        log_likelihood_unchecked(&self.log_initial, self.transitions(), &m)
             .map_err(|e| e.in_sequence(index))
     }
 
@@ -322,10 +340,16 @@ impl<E: Emission> Hmm<E> {
         let mut observations: Vec<E::Observation> = Vec::with_capacity(n_steps);
         let wrap = |e| HmmError::emission(EmissionStage::Sample, e);
         for &z in &states {
-            let obs = self.emission.sample(z, observations.last(), rng).map_err(wrap)?;
+            let obs = self
+                .emission
+                .sample(z, observations.last(), rng)
+                .map_err(wrap)?;
             observations.push(obs);
         }
-        let sequence = self.emission.assemble_sequence(observations).map_err(wrap)?;
+        let sequence = self
+            .emission
+            .assemble_sequence(observations)
+            .map_err(wrap)?;
         Ok(Sample { states, sequence })
     }
 
