@@ -20,6 +20,10 @@ use crate::params::{LfmParams, NoiseVar};
 use crate::trajectory::Trajectory;
 
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
+/// The M-step keeps springs, dampers and lengthscales within `[PARAM_MIN, PARAM_MAX]`.
+pub const PARAM_MIN: f64 = 1e-4;
+/// See [`PARAM_MIN`].
+pub const PARAM_MAX: f64 = 1e4;
 
 /// How the first sample of a segment enters its density (SPEC §3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -47,7 +51,9 @@ impl std::str::FromStr for FirstPoint {
         match s {
             "condition" => Ok(Self::Condition),
             "joint" => Ok(Self::Joint),
-            other => Err(format!("unknown first_point {other:?}: expected \"condition\" or \"joint\"")),
+            other => Err(format!(
+                "unknown first_point {other:?}: expected \"condition\" or \"joint\""
+            )),
         }
     }
 }
@@ -79,7 +85,10 @@ pub struct MStepOptions {
 
 impl Default for MStepOptions {
     fn default() -> Self {
-        Self { max_iter: 25, memory: 7 }
+        Self {
+            max_iter: 25,
+            memory: 7,
+        }
     }
 }
 
@@ -143,28 +152,58 @@ impl LfmEmission {
     /// [`LfmError::Empty`] without states, [`LfmError::ShapeMismatch`] when the states differ
     /// in outputs or forces, bad sample locations, and [`LfmError::NotPositiveDefinite`] when a
     /// state's `K_yy` cannot be factorised.
-    pub fn new(chi: Vec<f64>, first_point: FirstPoint, states: Vec<LfmState>) -> Result<Self, LfmError> {
+    pub fn new(
+        chi: Vec<f64>,
+        first_point: FirstPoint,
+        states: Vec<LfmState>,
+    ) -> Result<Self, LfmError> {
         let first = states.first().ok_or(LfmError::Empty { name: "states" })?;
         let (d, q) = (first.params.n_outputs(), first.params.n_forces());
         if chi.len() < 2 {
-            return Err(LfmError::ShapeMismatch { name: "sample_locations", expected: 2, found: chi.len() });
+            return Err(LfmError::ShapeMismatch {
+                name: "sample_locations",
+                expected: 2,
+                found: chi.len(),
+            });
         }
         for w in chi.windows(2) {
             if !(w[1] > w[0]) {
-                return Err(LfmError::NotIncreasing { name: "sample_locations", value: w[1] });
+                return Err(LfmError::NotIncreasing {
+                    name: "sample_locations",
+                    value: w[1],
+                });
             }
         }
         for s in &states {
             if s.params.n_outputs() != d || s.noise.len() != d {
-                return Err(LfmError::ShapeMismatch { name: "state outputs", expected: d, found: s.params.n_outputs() });
+                return Err(LfmError::ShapeMismatch {
+                    name: "state outputs",
+                    expected: d,
+                    found: s.params.n_outputs(),
+                });
             }
             if s.params.n_forces() != q {
-                return Err(LfmError::ShapeMismatch { name: "state forces", expected: q, found: s.params.n_forces() });
+                return Err(LfmError::ShapeMismatch {
+                    name: "state forces",
+                    expected: q,
+                    found: s.params.n_forces(),
+                });
             }
         }
         let layout = Layout::grid(d, &chi)?;
-        let factors = states.iter().map(|s| factor(s, &layout)).collect::<Result<Vec<_>, _>>()?;
-        Ok(Self { chi, layout, first_point, states, factors, m_step: MStepOptions::default(), noise_floor: 0.0 })
+        let factors = states
+            .iter()
+            .map(|s| factor(s, &layout))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self {
+            chi,
+            layout,
+            first_point,
+            states,
+            factors,
+            m_step: MStepOptions::default(),
+            noise_floor: 0.0,
+        })
     }
 
     /// The same emission with other M-step settings.
@@ -244,9 +283,23 @@ impl LfmEmission {
     fn sample_residual<R: Rng + ?Sized>(&self, k: usize, rng: &mut R) -> Vec<f64> {
         let l = self.factors[k].factor();
         let (n, d) = (l.nrows(), self.n_outputs());
-        let z: Vec<f64> = (0..n).map(|i| if i < d { 0.0 } else { rng.sample(StandardNormal) }).collect();
+        let z: Vec<f64> = (0..n)
+            .map(|i| {
+                if i < d {
+                    0.0
+                } else {
+                    rng.sample(StandardNormal)
+                }
+            })
+            .collect();
         (0..n)
-            .map(|i| if i < d { 0.0 } else { (d..=i).map(|j| l[(i, j)] * z[j]).sum() })
+            .map(|i| {
+                if i < d {
+                    0.0
+                } else {
+                    (d..=i).map(|j| l[(i, j)] * z[j]).sum()
+                }
+            })
             .collect()
     }
 }
@@ -322,19 +375,32 @@ struct MStepProblem<'a> {
 }
 
 impl MStepProblem<'_> {
-    fn state_of(&self, x: &[f64]) -> Result<LfmState, LfmError> {
+    /// The state at `x`, with springs, dampers and lengthscales clamped to
+    /// `[PARAM_MIN, PARAM_MAX]` (the range where the kernel is verified), and the quadratic
+    /// penalty `Σ (x_i − clamp(x_i))²` (in log space) that pulls the optimiser back inside.
+    fn clamped(&self, x: &[f64]) -> Result<(LfmState, f64, Vec<f64>), LfmError> {
         let (d, q) = (self.d, self.q);
         let np = 2 * d + d * q + q;
+        let (lo, hi) = (PARAM_MIN.ln(), PARAM_MAX.ln());
         let mut v = x[..np].to_vec();
+        let mut penalty = 0.0;
+        let mut pgrad = vec![0.0; x.len()];
         for (i, vi) in v.iter_mut().enumerate() {
             let is_sens = i >= 2 * d && i < 2 * d + d * q;
             if !is_sens {
-                *vi = vi.exp();
+                let c = vi.clamp(lo, hi);
+                penalty += (*vi - c) * (*vi - c);
+                pgrad[i] = 2.0 * (*vi - c);
+                *vi = c.exp();
             }
         }
         let params = LfmParams::from_vec(d, q, &v)?;
         let noise = NoiseVar::new(x[np..].iter().map(|&z| self.floor + z.exp()).collect())?;
-        Ok(LfmState { params, noise })
+        Ok((LfmState { params, noise }, penalty, pgrad))
+    }
+
+    fn state_of(&self, x: &[f64]) -> Result<LfmState, LfmError> {
+        Ok(self.clamped(x)?.0)
     }
 
     fn eval(&self, x: &[f64]) -> Result<(f64, Vec<f64>), LfmError> {
@@ -343,32 +409,52 @@ impl MStepProblem<'_> {
                 return Ok((*f, g.clone()));
             }
         }
-        let st = self.state_of(x)?;
-        let (value, grad) =
-            stats_objective(&st.params, &st.noise, self.layout, self.n, self.scatter.as_ref(), self.leading, 0.0)?;
+        let (st, penalty, pgrad) = self.clamped(x)?;
+        let (value, grad) = stats_objective(
+            &st.params,
+            &st.noise,
+            self.layout,
+            self.n,
+            self.scatter.as_ref(),
+            self.leading,
+            0.0,
+        )?;
         if !value.is_finite() || grad.iter().any(|g| !g.is_finite()) {
-            return Err(LfmError::NonFinite { name: "m-step objective", index: 0, value });
+            return Err(LfmError::NonFinite {
+                name: "m-step objective",
+                index: 0,
+                value,
+            });
         }
         let (d, q) = (self.d, self.q);
         let np = 2 * d + d * q + q;
-        let f = -value / self.n;
+        let (lo, hi) = (PARAM_MIN.ln(), PARAM_MAX.ln());
+        let f_true = -value / self.n;
         let g: Vec<f64> = grad
             .iter()
             .enumerate()
             .map(|(i, gi)| {
-                let chain = if i < np {
-                    let is_sens = i >= 2 * d && i < 2 * d + d * q;
-                    if is_sens { 1.0 } else { x[i].exp() }
+                let is_sens = i >= 2 * d && i < 2 * d + d * q;
+                let chain = if i < np && is_sens {
+                    1.0
+                } else if i < np {
+                    // clamped coordinates do not move the state
+                    if x[i] < lo || x[i] > hi {
+                        0.0
+                    } else {
+                        x[i].exp()
+                    }
                 } else {
                     x[i].exp()
                 };
-                -gi * chain / self.n
+                -gi * chain / self.n + pgrad[i]
             })
             .collect();
+        let f = f_true + penalty;
         *self.cache.lock().expect("cache lock") = Some((x.to_vec(), f, g.clone()));
         let mut best = self.best.lock().expect("best lock");
-        if best.as_ref().is_none_or(|(bf, _)| f < *bf) {
-            *best = Some((f, x.to_vec()));
+        if best.as_ref().is_none_or(|(bf, _)| f_true < *bf) {
+            *best = Some((f_true, x.to_vec()));
         }
         Ok((f, g))
     }
@@ -386,7 +472,9 @@ impl Gradient for MStepProblem<'_> {
     type Param = DVector<f64>;
     type Gradient = DVector<f64>;
     fn gradient(&self, x: &DVector<f64>) -> Result<DVector<f64>, argmin::core::Error> {
-        Ok(DVector::from_vec(self.eval(x.as_slice()).map_err(argmin::core::Error::new)?.1))
+        Ok(DVector::from_vec(
+            self.eval(x.as_slice()).map_err(argmin::core::Error::new)?.1,
+        ))
     }
 }
 
@@ -398,16 +486,32 @@ impl LfmEmission {
             .to_vec()
             .iter()
             .enumerate()
-            .map(|(i, &v)| if i >= 2 * d && i < 2 * d + d * q { v } else { v.ln() })
+            .map(|(i, &v)| {
+                if i >= 2 * d && i < 2 * d + d * q {
+                    v
+                } else {
+                    v.ln()
+                }
+            })
             .collect();
         // noise above the floor; a state below it (a loaded model) starts just above it
-        x.extend(s.noise.as_slice().iter().map(|&v| (v - self.noise_floor).max(1e-300).ln()));
+        x.extend(
+            s.noise
+                .as_slice()
+                .iter()
+                .map(|&v| (v - self.noise_floor).max(1e-300).ln()),
+        );
         x
     }
 
     /// Optimises one state's parameters on the statistics `(n, scatter)` from `start`.
     /// Returns the best state evaluated if it improves on `start`, else `None`.
-    fn optimise(&self, start: &LfmState, n: f64, scatter: &Mat<f64>) -> Result<Option<LfmState>, LfmError> {
+    fn optimise(
+        &self,
+        start: &LfmState,
+        n: f64,
+        scatter: &Mat<f64>,
+    ) -> Result<Option<LfmState>, LfmError> {
         let leading = match self.first_point {
             FirstPoint::Condition => self.n_outputs(),
             FirstPoint::Joint => 0,
@@ -483,7 +587,10 @@ fn residual_scale(seqs: &[&Trajectory], s: usize, d: usize) -> (Vec<f64>, f64) {
         }
     }
     let n = n.max(1) as f64;
-    (end.iter().map(|v| v / n).collect(), all / (n * (s * d) as f64))
+    (
+        end.iter().map(|v| v / n).collect(),
+        all / (n * (s * d) as f64),
+    )
 }
 
 fn log_uniform<R: Rng + ?Sized>(rng: &mut R, lo: f64, hi: f64) -> f64 {
@@ -520,7 +627,10 @@ fn random_state<R: Rng + ?Sized>(
     }
     let params = LfmParams::from_flat(spring, damper, sens, lengthscale)?;
     let noise = NoiseVar::new(
-        end_var.iter().map(|&v| floor + 0.02 * v.max(floor) * log_uniform(rng, 0.5, 2.0)).collect(),
+        end_var
+            .iter()
+            .map(|&v| floor + 0.02 * v.max(floor) * log_uniform(rng, 0.5, 2.0))
+            .collect(),
     )?;
     Ok(LfmState { params, noise })
 }
@@ -532,8 +642,14 @@ fn kmeans<R: Rng + ?Sized>(x: &Mat<f64>, k: usize, rng: &mut R) -> Vec<usize> {
     let col = |a: usize| (0..p).map(|i| x[(i, a)]).collect::<Vec<f64>>();
     let mut centres: Vec<Vec<f64>> = vec![col(rng.random_range(0..n))];
     while centres.len() < k {
-        let d2: Vec<f64> =
-            (0..n).map(|a| centres.iter().map(|c| dist(a, c)).fold(f64::INFINITY, f64::min)).collect();
+        let d2: Vec<f64> = (0..n)
+            .map(|a| {
+                centres
+                    .iter()
+                    .map(|c| dist(a, c))
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .collect();
         let total: f64 = d2.iter().sum();
         let pick = if total > 0.0 {
             let mut u = rng.random::<f64>() * total;
@@ -590,11 +706,15 @@ impl LearnEmission for LfmEmission {
         n_states: usize,
         rng: &mut R,
     ) -> Result<Self, LfmError> {
-        let first = sequences.first().ok_or(LfmError::Empty { name: "sequences" })?;
+        let first = sequences
+            .first()
+            .ok_or(LfmError::Empty { name: "sequences" })?;
         let d = first.n_outputs();
         let q = options.n_forces;
         if q == 0 {
-            return Err(LfmError::Empty { name: "latent forces" });
+            return Err(LfmError::Empty {
+                name: "latent forces",
+            });
         }
         let chi = options.sample_locations.clone();
         let s = chi.len();
@@ -631,7 +751,9 @@ impl LearnEmission for LfmEmission {
                     }
                     let xm = Mat::<f64>::from_fn(s * d, members.len(), |i, j| x[(i, members[j])]);
                     let scatter = &xm * xm.transpose();
-                    if let Some(st) = em.optimise(&em.states[k].clone(), members.len() as f64, &scatter)? {
+                    if let Some(st) =
+                        em.optimise(&em.states[k].clone(), members.len() as f64, &scatter)?
+                    {
                         em.set_state(k, st)?;
                     }
                 }
@@ -642,7 +764,10 @@ impl LearnEmission for LfmEmission {
 
     fn new_stats(&self) -> LfmStats {
         let p = self.segment_len() * self.n_outputs();
-        LfmStats { weights: vec![0.0; self.n_states()], scatter: vec![Mat::zeros(p, p); self.n_states()] }
+        LfmStats {
+            weights: vec![0.0; self.n_states()],
+            scatter: vec![Mat::zeros(p, p); self.n_states()],
+        }
     }
 
     fn accumulate(
@@ -679,10 +804,12 @@ impl LearnEmission for LfmEmission {
                 scatter[(j, i)] = v;
             }
         }
-        Ok(match self.optimise(&self.states[state], stats.weights[state], &scatter)? {
-            Some(s) => MStep::Update(s),
-            None => MStep::Keep,
-        })
+        Ok(
+            match self.optimise(&self.states[state], stats.weights[state], &scatter)? {
+                Some(s) => MStep::Update(s),
+                None => MStep::Keep,
+            },
+        )
     }
 
     fn set_state(&mut self, state: usize, params: LfmState) -> Result<(), LfmError> {

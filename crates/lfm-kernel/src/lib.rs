@@ -47,10 +47,10 @@ pub mod model;
 mod params;
 mod trajectory;
 
+pub use emission::{FirstPoint, InitStrategy, LfmEmission, LfmInit, LfmState, MStepOptions};
 pub use error::LfmError;
 pub use gp::Cholesky;
 pub use kernel::{KernelEval, Layout, grid_points, kff, kff_grid, kyy, kyy_grid, noise_contract};
-pub use emission::{FirstPoint, InitStrategy, LfmEmission, LfmInit, LfmState, MStepOptions};
 pub use model::{FitInfo, FitOptions, HmmLfm, Scale, Segmentation, linspace};
 pub use params::{LfmParams, NoiseVar};
 pub use trajectory::Trajectory;

@@ -85,7 +85,9 @@ pub fn linspace(first: f64, last: f64, n: usize) -> Vec<f64> {
     if n == 1 {
         return vec![first];
     }
-    (0..n).map(|i| first + (last - first) * i as f64 / (n - 1) as f64).collect()
+    (0..n)
+        .map(|i| first + (last - first) * i as f64 / (n - 1) as f64)
+        .collect()
 }
 
 /// What a fit reports, as stored in the model JSON's `fit` field.
@@ -130,10 +132,18 @@ pub struct HmmLfm {
 fn check_trajectories(trajs: &[Trajectory], d: usize, s: usize) -> Result<(), LfmError> {
     for (index, t) in trajs.iter().enumerate() {
         if t.n_outputs() != d {
-            return Err(LfmError::ShapeMismatch { name: "trajectory outputs", expected: d, found: t.n_outputs() });
+            return Err(LfmError::ShapeMismatch {
+                name: "trajectory outputs",
+                expected: d,
+                found: t.n_outputs(),
+            });
         }
         if t.n_segments(s) == 0 {
-            return Err(LfmError::TooShort { index, frames: t.n_frames(), segment_len: s });
+            return Err(LfmError::TooShort {
+                index,
+                frames: t.n_frames(),
+                segment_len: s,
+            });
         }
     }
     Ok(())
@@ -153,10 +163,15 @@ impl HmmLfm {
         options: &FitOptions,
         observer: impl FnMut(&Progress),
     ) -> Result<(Self, hmm::FitReport), LfmError> {
-        let first = trajectories.first().ok_or(LfmError::Empty { name: "trajectories" })?;
+        let first = trajectories.first().ok_or(LfmError::Empty {
+            name: "trajectories",
+        })?;
         let d = first.n_outputs();
         if options.segment_len < 2 {
-            return Err(LfmError::InvalidOption { name: "segment_len", reason: format!("{} < 2", options.segment_len) });
+            return Err(LfmError::InvalidOption {
+                name: "segment_len",
+                reason: format!("{} < 2", options.segment_len),
+            });
         }
         let (t0, t1) = options.times;
         if !(t0 >= 0.0 && t1 > t0 && t1.is_finite()) {
@@ -168,21 +183,40 @@ impl HmmLfm {
         check_trajectories(trajectories, d, options.segment_len)?;
         let outputs = match &options.outputs {
             Some(o) if o.len() == d => o.clone(),
-            Some(o) => return Err(LfmError::ShapeMismatch { name: "outputs", expected: d, found: o.len() }),
+            Some(o) => {
+                return Err(LfmError::ShapeMismatch {
+                    name: "outputs",
+                    expected: d,
+                    found: o.len(),
+                });
+            }
             None => (0..d).map(|i| format!("y{i}")).collect(),
         };
         let input_scale = match options.scale {
             Scale::None => 1.0,
             Scale::Value(v) if v > 0.0 && v.is_finite() => v,
             Scale::Value(v) => {
-                return Err(LfmError::InvalidOption { name: "scale", reason: format!("{v}; expected a positive number") });
+                return Err(LfmError::InvalidOption {
+                    name: "scale",
+                    reason: format!("{v}; expected a positive number"),
+                });
             }
             Scale::MaxAbs => {
-                let m = trajectories.iter().flat_map(|t| t.as_slice()).fold(0.0_f64, |m, v| m.max(v.abs()));
-                if m > 0.0 { m } else { return Err(LfmError::ConstantData) }
+                let m = trajectories
+                    .iter()
+                    .flat_map(|t| t.as_slice())
+                    .fold(0.0_f64, |m, v| m.max(v.abs()));
+                if m > 0.0 {
+                    m
+                } else {
+                    return Err(LfmError::ConstantData);
+                }
             }
         };
-        let scaled: Vec<Trajectory> = trajectories.iter().map(|t| t.scaled(1.0 / input_scale)).collect();
+        let scaled: Vec<Trajectory> = trajectories
+            .iter()
+            .map(|t| t.scaled(1.0 / input_scale))
+            .collect();
         let init = LfmInit {
             n_forces: options.n_forces,
             sample_locations: linspace(t0, t1, options.segment_len),
@@ -197,7 +231,12 @@ impl HmmLfm {
             .seed(options.seed)
             .pseudo_count(options.pseudo_count)
             .build()?;
-        let (hmm, report) = fitter.fit_from_data::<LfmEmission, _, _>(&init, options.n_states, &scaled, observer)?;
+        let (hmm, report) = fitter.fit_from_data::<LfmEmission, _, _>(
+            &init,
+            options.n_states,
+            &scaled,
+            observer,
+        )?;
         let fit = FitInfo {
             log_likelihood: report.log_likelihood,
             iterations: report.iterations,
@@ -207,7 +246,15 @@ impl HmmLfm {
             aic: report.aic,
             bic: report.bic,
         };
-        Ok((Self { outputs, input_scale, hmm, fit: Some(fit) }, report))
+        Ok((
+            Self {
+                outputs,
+                input_scale,
+                hmm,
+                fit: Some(fit),
+            },
+            report,
+        ))
     }
 
     /// Builds a model from its parts (values in model units).
@@ -222,7 +269,11 @@ impl HmmLfm {
         emission: LfmEmission,
     ) -> Result<Self, LfmError> {
         if outputs.len() != emission.n_outputs() {
-            return Err(LfmError::ShapeMismatch { name: "outputs", expected: emission.n_outputs(), found: outputs.len() });
+            return Err(LfmError::ShapeMismatch {
+                name: "outputs",
+                expected: emission.n_outputs(),
+                found: outputs.len(),
+            });
         }
         if !(input_scale > 0.0 && input_scale.is_finite()) {
             return Err(LfmError::InvalidModel {
@@ -232,7 +283,12 @@ impl HmmLfm {
         }
         let a = RowMatrix::from_rows(transition)?;
         let hmm = Hmm::new(initial_probs, a, emission)?;
-        Ok(Self { outputs, input_scale, hmm, fit: None })
+        Ok(Self {
+            outputs,
+            input_scale,
+            hmm,
+            fit: None,
+        })
     }
 
     /// The underlying HMM (model units).
@@ -268,7 +324,8 @@ impl HmmLfm {
     /// The same model evaluated in another first-point mode.
     pub fn with_first_point(self, first_point: FirstPoint) -> Self {
         let (pi, a, em) = self.hmm.into_parts();
-        let hmm = Hmm::new(pi, a, em.with_first_point(first_point)).expect("same validated parameters");
+        let hmm =
+            Hmm::new(pi, a, em.with_first_point(first_point)).expect("same validated parameters");
         Self { hmm, ..self }
     }
 
@@ -293,8 +350,14 @@ impl HmmLfm {
     pub fn segment(&self, t: &Trajectory) -> Result<Segmentation, LfmError> {
         let v = self.hmm.viterbi(&self.to_model_units(t)?)?;
         let s = self.emission().segment_len();
-        let start_frames = (0..v.states.len()).map(|n| Trajectory::segment_start(n, s)).collect();
-        Ok(Segmentation { states: v.states, log_probability: v.log_probability, start_frames })
+        let start_frames = (0..v.states.len())
+            .map(|n| Trajectory::segment_start(n, s))
+            .collect();
+        Ok(Segmentation {
+            states: v.states,
+            log_probability: v.log_probability,
+            start_frames,
+        })
     }
 
     /// Posterior state probabilities `γ` (`N × K`).
@@ -302,14 +365,21 @@ impl HmmLfm {
     /// # Errors
     /// As [`HmmLfm::emission_log_densities`].
     pub fn posteriors(&self, t: &Trajectory) -> Result<RowMatrix, LfmError> {
-        Ok(self.hmm.posteriors(&self.to_model_units(t)?, Pairwise::None)?.gamma)
+        Ok(self
+            .hmm
+            .posteriors(&self.to_model_units(t)?, Pairwise::None)?
+            .gamma)
     }
 
     /// Full forward–backward output (γ and, on request, pairwise posteriors).
     ///
     /// # Errors
     /// As [`HmmLfm::emission_log_densities`].
-    pub fn forward_backward(&self, t: &Trajectory, pairwise: Pairwise) -> Result<hmm::Posteriors, LfmError> {
+    pub fn forward_backward(
+        &self,
+        t: &Trajectory,
+        pairwise: Pairwise,
+    ) -> Result<hmm::Posteriors, LfmError> {
         Ok(self.hmm.posteriors(&self.to_model_units(t)?, pairwise)?)
     }
 
@@ -326,9 +396,16 @@ impl HmmLfm {
     ///
     /// # Errors
     /// [`LfmError::InvalidOption`] for zero segments; engine errors.
-    pub fn sample(&self, n_segments: usize, seed: u64) -> Result<(Trajectory, Vec<usize>), LfmError> {
+    pub fn sample(
+        &self,
+        n_segments: usize,
+        seed: u64,
+    ) -> Result<(Trajectory, Vec<usize>), LfmError> {
         if n_segments == 0 {
-            return Err(LfmError::InvalidOption { name: "segments", reason: "must be at least 1".into() });
+            return Err(LfmError::InvalidOption {
+                name: "segments",
+                reason: "must be at least 1".into(),
+            });
         }
         let s = self.hmm.sample_seeded(n_segments, seed)?;
         Ok((s.sequence.scaled(self.input_scale), s.states))
@@ -351,10 +428,17 @@ impl HmmLfm {
         let em = self.emission();
         let d = em.n_outputs();
         if state >= self.n_states() {
-            return Err(LfmError::InvalidOption { name: "state", reason: format!("{state} >= {}", self.n_states()) });
+            return Err(LfmError::InvalidOption {
+                name: "state",
+                reason: format!("{state} >= {}", self.n_states()),
+            });
         }
         if start.len() != d {
-            return Err(LfmError::ShapeMismatch { name: "start", expected: d, found: start.len() });
+            return Err(LfmError::ShapeMismatch {
+                name: "start",
+                expected: d,
+                found: start.len(),
+            });
         }
         let chi = em.sample_locations();
         let (lo, hi) = (chi[0], chi[chi.len() - 1]);
@@ -373,7 +457,12 @@ impl HmmLfm {
         let mut oy: Vec<f64> = vec![0.0; d];
         for &(t, o, y) in observed {
             if o >= d {
-                return Err(LfmError::OutputOutOfRange { name: "observed", index: ot.len() - d, output: o, n_outputs: d });
+                return Err(LfmError::OutputOutOfRange {
+                    name: "observed",
+                    index: ot.len() - d,
+                    output: o,
+                    n_outputs: d,
+                });
             }
             if t == lo {
                 continue;
@@ -385,7 +474,11 @@ impl HmmLfm {
         let (nt, no) = crate::kernel::grid_points(d, times);
         let (mean, cov) = crate::gp::predict_lfm(&st.params, &st.noise, &ot, &oo, &oy, &nt, &no)?;
         let s2 = self.input_scale * self.input_scale;
-        let m = mean.iter().enumerate().map(|(i, v)| start[no[i]] + v * self.input_scale).collect();
+        let m = mean
+            .iter()
+            .enumerate()
+            .map(|(i, v)| start[no[i]] + v * self.input_scale)
+            .collect();
         let var = (0..mean.len()).map(|i| cov[(i, i)].max(0.0) * s2).collect();
         Ok((m, var))
     }
@@ -411,7 +504,11 @@ impl HmmLfm {
                     StateFile {
                         spring: p.spring().to_vec(),
                         damper: p.damper().to_vec(),
-                        sensitivity: p.sensitivity_flat().chunks(q).map(<[f64]>::to_vec).collect(),
+                        sensitivity: p
+                            .sensitivity_flat()
+                            .chunks(q)
+                            .map(<[f64]>::to_vec)
+                            .collect(),
                         lengthscale: p.lengthscale().to_vec(),
                         noise_var: s.noise.as_slice().to_vec(),
                     }
@@ -434,58 +531,103 @@ impl HmmLfm {
         })?;
         let bad = |field: String, reason: String| LfmError::InvalidModel { field, reason };
         if file.format != MODEL_FORMAT {
-            return Err(bad("format".into(), format!("{:?}; expected {MODEL_FORMAT:?}", file.format)));
+            return Err(bad(
+                "format".into(),
+                format!("{:?}; expected {MODEL_FORMAT:?}", file.format),
+            ));
         }
         if file.version != MODEL_VERSION {
-            return Err(bad("version".into(), format!("{}; this build reads version {MODEL_VERSION}", file.version)));
+            return Err(bad(
+                "version".into(),
+                format!("{}; this build reads version {MODEL_VERSION}", file.version),
+            ));
         }
         let k = file.states.len();
         if k == 0 {
-            return Err(bad("states".into(), "empty; expected at least one state".into()));
+            return Err(bad(
+                "states".into(),
+                "empty; expected at least one state".into(),
+            ));
         }
         let d = file.outputs.len();
         if d == 0 {
-            return Err(bad("outputs".into(), "empty; expected at least one output name".into()));
+            return Err(bad(
+                "outputs".into(),
+                "empty; expected at least one output name".into(),
+            ));
         }
         if file.initial_probs.len() != k {
-            return Err(bad("initial_probs".into(), format!("has {} entries, expected {k} (one per state)", file.initial_probs.len())));
+            return Err(bad(
+                "initial_probs".into(),
+                format!(
+                    "has {} entries, expected {k} (one per state)",
+                    file.initial_probs.len()
+                ),
+            ));
         }
         if file.transition_matrix.len() != k {
-            return Err(bad("transition_matrix".into(), format!("has {} rows, expected {k}", file.transition_matrix.len())));
+            return Err(bad(
+                "transition_matrix".into(),
+                format!("has {} rows, expected {k}", file.transition_matrix.len()),
+            ));
         }
         for (i, row) in file.transition_matrix.iter().enumerate() {
             if row.len() != k {
-                return Err(bad(format!("transition_matrix[{i}]"), format!("has {} entries, expected {k}", row.len())));
+                return Err(bad(
+                    format!("transition_matrix[{i}]"),
+                    format!("has {} entries, expected {k}", row.len()),
+                ));
             }
             for (j, &v) in row.iter().enumerate() {
                 if !(0.0..=1.0).contains(&v) {
-                    return Err(bad(format!("transition_matrix[{i}][{j}]"), format!("{v}; expected a probability in [0, 1]")));
+                    return Err(bad(
+                        format!("transition_matrix[{i}][{j}]"),
+                        format!("{v}; expected a probability in [0, 1]"),
+                    ));
                 }
             }
             let sum: f64 = row.iter().sum();
             if (sum - 1.0).abs() > hmm::STOCHASTIC_TOLERANCE {
-                return Err(bad(format!("transition_matrix[{i}]"), format!("sums to {sum}, expected 1")));
+                return Err(bad(
+                    format!("transition_matrix[{i}]"),
+                    format!("sums to {sum}, expected 1"),
+                ));
             }
         }
         for (i, &v) in file.initial_probs.iter().enumerate() {
             if !(0.0..=1.0).contains(&v) {
-                return Err(bad(format!("initial_probs[{i}]"), format!("{v}; expected a probability in [0, 1]")));
+                return Err(bad(
+                    format!("initial_probs[{i}]"),
+                    format!("{v}; expected a probability in [0, 1]"),
+                ));
             }
         }
         let sum: f64 = file.initial_probs.iter().sum();
         if (sum - 1.0).abs() > hmm::STOCHASTIC_TOLERANCE {
-            return Err(bad("initial_probs".into(), format!("sums to {sum}, expected 1")));
+            return Err(bad(
+                "initial_probs".into(),
+                format!("sums to {sum}, expected 1"),
+            ));
         }
         if !(file.input_scale > 0.0 && file.input_scale.is_finite()) {
-            return Err(bad("input_scale".into(), format!("{}; expected a positive number", file.input_scale)));
+            return Err(bad(
+                "input_scale".into(),
+                format!("{}; expected a positive number", file.input_scale),
+            ));
         }
         let chi = &file.sample_locations;
         if chi.len() < 2 {
-            return Err(bad("sample_locations".into(), format!("has {} entries, expected at least 2", chi.len())));
+            return Err(bad(
+                "sample_locations".into(),
+                format!("has {} entries, expected at least 2", chi.len()),
+            ));
         }
         for (i, w) in chi.windows(2).enumerate() {
             if !(w[0] >= 0.0 && w[1] > w[0] && w[1].is_finite()) {
-                return Err(bad(format!("sample_locations[{}]", i + 1), "expected non-negative, strictly increasing times".into()));
+                return Err(bad(
+                    format!("sample_locations[{}]", i + 1),
+                    "expected non-negative, strictly increasing times".into(),
+                ));
             }
         }
         let q = file.states[0].lengthscale.len();
@@ -493,7 +635,11 @@ impl HmmLfm {
         for (si, st) in file.states.iter().enumerate() {
             let f = |name: &str| format!("states[{si}].{name}");
             let check_len = |name: &str, len: usize, want: usize| {
-                if len == want { Ok(()) } else { Err(bad(f(name), format!("has {len} entries, expected {want}"))) }
+                if len == want {
+                    Ok(())
+                } else {
+                    Err(bad(f(name), format!("has {len} entries, expected {want}")))
+                }
             };
             check_len("spring", st.spring.len(), d)?;
             check_len("damper", st.damper.len(), d)?;
@@ -501,36 +647,65 @@ impl HmmLfm {
             check_len("sensitivity", st.sensitivity.len(), d)?;
             check_len("lengthscale", st.lengthscale.len(), q)?;
             if q == 0 {
-                return Err(bad(f("lengthscale"), "empty; expected at least one latent force".into()));
+                return Err(bad(
+                    f("lengthscale"),
+                    "empty; expected at least one latent force".into(),
+                ));
             }
-            for (name, v) in [("spring", &st.spring), ("damper", &st.damper), ("lengthscale", &st.lengthscale), ("noise_var", &st.noise_var)] {
+            for (name, v) in [
+                ("spring", &st.spring),
+                ("damper", &st.damper),
+                ("lengthscale", &st.lengthscale),
+                ("noise_var", &st.noise_var),
+            ] {
                 for (i, &x) in v.iter().enumerate() {
                     if !(x > 0.0 && x.is_finite()) {
-                        return Err(bad(format!("states[{si}].{name}[{i}]"), format!("{x}; expected a positive number")));
+                        return Err(bad(
+                            format!("states[{si}].{name}[{i}]"),
+                            format!("{x}; expected a positive number"),
+                        ));
                     }
                 }
             }
             let mut flat = Vec::with_capacity(d * q);
             for (i, row) in st.sensitivity.iter().enumerate() {
                 if row.len() != q {
-                    return Err(bad(format!("states[{si}].sensitivity[{i}]"), format!("has {} entries, expected {q}", row.len())));
+                    return Err(bad(
+                        format!("states[{si}].sensitivity[{i}]"),
+                        format!("has {} entries, expected {q}", row.len()),
+                    ));
                 }
                 for (j, &x) in row.iter().enumerate() {
                     if !x.is_finite() {
-                        return Err(bad(format!("states[{si}].sensitivity[{i}][{j}]"), format!("{x}; expected a finite number")));
+                        return Err(bad(
+                            format!("states[{si}].sensitivity[{i}][{j}]"),
+                            format!("{x}; expected a finite number"),
+                        ));
                     }
                 }
                 flat.extend_from_slice(row);
             }
-            let params = LfmParams::from_flat(st.spring.clone(), st.damper.clone(), flat, st.lengthscale.clone())
-                .map_err(|e| bad(f("params"), e.to_string()))?;
-            let noise = NoiseVar::new(st.noise_var.clone()).map_err(|e| bad(f("noise_var"), e.to_string()))?;
+            let params = LfmParams::from_flat(
+                st.spring.clone(),
+                st.damper.clone(),
+                flat,
+                st.lengthscale.clone(),
+            )
+            .map_err(|e| bad(f("params"), e.to_string()))?;
+            let noise = NoiseVar::new(st.noise_var.clone())
+                .map_err(|e| bad(f("noise_var"), e.to_string()))?;
             states.push(LfmState { params, noise });
         }
         let emission = LfmEmission::new(chi.clone(), file.first_point, states)
             .map_err(|e| bad("states".into(), format!("covariance cannot be used: {e}")))?;
-        let mut m = Self::from_parts(file.outputs, file.input_scale, file.initial_probs, &file.transition_matrix, emission)
-            .map_err(|e| bad("initial_probs/transition_matrix".into(), e.to_string()))?;
+        let mut m = Self::from_parts(
+            file.outputs,
+            file.input_scale,
+            file.initial_probs,
+            &file.transition_matrix,
+            emission,
+        )
+        .map_err(|e| bad("initial_probs/transition_matrix".into(), e.to_string()))?;
         m.fit = file.fit;
         Ok(m)
     }

@@ -48,7 +48,11 @@ impl Trajectory {
         for r in rows {
             let r = r.as_ref();
             if r.len() != d {
-                return Err(LfmError::ShapeMismatch { name: "trajectory row", expected: d, found: r.len() });
+                return Err(LfmError::ShapeMismatch {
+                    name: "trajectory row",
+                    expected: d,
+                    found: r.len(),
+                });
             }
             data.extend_from_slice(r);
         }
@@ -80,13 +84,20 @@ impl Trajectory {
 
     /// The same trajectory with every value multiplied by `factor`.
     pub fn scaled(&self, factor: f64) -> Self {
-        Self { n_outputs: self.n_outputs, data: self.data.iter().map(|v| v * factor).collect() }
+        Self {
+            n_outputs: self.n_outputs,
+            data: self.data.iter().map(|v| v * factor).collect(),
+        }
     }
 
     /// Number of segments of length `segment_len` (`⌊(T−1)/(S−1)⌋`, or 0 when `T < S`).
     pub fn n_segments(&self, segment_len: usize) -> usize {
         let t = self.n_frames();
-        if segment_len < 2 || t < segment_len { 0 } else { (t - 1) / (segment_len - 1) }
+        if segment_len < 2 || t < segment_len {
+            0
+        } else {
+            (t - 1) / (segment_len - 1)
+        }
     }
 
     /// First frame of segment `n`.
@@ -121,7 +132,10 @@ mod tests {
         assert_eq!(r[(19 * 2, 1)], 19.0);
         assert_eq!(r[(19 * 2 + 1, 1)], -19.0);
         assert_eq!(r[(0, 1)], 0.0);
-        assert_eq!(Trajectory::from_rows(&rows[..19]).unwrap().n_segments(20), 0);
+        assert_eq!(
+            Trajectory::from_rows(&rows[..19]).unwrap().n_segments(20),
+            0
+        );
     }
 
     #[test]

@@ -16,14 +16,19 @@ fn read_csv(path: &std::path::Path) -> Vec<Trajectory> {
     assert_eq!(header[0], "sequence");
     let mut seqs: Vec<Vec<Vec<f64>>> = Vec::new();
     for line in lines {
-        let cells: Vec<f64> = line.split(',').map(|c| c.parse().expect("number")).collect();
+        let cells: Vec<f64> = line
+            .split(',')
+            .map(|c| c.parse().expect("number"))
+            .collect();
         let s = cells[0] as usize;
         if seqs.len() <= s {
             seqs.resize(s + 1, Vec::new());
         }
         seqs[s].push(cells[2..].to_vec());
     }
-    seqs.iter().map(|rows| Trajectory::from_rows(rows).expect("trajectory")).collect()
+    seqs.iter()
+        .map(|rows| Trajectory::from_rows(rows).expect("trajectory"))
+        .collect()
 }
 
 fn load(shared: &std::path::Path) -> (HmmLfm, Vec<Trajectory>) {
@@ -53,9 +58,17 @@ fn joint_mode_matches_the_original_code() {
     for (i, t) in seqs.iter().enumerate() {
         let ll = model.score(t).expect("score");
         worst = worst.max(rel(ll, ll_ref[i]));
-        assert!(rel(ll, ll_ref[i]) <= 1e-8, "sequence {i}: {ll} vs {}", ll_ref[i]);
+        assert!(
+            rel(ll, ll_ref[i]) <= 1e-8,
+            "sequence {i}: {ll} vs {}",
+            ll_ref[i]
+        );
         let path = model.segment(t).expect("viterbi");
-        assert_eq!(path.states, vec_u(&r["viterbi"][i]), "Viterbi path of sequence {i}");
+        assert_eq!(
+            path.states,
+            vec_u(&r["viterbi"][i]),
+            "Viterbi path of sequence {i}"
+        );
     }
     eprintln!("joint: worst per-sequence log-likelihood relative error {worst:.2e}");
 
@@ -63,7 +76,9 @@ fn joint_mode_matches_the_original_code() {
     let fs = &r["first_sequence"];
     let em = model.emission_log_densities(&seqs[0]).expect("emission");
     let em_ref = mat_f(&fs["emission_logpdf"]);
-    let post = model.forward_backward(&seqs[0], Pairwise::PerStep).expect("posteriors");
+    let post = model
+        .forward_backward(&seqs[0], Pairwise::PerStep)
+        .expect("posteriors");
     let g_ref = mat_f(&fs["gamma"]);
     let xi = post.xi.expect("per-step xi");
     let xi_ref = fs["xi"].as_array().expect("xi");
@@ -95,11 +110,24 @@ fn one_e_step_update_of_pi_and_a_matches_the_original_code() {
     // One Baum–Welch iteration whose emission M-step may not move (0 L-BFGS iterations):
     // only π and A change.
     let (pi, a, em) = model.hmm().clone().into_parts();
-    let hmm0 = hmm::Hmm::new(pi, a, em.with_m_step(MStepOptions { max_iter: 0, memory: 7 })).expect("model");
+    let hmm0 = hmm::Hmm::new(
+        pi,
+        a,
+        em.with_m_step(MStepOptions {
+            max_iter: 0,
+            memory: 7,
+        }),
+    )
+    .expect("model");
     let bw = BaumWelchParams::new().max_iter(1).build().expect("params");
     let (fitted, report) = bw.fit(hmm0, &seqs, |_| {}).expect("fit");
     assert_eq!(report.iterations, 1);
-    for (k, (&a, b)) in fitted.initial_probs().iter().zip(vec_f(&u["initial_probs"])).enumerate() {
+    for (k, (&a, b)) in fitted
+        .initial_probs()
+        .iter()
+        .zip(vec_f(&u["initial_probs"]))
+        .enumerate()
+    {
         assert!((a - b).abs() <= 1e-10, "pi[{k}]: {a} vs {b}");
     }
     let a_ref = mat_f(&u["transition_matrix"]);
@@ -120,8 +148,16 @@ fn condition_mode_matches_the_numpy_reference() {
     let ll_ref = vec_f(&r["loglik_per_sequence"]);
     for (i, t) in seqs.iter().enumerate() {
         let ll = model.score(t).expect("score");
-        assert!(rel(ll, ll_ref[i]) <= 1e-8, "sequence {i}: {ll} vs {}", ll_ref[i]);
-        assert_eq!(model.segment(t).expect("viterbi").states, vec_u(&r["viterbi"][i]), "sequence {i}");
+        assert!(
+            rel(ll, ll_ref[i]) <= 1e-8,
+            "sequence {i}: {ll} vs {}",
+            ll_ref[i]
+        );
+        assert_eq!(
+            model.segment(t).expect("viterbi").states,
+            vec_u(&r["viterbi"][i]),
+            "sequence {i}"
+        );
     }
     let em = model.emission_log_densities(&seqs[0]).expect("emission");
     let em_ref = mat_f(&r["first_sequence_emission_logpdf"]);
@@ -149,5 +185,8 @@ fn json_round_trip_is_exact() {
     let (model, seqs) = load(&shared);
     let again = HmmLfm::from_json(&model.to_json()).expect("round trip");
     assert_eq!(again.to_json(), model.to_json());
-    assert_eq!(again.score(&seqs[1]).unwrap().to_bits(), model.score(&seqs[1]).unwrap().to_bits());
+    assert_eq!(
+        again.score(&seqs[1]).unwrap().to_bits(),
+        model.score(&seqs[1]).unwrap().to_bits()
+    );
 }

@@ -2,6 +2,8 @@
 
 #![allow(dead_code, clippy::print_stderr)]
 
+pub mod thesis;
+
 use std::path::PathBuf;
 
 /// The `../shared` folder beside the project root, or `None` (with a message) when it is

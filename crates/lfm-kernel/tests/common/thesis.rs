@@ -1,0 +1,106 @@
+//! The thesis' synthetic generating model (§7.1, Table 1) and helpers to sample from it and
+//! score segmentations.
+
+#![allow(dead_code)]
+
+use lfm_kernel::{
+    FirstPoint, HmmLfm, LfmEmission, LfmParams, LfmState, NoiseVar, Trajectory, linspace,
+};
+
+/// 3 states, 4 outputs, 1 force; sensitivities 1; noise variances 5e-4, 5e-3, 2.5e-3, 8e-4.
+pub fn generating_model() -> HmmLfm {
+    let springs = [
+        [3.0, 1.0, 2.5, 10.0],
+        [1.0, 3.5, 9.0, 5.0],
+        [5.0, 8.0, 4.5, 1.0],
+    ];
+    let dampers = [
+        [1.0, 3.0, 7.5, 10.0],
+        [3.0, 10.0, 0.5, 0.1],
+        [6.0, 5.0, 4.0, 9.0],
+    ];
+    let lengthscales = [10.0, 2.0, 5.0];
+    let noise = vec![5e-4, 5e-3, 2.5e-3, 8e-4];
+    let states = (0..3)
+        .map(|k| LfmState {
+            params: LfmParams::new(
+                springs[k].to_vec(),
+                dampers[k].to_vec(),
+                vec![vec![1.0]; 4],
+                vec![lengthscales[k]],
+            )
+            .expect("valid"),
+            noise: NoiseVar::new(noise.clone()).expect("valid"),
+        })
+        .collect();
+    let em =
+        LfmEmission::new(linspace(0.1, 5.1, 20), FirstPoint::Condition, states).expect("emission");
+    HmmLfm::from_parts(
+        (0..4).map(|i| format!("y{i}")).collect(),
+        1.0,
+        vec![0.1, 0.3, 0.6],
+        &[
+            vec![0.8, 0.1, 0.1],
+            vec![0.6, 0.3, 0.1],
+            vec![0.3, 0.2, 0.5],
+        ],
+        em,
+    )
+    .expect("model")
+}
+
+/// `n` trajectories of `segments` segments, seeded.
+pub fn sample_set(
+    model: &HmmLfm,
+    n: usize,
+    segments: usize,
+    seed: u64,
+) -> (Vec<Trajectory>, Vec<Vec<usize>>) {
+    (0..n)
+        .map(|i| {
+            model
+                .sample(
+                    segments,
+                    seed.wrapping_mul(1_000_003).wrapping_add(i as u64),
+                )
+                .expect("sample")
+        })
+        .unzip()
+}
+
+/// Fraction of segments labelled correctly under the best relabelling of the decoded states,
+/// and that relabelling (`perm[true_state] = decoded_state`).
+pub fn best_permutation_accuracy(
+    decoded: &[Vec<usize>],
+    truth: &[Vec<usize>],
+    k: usize,
+) -> (f64, Vec<usize>) {
+    fn perms(k: usize) -> Vec<Vec<usize>> {
+        if k == 1 {
+            return vec![vec![0]];
+        }
+        let mut out = Vec::new();
+        for p in perms(k - 1) {
+            for pos in 0..k {
+                let mut q = p.clone();
+                q.insert(pos, k - 1);
+                out.push(q);
+            }
+        }
+        out
+    }
+    let total: usize = truth.iter().map(Vec::len).sum();
+    let mut best = (0.0, vec![]);
+    for p in perms(k) {
+        let ok: usize = decoded
+            .iter()
+            .zip(truth)
+            .map(|(d, t)| d.iter().zip(t).filter(|&(&a, &b)| a == p[b]).count())
+            .sum();
+        let acc = ok as f64 / total as f64;
+        if acc > best.0 {
+            best = (acc, p);
+        }
+    }
+    best
+}
