@@ -24,7 +24,7 @@
 //! - The divided difference is taken with the explicit two-node rule when the roots are well
 //!   separated, and by Cauchy's integral `F[g₁,g₂] = (1/2πi)∮ F(z)/(z² − Cz + B) dz` on a circle
 //!   around `a` (32-point trapezoidal rule, spectrally accurate: the error is about `(|δ|/r)^32`, and the
-//!   switch to it at `|δ| = 0.3 r`, `r = min(2/t_max, C/4)`, keeps the explicit rule's
+//!   switch to it at `|δ| = 0.3 r`, `r = min(max(2/t_max, C/20), C/4)`, keeps the explicit rule's
 //!   cancellation below about `1e-14`) when `|δ|` is small, including
 //!   `δ = 0` (critical damping). No branch divides by `ω`.
 //! - Derivatives with respect to `B` and `C` act on the rule's weights (and, for the explicit
@@ -46,8 +46,9 @@ const INV_SQRT_PI: f64 = 0.564_189_583_547_756_3;
 const CONTOUR_NODES: usize = 32;
 /// The contour rule is used when `|δ| < CONTOUR_SWITCH · r`.
 const CONTOUR_SWITCH: f64 = 0.3;
-/// Contour radius `r = min(CONTOUR_RADIUS_T / t_max, a/2)`: large enough that the explicit rule
-/// is accurate beyond the switch, small enough that `F` grows only by `e^{r t_max}` on it.
+/// Contour radius `r = min(max(CONTOUR_RADIUS_T / t_max, a/10), a/2)`: large enough that the
+/// explicit rule is accurate beyond the switch, small enough that `F` grows only by about
+/// `e^{r t}` on it where its `e^{−gt}` parts matter.
 const CONTOUR_RADIUS_T: f64 = 2.0;
 
 /// Where a covariance is evaluated: a list of `(time, output)` points for the rows and one for
@@ -319,8 +320,11 @@ impl Rule {
     fn new(b: f64, c: f64, t_max: f64) -> Self {
         let a = 0.5 * c;
         let delta2 = 0.25 * c.mul_add(c, -4.0 * b); // a² − B without cancellation
+        // r balances two cancellations: the e^{−gt} parts of F vary like e^{r t} on the circle
+        // (wanting r ≲ 1/t), the stationary part like 1/g² (wanting r ∝ a). Where a·t is large
+        // the e^{−gt} parts are negligible, so r may grow to a/10.
         let r = if t_max > 0.0 {
-            (CONTOUR_RADIUS_T / t_max).min(0.5 * a)
+            (CONTOUR_RADIUS_T / t_max).max(0.1 * a).min(0.5 * a)
         } else {
             0.5 * a
         };
