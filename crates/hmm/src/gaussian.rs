@@ -431,7 +431,14 @@ fn sq_dist(a: &[f64], b: &[f64]) -> f64 {
 }
 
 /// k-means++ seeding then Lloyd iterations; returns `k` centres.
-fn kmeans<R: Rng + ?Sized>(
+/// Seeded k-means++ centres of `points` (all of one dimension) refined by `iters` Lloyd
+/// iterations: the first centre is a uniformly drawn point, each further one a point drawn
+/// with probability proportional to its squared distance to the nearest centre so far.
+/// Returns `k` centres; an empty cluster keeps its centre.
+///
+/// # Panics
+/// If `points` is empty or `k == 0`.
+pub fn kmeans<R: Rng + ?Sized>(
     points: &[&[f64]],
     k: usize,
     iters: usize,

@@ -82,7 +82,7 @@ pub use fit::{
     BaumWelch, BaumWelchParams, DEFAULT_MAX_ITER, DEFAULT_MIN_RESPONSIBILITY, DEFAULT_TOL,
     FitReport, FitWarning, Progress, RestartSummary, Termination,
 };
-pub use gaussian::{GaussianEmission, GaussianInit, GaussianState, GaussianStats};
+pub use gaussian::{GaussianEmission, GaussianInit, GaussianState, GaussianStats, kmeans};
 pub use inference::{Pairwise, Posteriors, ViterbiPath, forward_backward, log_likelihood, viterbi};
 pub use matrix::RowMatrix;
 pub use model::{Hmm, STOCHASTIC_TOLERANCE, Sample};

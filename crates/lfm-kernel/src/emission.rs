@@ -635,64 +635,22 @@ fn random_state<R: Rng + ?Sized>(
     Ok(LfmState { params, noise })
 }
 
-/// Seeded k-means++ on the columns of `x`; returns the cluster of every column.
+/// Seeded k-means++ (the `hmm` crate's) on the columns of `x`; the cluster of every column.
 fn kmeans<R: Rng + ?Sized>(x: &Mat<f64>, k: usize, rng: &mut R) -> Vec<usize> {
-    let (p, n) = (x.nrows(), x.ncols());
-    let dist = |a: usize, c: &[f64]| (0..p).map(|i| (x[(i, a)] - c[i]).powi(2)).sum::<f64>();
-    let col = |a: usize| (0..p).map(|i| x[(i, a)]).collect::<Vec<f64>>();
-    let mut centres: Vec<Vec<f64>> = vec![col(rng.random_range(0..n))];
-    while centres.len() < k {
-        let d2: Vec<f64> = (0..n)
-            .map(|a| {
-                centres
-                    .iter()
-                    .map(|c| dist(a, c))
-                    .fold(f64::INFINITY, f64::min)
-            })
-            .collect();
-        let total: f64 = d2.iter().sum();
-        let pick = if total > 0.0 {
-            let mut u = rng.random::<f64>() * total;
-            let mut chosen = n - 1;
-            for (a, &w) in d2.iter().enumerate() {
-                if u < w {
-                    chosen = a;
-                    break;
-                }
-                u -= w;
-            }
-            chosen
-        } else {
-            rng.random_range(0..n)
-        };
-        centres.push(col(pick));
-    }
-    let mut assign = vec![0usize; n];
-    for _ in 0..50 {
-        let mut changed = false;
-        for (a, slot) in assign.iter_mut().enumerate() {
-            let best = (0..k)
-                .min_by(|&i, &j| dist(a, &centres[i]).total_cmp(&dist(a, &centres[j])))
-                .expect("k > 0");
-            if *slot != best {
-                *slot = best;
-                changed = true;
-            }
-        }
-        for (c, centre) in centres.iter_mut().enumerate() {
-            let members: Vec<usize> = (0..n).filter(|&a| assign[a] == c).collect();
-            if members.is_empty() {
-                continue;
-            }
-            for (i, v) in centre.iter_mut().enumerate() {
-                *v = members.iter().map(|&a| x[(i, a)]).sum::<f64>() / members.len() as f64;
-            }
-        }
-        if !changed {
-            break;
-        }
-    }
-    assign
+    let cols: Vec<Vec<f64>> = (0..x.ncols())
+        .map(|a| (0..x.nrows()).map(|i| x[(i, a)]).collect())
+        .collect();
+    let points: Vec<&[f64]> = cols.iter().map(Vec::as_slice).collect();
+    let centres = hmm::kmeans(&points, k, 50, rng);
+    let dist = |p: &[f64], c: &[f64]| p.iter().zip(c).map(|(a, b)| (a - b) * (a - b)).sum::<f64>();
+    points
+        .iter()
+        .map(|p| {
+            (0..k)
+                .min_by(|&i, &j| dist(p, &centres[i]).total_cmp(&dist(p, &centres[j])))
+                .expect("k > 0")
+        })
+        .collect()
 }
 
 impl LearnEmission for LfmEmission {
