@@ -45,7 +45,8 @@ Method A (the stored values)
 
 Method B (cross-check of a few entries per case)
 ------------------------------------------------
-A plain composite Gauss-Legendre double integral (own Legendre nodes, mpmath at 32 digits)
+A plain composite Gauss-Legendre double integral (24 own Legendre nodes per panel, mpmath at
+32 digits)
 of the raw integrand G_d(t-tau) G_d'(t'-x) exp(-(tau-x)^2/l^2), G evaluated directly from
 its roots (no special functions).  The region is truncated where the integrand is provably
 negligible: |tau - x| <= 10 l (exp(-100)) and s <= 60/rho for a Green's function decaying
@@ -102,6 +103,7 @@ V_GAUSS = 10.0  # Gaussian window half-width in units of l (exp(-100))
 T_DECAY = 60.0  # Green's-function window in units of 1/rho (method B truncation)
 T_DENSE = 62.0  # method A: max spacing enforced only within 62/rho of t (exp(-62) = 1e-27)
 GRADE = 4.0  # geometric grading ratio of the breakpoints
+B_NODES = 24  # Gauss-Legendre nodes per panel in method B
 
 
 def log(msg):
@@ -534,10 +536,11 @@ def B_window(o, T=T_DECAY):
     return T / float(o.rho)
 
 
-def method_B_entry(case, i, j, n=16, dps=32, cost_only=False):
+def method_B_entry(case, i, j, n=None, dps=32, cost_only=False):
     """Composite Gauss-Legendre double integral of the raw integrand for entry (i, j).
     Inner x panels: a fixed grid of width <= l over [0, t'] (Green's-function values cached)
     when that takes <= 400 panels, else panels that follow the ridge x = tau."""
+    n = n or B_NODES
     P = case["params"]
     outs = [Output(P["spring"][d], P["damper"][d], dps) for d in range(len(P["spring"]))]
     S = P["sensitivity"]
@@ -760,7 +763,7 @@ def cases():
 # --------------------------------------------------------------------------------------
 
 
-def choose_check_entries(case, K, budgets=(1.5e6, 1.0e6, 3e5, 3e5)):
+def choose_check_entries(case, K, budgets=(2.0e6, 1.7e6, 5e5, 5e5)):
     """A few entries for method B: largest |K|, an off-diagonal / cross-output entry,
     the smallest-time entry, the largest |t - t'|; skipping too expensive ones (cost in
     integrand evaluations; the first two may cost more) and entries outside B's
@@ -816,12 +819,12 @@ def method_text():
         "coarse estimate, bisection where the tanh-sinh error estimate exceeds %g. "
         "A1 (comparison, all entries): the same at %d/%d digits with every interval split at "
         "0.4142 (different nodes). B (entries in 'crosscheck'): composite Gauss-Legendre "
-        "(16 nodes/panel, own Legendre nodes, 32 digits) on the raw 2-D integrand "
+        "(%d nodes/panel, own Legendre nodes, 32 digits) on the raw 2-D integrand "
         "G_d(t-tau) G_d'(t'-x) exp(-(tau-x)^2/l^2) with G evaluated directly from its roots, "
         "region truncated at |tau-x| <= %g l and s <= %g/decay rate. "
         "abs_accuracy = max(max|A1-A2|, max|A-B|, tanh-sinh error estimate, 2^-52 max|K|)"
         % (a2["inner_dps"], a2["outer_dps"], GRADE, a2["rtol"], a1["outer_dps"],
-           a1["inner_dps"], V_GAUSS, T_DECAY))
+           a1["inner_dps"], B_NODES, V_GAUSS, T_DECAY))
 
 
 def run_case(case, do_B=True):
@@ -1048,11 +1051,22 @@ Only `mpmath` (1.3) is needed.  Method (details in the script's docstring):
   interval, normalised integrand, bisection on the tanh-sinh error estimate.
 * **A1 (comparison, every entry)**: the same at %(out1)d/%(in1)d digits on a grid with every
   interval split (all nodes different).
-* **B (cross-check, up to 4 entries per file)**: composite Gauss-Legendre (16 nodes/panel,
+* **B (cross-check, up to 4 entries per file)**: composite Gauss-Legendre (24 nodes/panel,
   32 digits) of the raw 2-D integrand `G_d(t-tau) G_d'(t'-x) exp(-(tau-x)^2/l^2)` with `G`
   evaluated directly from its roots — no error functions at all.
 * `abs_accuracy = max(max|A1-A2|, max|A-B|, tanh-sinh error estimate, 2^-52 max|K|)`.
   %(dominant)s
+
+Further checks done while writing the generator: `--selftest` (the lattice-Taylor `erfc`
+agrees with `mpmath.erfc` to the working precision; the closed-form inner integral agrees
+with `mpmath.quad` of the raw x-integral); method B converges to A as its node count grows
+(e.g. `tiny_l1e-3_D2_cross` K[4][0]: relative 2.7e-15, 9.0e-22, 3.8e-27 with 16, 24, 32 nodes
+per panel); symmetric files are exactly symmetric, positive semi-definite to rounding, and
+`symmetry_check` (one entry recomputed with the closed form in the other variable) agrees to
+~1e-23 max|K|; `g_over_1e-04.json` has the same parameters as
+`../shared/vectors/kernel/quadrature/c13_nearcrit_over_1e-4.json` (computed elsewhere,
+independently) and agrees with it bit for bit; `large_l1e4_D1` matches the l -> infinity
+limit (product of step responses) to 2e-7 relative, as expected for t/l ~ 5e-4.
 
 ## Files
 

@@ -167,7 +167,7 @@ impl LfmEmission {
             });
         }
         for w in chi.windows(2) {
-            if !(w[1] > w[0]) {
+            if w[1] <= w[0] || !w[1].is_finite() || w[0] < 0.0 {
                 return Err(LfmError::NotIncreasing {
                     name: "sample_locations",
                     value: w[1],
@@ -360,6 +360,9 @@ impl Emission for LfmEmission {
     }
 }
 
+/// A cached evaluation: the point, the objective and its gradient.
+type Evaluated = (Vec<f64>, f64, Vec<f64>);
+
 /// The M-step problem of one state: minimise `−L(θ)/N` over
 /// `x = (log B, log C, S, log l, log(σ² − floor))`, remembering the best point evaluated.
 struct MStepProblem<'a> {
@@ -370,7 +373,7 @@ struct MStepProblem<'a> {
     d: usize,
     q: usize,
     floor: f64,
-    cache: Mutex<Option<(Vec<f64>, f64, Vec<f64>)>>,
+    cache: Mutex<Option<Evaluated>>,
     best: Mutex<Option<(f64, Vec<f64>)>>,
 }
 
@@ -404,10 +407,10 @@ impl MStepProblem<'_> {
     }
 
     fn eval(&self, x: &[f64]) -> Result<(f64, Vec<f64>), LfmError> {
-        if let Some((cx, f, g)) = self.cache.lock().expect("cache lock").as_ref() {
-            if cx.as_slice() == x {
-                return Ok((*f, g.clone()));
-            }
+        if let Some((cx, f, g)) = self.cache.lock().expect("cache lock").as_ref()
+            && cx.as_slice() == x
+        {
+            return Ok((*f, g.clone()));
         }
         let (st, penalty, pgrad) = self.clamped(x)?;
         let (value, grad) = stats_objective(
@@ -677,7 +680,7 @@ impl LearnEmission for LfmEmission {
         let chi = options.sample_locations.clone();
         let s = chi.len();
         let (end_var, all_var) = residual_scale(sequences, s, d);
-        if !(all_var > 0.0) {
+        if all_var <= 0.0 || !all_var.is_finite() {
             return Err(LfmError::ConstantData);
         }
         let floor = 1e-6 * all_var;

@@ -66,7 +66,7 @@ impl Cholesky {
                     } else {
                         jitter * 10.0
                     };
-                    if !(next > 0.0) || next > max_rel_jitter * mean_diag.abs() {
+                    if next <= 0.0 || !next.is_finite() || next > max_rel_jitter * mean_diag.abs() {
                         return Err(LfmError::NotPositiveDefinite {
                             size: n,
                             pivot,
@@ -285,6 +285,9 @@ pub fn log_density_stats(
     Ok((value, w))
 }
 
+/// `(free indices, conditional mean, conditional covariance)`, as returned by [`condition`].
+pub type Conditional = (Vec<usize>, Vec<f64>, Mat<f64>);
+
 /// The Gaussian conditional of the entries not in `observed` given the entries in `observed`
 /// take `values`, under `N(0, K)`.
 ///
@@ -299,7 +302,7 @@ pub fn condition(
     k: MatRef<'_, f64>,
     observed: &[usize],
     values: &[f64],
-) -> Result<(Vec<usize>, Vec<f64>, Mat<f64>), LfmError> {
+) -> Result<Conditional, LfmError> {
     check_square(k)?;
     let n = k.nrows();
     if values.len() != observed.len() {
@@ -416,6 +419,70 @@ pub fn sample<R: Rng + ?Sized>(chol: &Cholesky, m: usize, rng: &mut R) -> Mat<f6
     chol.factor() * z
 }
 
+/// The sufficient-statistics objective of one LFM state and its gradient with respect to every
+/// parameter, as the M-step needs it.
+///
+/// # Formula
+/// With `K = K_yy(θ)` on `layout` (symmetric, `p × p`), `n = Σ γ` and `Σ = Σ γ r rᵀ`:
+///
+/// ```text
+/// L(θ) = −½ tr(K⁻¹ Σ) − ½ n log|K| − ½ n p log 2π
+///        + [½ n log|K_00| + ½ n m log 2π]                 (when leading = m > 0)
+/// ∂L/∂θ = tr(W ∂K/∂θ),  W = ½(K⁻¹ Σ K⁻¹ − n K⁻¹) + [½ n K_00⁻¹ on the leading block]
+/// ```
+///
+/// The bracketed terms turn the joint density into the conditional density of the remaining
+/// entries given the first `m` (the first sample of a segment, whose residual is zero); the
+/// factor of `K_00` is the leading block of the factor of `K`, so one factorisation serves both.
+///
+/// Returns `(L, grad)` with `grad` in the order of [`LfmParams::to_vec`] followed by the `D`
+/// noise variances. `jitter` is added to the diagonal (use the same value for a whole fit).
+///
+/// # Errors
+/// Shape mismatches, and [`LfmError::NotPositiveDefinite`] if `K + jitter·I` is not
+/// positive definite.
+pub fn stats_objective(
+    params: &LfmParams,
+    noise: &NoiseVar,
+    layout: &Layout,
+    n: f64,
+    scatter: MatRef<'_, f64>,
+    leading: usize,
+    jitter: f64,
+) -> Result<(f64, Vec<f64>), LfmError> {
+    let ev = KernelEval::new(params, layout, true)?;
+    let mut k = ev.matrix();
+    if !layout.is_symmetric() || noise.len() != params.n_outputs() {
+        return Err(LfmError::ShapeMismatch {
+            name: "noise_var or layout",
+            expected: params.n_outputs(),
+            found: noise.len(),
+        });
+    }
+    add_noise(&mut k, noise, layout);
+    let chol = Cholesky::with_fixed_jitter(k.as_ref(), jitter)?;
+    let (mut value, mut w) = log_density_stats(&chol, n, scatter)?;
+    if leading > 0 {
+        let m = leading.min(chol.dim());
+        value += 0.5 * n * (chol.log_det_leading(m) + m as f64 * LN_2PI);
+        let l00 = chol.factor().submatrix(0, 0, m, m).to_owned();
+        let c00 = Cholesky {
+            log_det: 0.0,
+            jitter,
+            l: l00,
+        };
+        let inv00 = c00.inverse();
+        for i in 0..m {
+            for j in 0..m {
+                w[(i, j)] += 0.5 * n * inv00[(i, j)];
+            }
+        }
+    }
+    let mut grad = ev.contract(w.as_ref());
+    grad.extend(crate::kernel::noise_contract(w.as_ref(), layout));
+    Ok((value, grad))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -530,68 +597,4 @@ mod tests {
             }
         }
     }
-}
-
-/// The sufficient-statistics objective of one LFM state and its gradient with respect to every
-/// parameter, as the M-step needs it.
-///
-/// # Formula
-/// With `K = K_yy(θ)` on `layout` (symmetric, `p × p`), `n = Σ γ` and `Σ = Σ γ r rᵀ`:
-///
-/// ```text
-/// L(θ) = −½ tr(K⁻¹ Σ) − ½ n log|K| − ½ n p log 2π
-///        + [½ n log|K_00| + ½ n m log 2π]                 (when leading = m > 0)
-/// ∂L/∂θ = tr(W ∂K/∂θ),  W = ½(K⁻¹ Σ K⁻¹ − n K⁻¹) + [½ n K_00⁻¹ on the leading block]
-/// ```
-///
-/// The bracketed terms turn the joint density into the conditional density of the remaining
-/// entries given the first `m` (the first sample of a segment, whose residual is zero); the
-/// factor of `K_00` is the leading block of the factor of `K`, so one factorisation serves both.
-///
-/// Returns `(L, grad)` with `grad` in the order of [`LfmParams::to_vec`] followed by the `D`
-/// noise variances. `jitter` is added to the diagonal (use the same value for a whole fit).
-///
-/// # Errors
-/// Shape mismatches, and [`LfmError::NotPositiveDefinite`] if `K + jitter·I` is not
-/// positive definite.
-pub fn stats_objective(
-    params: &LfmParams,
-    noise: &NoiseVar,
-    layout: &Layout,
-    n: f64,
-    scatter: MatRef<'_, f64>,
-    leading: usize,
-    jitter: f64,
-) -> Result<(f64, Vec<f64>), LfmError> {
-    let ev = KernelEval::new(params, layout, true)?;
-    let mut k = ev.matrix();
-    if !layout.is_symmetric() || noise.len() != params.n_outputs() {
-        return Err(LfmError::ShapeMismatch {
-            name: "noise_var or layout",
-            expected: params.n_outputs(),
-            found: noise.len(),
-        });
-    }
-    add_noise(&mut k, noise, layout);
-    let chol = Cholesky::with_fixed_jitter(k.as_ref(), jitter)?;
-    let (mut value, mut w) = log_density_stats(&chol, n, scatter)?;
-    if leading > 0 {
-        let m = leading.min(chol.dim());
-        value += 0.5 * n * (chol.log_det_leading(m) + m as f64 * LN_2PI);
-        let l00 = chol.factor().submatrix(0, 0, m, m).to_owned();
-        let c00 = Cholesky {
-            log_det: 0.0,
-            jitter,
-            l: l00,
-        };
-        let inv00 = c00.inverse();
-        for i in 0..m {
-            for j in 0..m {
-                w[(i, j)] += 0.5 * n * inv00[(i, j)];
-            }
-        }
-    }
-    let mut grad = ev.contract(w.as_ref());
-    grad.extend(crate::kernel::noise_contract(w.as_ref(), layout));
-    Ok((value, grad))
 }

@@ -466,10 +466,10 @@ impl Table {
             xc.push(g);
         }
         let mut a = vec![C64::new(0.0, 0.0); nu * nu];
-        for x in 0..nu {
-            for y in 0..nu {
+        for (x, &ebx) in eb.iter().enumerate() {
+            for (y, &egy) in eg.iter().enumerate() {
                 let k = x * nu + y;
-                a[k] = e1[layout.diff_idx[k] as usize] - eg[y] * eb[x];
+                a[k] = e1[layout.diff_idx[k] as usize] - egy * ebx;
             }
         }
         let mut t = Self {

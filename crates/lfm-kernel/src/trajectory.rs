@@ -27,7 +27,7 @@ impl Trajectory {
         if n_outputs == 0 {
             return Err(LfmError::Empty { name: "outputs" });
         }
-        if data.len() % n_outputs != 0 {
+        if !data.len().is_multiple_of(n_outputs) {
             return Err(LfmError::ShapeMismatch {
                 name: "trajectory data",
                 expected: (data.len() / n_outputs + 1) * n_outputs,

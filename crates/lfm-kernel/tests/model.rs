@@ -2,7 +2,7 @@
 //! determinism across thread counts, sampling/prediction, and the thesis' trained walking
 //! model.
 
-#![allow(clippy::print_stderr)]
+#![allow(clippy::print_stderr, clippy::needless_range_loop)]
 
 mod common;
 

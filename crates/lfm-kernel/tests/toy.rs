@@ -1,7 +1,7 @@
 //! The HMM-LFM model against the original code on the toy set (`shared/vectors/model/toy/`):
 //! likelihoods, Viterbi paths, emission densities, posteriors and one E-step's update.
 
-#![allow(clippy::print_stderr)]
+#![allow(clippy::print_stderr, clippy::needless_range_loop)]
 
 mod common;
 

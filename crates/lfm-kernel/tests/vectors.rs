@@ -1,7 +1,7 @@
 //! The kernel against every reference matrix in `shared/vectors/kernel/` and against the
 //! project's own high-precision fixtures in `tests/fixtures/`.
 
-#![allow(clippy::print_stderr)]
+#![allow(clippy::print_stderr, clippy::needless_range_loop)]
 
 mod common;
 
