@@ -208,7 +208,7 @@ impl Layout {
             }
             diff_idx[k as usize] = (diffs.len() - 1) as u32;
         }
-        // Use the exact value 0 for the zero difference and an odd-symmetric representative.
+        // The zero difference is represented by exactly 0.
         for dv in diffs.iter_mut() {
             if dv.abs() <= tol {
                 *dv = 0.0;
