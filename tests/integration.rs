@@ -1,9 +1,20 @@
-//! End-to-end tests that run the real `hmmlfm` binary.
+//! End-to-end tests that run the real `hmmlfm` binary: help, the bundled example, the
+//! sample → fit → segment round trip, output formats, thread independence, data safety and
+//! bad input (exit code 2, one clear line naming the file and line or field, no partial
+//! output).
 
-use std::process::Command;
+#![allow(clippy::print_stderr)]
 
-fn hmmlfm() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_hmmlfm"))
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use common::thesis::{best_permutation_accuracy, generating_model};
+use common::*;
+use lfm_kernel::HmmLfm;
+
+fn example(name: &str) -> PathBuf {
+    repo_root().join("examples").join(name)
 }
 
 #[test]
@@ -18,4 +29,757 @@ fn version_flag_prints_the_package_version() {
 fn unknown_usage_exits_with_code_two() {
     let out = hmmlfm().arg("frobnicate").output().expect("run hmmlfm");
     assert_eq!(out.status.code(), Some(2));
+    let out = run(["fit", "x.csv", "--states", "zero"]);
+    assert_eq!(out.status.code(), Some(2));
+    let out = run(["fit", "x.csv", "--scale=-3"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("expected max-abs, none or a positive number"));
+}
+
+#[test]
+fn help_explains_every_flag_with_examples() {
+    let top = run_ok(["--help"]);
+    for word in [
+        "fit",
+        "segment",
+        "sample",
+        "score",
+        "Examples:",
+        "Exit codes",
+    ] {
+        assert!(top.contains(word), "--help lacks {word}:\n{top}");
+    }
+    let flags: [(&str, &[&str]); 4] = [
+        (
+            "fit",
+            &[
+                "--output",
+                "--states",
+                "--forces",
+                "--segment-len",
+                "--times",
+                "--scale",
+                "--first-point",
+                "--max-iter",
+                "--tol",
+                "--n-init",
+                "--seed",
+                "--init",
+                "--pseudo-count",
+                "--threads",
+                "--columns",
+                "--joints",
+                "--asf",
+                "--skip-frames",
+                "--resample",
+                "--amc-rate",
+            ],
+        ),
+        (
+            "segment",
+            &[
+                "--output",
+                "--posteriors",
+                "--format",
+                "--first-point",
+                "--threads",
+                "--columns",
+                "--joints",
+                "--asf",
+                "--skip-frames",
+                "--resample",
+            ],
+        ),
+        (
+            "sample",
+            &["--segments", "--sequences", "--seed", "--output"],
+        ),
+        (
+            "score",
+            &[
+                "--output",
+                "--format",
+                "--first-point",
+                "--threads",
+                "--columns",
+                "--joints",
+                "--asf",
+                "--skip-frames",
+                "--resample",
+            ],
+        ),
+    ];
+    for (sub, fl) in flags {
+        let help = run_ok([sub, "--help"]);
+        assert!(help.contains("Examples:"), "{sub} --help has no examples");
+        assert!(
+            help.contains(&format!("hmmlfm {sub} ")),
+            "{sub}: no example command"
+        );
+        for f in fl {
+            assert!(help.contains(f), "{sub} --help lacks {f}");
+        }
+        assert!(help.contains("e.g."), "{sub} --help has no flag examples");
+    }
+}
+
+#[test]
+fn the_bundled_example_is_the_thesis_model_and_its_sample() {
+    let text = std::fs::read_to_string(example("thesis_synthetic_model.json")).expect("read");
+    let model = HmmLfm::from_json(&text).expect("valid model");
+    assert_eq!(model.to_json(), generating_model().to_json());
+    // examples/synthetic.csv is exactly what its documented command writes
+    let model_path = example("thesis_synthetic_model.json");
+    let m = model_path.to_str().expect("utf-8 path");
+    let csv = run_ok([
+        "sample",
+        m,
+        "--segments",
+        "20",
+        "--sequences",
+        "6",
+        "--seed",
+        "1",
+    ]);
+    let committed = std::fs::read_to_string(example("synthetic.csv")).expect("read");
+    assert!(
+        csv == committed,
+        "examples/synthetic.csv is not what `hmmlfm sample examples/thesis_synthetic_model.json \
+         --segments 20 --sequences 6 --seed 1` writes: regenerate it"
+    );
+}
+
+/// States per segment from a samples CSV (`state` of frame `n(S−1)+1`, inside segment n).
+fn true_states(csv: &str, s: usize) -> Vec<Vec<usize>> {
+    let (header, rows) = read_csv(csv);
+    let col = |name: &str| header.iter().position(|h| h == name).expect(name);
+    let (cs, cf, cz) = (col("sequence"), col("frame"), col("state"));
+    let mut out: Vec<(String, Vec<usize>)> = Vec::new();
+    for r in &rows {
+        let f: usize = r[cf].parse().expect("frame");
+        if out.last().is_none_or(|(name, _)| *name != r[cs]) {
+            out.push((r[cs].clone(), Vec::new()));
+        }
+        if f % (s - 1) == 1 {
+            out.last_mut()
+                .expect("sequence")
+                .1
+                .push(r[cz].parse().expect("state"));
+        }
+    }
+    out.into_iter().map(|(_, z)| z).collect()
+}
+
+#[test]
+fn the_readme_command_fits_and_segments_the_bundled_example() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let model = tmp.path().join("model.json");
+    let data = example("synthetic.csv");
+    let o = hmmlfm()
+        .args([
+            "fit".as_ref(),
+            data.as_os_str(),
+            "-o".as_ref(),
+            model.as_os_str(),
+        ])
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(o.stdout.is_empty(), "fit -o printed results to stdout");
+    let err = stderr(&o);
+    for word in ["states used", "log-likelihood", "AIC", "BIC", "time"] {
+        assert!(err.contains(word), "summary lacks {word}:\n{err}");
+    }
+    let seg = run_ok([model.as_os_str(), data.as_os_str()].iter().fold(
+        vec![std::ffi::OsString::from("segment")],
+        |mut v, a| {
+            v.push(a.into());
+            v
+        },
+    ));
+    let decoded: Vec<Vec<usize>> = states_by_sequence(&seg)
+        .into_iter()
+        .map(|(_, z)| z)
+        .collect();
+    let truth = true_states(&std::fs::read_to_string(&data).expect("read"), 20);
+    let acc = best_permutation_accuracy(&decoded, &truth, 3);
+    eprintln!(
+        "bundled example: accuracy {:.1} % on its 120 training segments",
+        100.0 * acc
+    );
+    assert!(acc >= 0.95, "{acc}");
+}
+
+#[test]
+fn sample_fit_segment_round_trip_recovers_the_states() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let m = example("thesis_synthetic_model.json");
+    let (train, test, model) = (
+        tmp.path().join("train.csv"),
+        tmp.path().join("test.csv"),
+        tmp.path().join("fitted.json"),
+    );
+    for (path, seed) in [(&train, "11"), (&test, "12")] {
+        let mut a: Vec<std::ffi::OsString> = vec!["sample".into(), m.clone().into()];
+        for x in [
+            "--segments",
+            "20",
+            "--sequences",
+            "10",
+            "--seed",
+            seed,
+            "-o",
+        ] {
+            a.push(x.into());
+        }
+        a.push(path.into());
+        run_ok(&a);
+    }
+    // fit reads what sample writes without any flag
+    let t0 = std::time::Instant::now();
+    run_ok([
+        "fit".as_ref(),
+        train.as_os_str(),
+        "-o".as_ref(),
+        model.as_os_str(),
+    ]);
+    let fit_time = t0.elapsed().as_secs_f64();
+    let fitted = HmmLfm::from_json(&std::fs::read_to_string(&model).expect("read")).expect("json");
+    assert_eq!(fitted.outputs(), ["y0", "y1", "y2", "y3"]);
+    let seg = run_ok(["segment".as_ref(), model.as_os_str(), test.as_os_str()]);
+    let decoded: Vec<Vec<usize>> = states_by_sequence(&seg)
+        .into_iter()
+        .map(|(_, z)| z)
+        .collect();
+    let truth = true_states(&std::fs::read_to_string(&test).expect("read"), 20);
+    assert_eq!(decoded.len(), 10);
+    let acc = best_permutation_accuracy(&decoded, &truth, 3);
+    eprintln!(
+        "round trip: held-out accuracy {:.2} % on 200 segments (fit {fit_time:.1} s)",
+        100.0 * acc
+    );
+    assert!(acc >= 0.98, "held-out accuracy {acc}");
+}
+
+#[test]
+fn samples_follow_the_library_and_are_in_user_units() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let mut v: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(example("thesis_synthetic_model.json")).expect("read"),
+    )
+    .expect("json");
+    v["input_scale"] = serde_json::json!(2.5);
+    let scaled = write(tmp.path(), "scaled.json", v.to_string());
+    let csv = run_ok([
+        "sample".as_ref(),
+        scaled.as_os_str(),
+        "--segments".as_ref(),
+        "3".as_ref(),
+        "--sequences".as_ref(),
+        "2".as_ref(),
+        "--seed".as_ref(),
+        "5".as_ref(),
+    ]);
+    let (header, rows) = read_csv(&csv);
+    assert_eq!(
+        header,
+        ["sequence", "frame", "state", "y0", "y1", "y2", "y3"]
+    );
+    assert_eq!(rows.len(), 2 * (3 * 19 + 1));
+    let truth = generating_model();
+    for seq in 0..2 {
+        let (y, z) = truth.sample(3, 5 * 1_000_003 + seq as u64).expect("sample");
+        for f in 0..y.n_frames() {
+            let r = &rows[seq * y.n_frames() + f];
+            assert_eq!(r[0], seq.to_string());
+            assert_eq!(r[1], f.to_string());
+            // a frame shared by two segments carries the later segment's state
+            assert_eq!(r[2], z[(f / 19).min(2)].to_string(), "frame {f}");
+            for d in 0..4 {
+                let x: f64 = r[3 + d].parse().expect("number");
+                assert!((x - 2.5 * y.frame(f)[d]).abs() <= 1e-12 * (1.0 + x.abs()));
+            }
+        }
+    }
+}
+
+#[test]
+fn segment_and_score_formats() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let m = example("thesis_synthetic_model.json");
+    let data = example("synthetic.csv");
+    let base = |sub: &str| -> Vec<std::ffi::OsString> {
+        vec![sub.into(), m.clone().into(), data.clone().into()]
+    };
+    // CSV with posteriors
+    let mut a = base("segment");
+    a.push("--posteriors".into());
+    let csv = run_ok(&a);
+    let (header, rows) = read_csv(&csv);
+    assert_eq!(
+        header,
+        [
+            "sequence",
+            "segment",
+            "start_frame",
+            "end_frame",
+            "state",
+            "p_0",
+            "p_1",
+            "p_2"
+        ]
+    );
+    assert_eq!(rows.len(), 120);
+    assert_eq!(rows[0][0], format!("{}#0", data.display()));
+    for r in &rows {
+        let n: usize = r[1].parse().expect("segment");
+        assert_eq!(r[2], (19 * n).to_string());
+        assert_eq!(r[3], (19 * n + 19).to_string());
+        let p: f64 = r[5..].iter().map(|x| x.parse::<f64>().expect("p")).sum();
+        assert!((p - 1.0).abs() < 1e-9);
+    }
+    // JSON, chosen by the -o extension, with the same states
+    let out = tmp.path().join("seg.json");
+    let mut a = base("segment");
+    a.extend(["--posteriors".into(), "-o".into(), out.clone().into()]);
+    assert!(run_ok(&a).is_empty(), "results went to stdout despite -o");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).expect("read")).expect("json");
+    let seqs = v["sequences"].as_array().expect("sequences");
+    assert_eq!(seqs.len(), 6);
+    let by_csv = states_by_sequence(&csv);
+    for (s, (name, z)) in seqs.iter().zip(&by_csv) {
+        assert_eq!(s["sequence"].as_str(), Some(name.as_str()));
+        let states: Vec<usize> = s["states"]
+            .as_array()
+            .expect("states")
+            .iter()
+            .map(|x| x.as_u64().expect("state") as usize)
+            .collect();
+        assert_eq!(&states, z);
+        assert!(s["log_probability"].as_f64().expect("lp").is_finite());
+        assert_eq!(s["start_frames"][1].as_u64(), Some(19));
+        assert_eq!(s["posteriors"].as_array().expect("posteriors").len(), 20);
+    }
+    // scores: CSV and JSON agree with the library
+    let csv = run_ok(base("score"));
+    let (header, rows) = read_csv(&csv);
+    assert_eq!(header, ["sequence", "segments", "log_likelihood"]);
+    let mut a = base("score");
+    a.extend(["--format".into(), "json".into()]);
+    let v: serde_json::Value = serde_json::from_str(&run_ok(&a)).expect("json");
+    let inputs =
+        hmmlfm::input::read_inputs(std::slice::from_ref(&data), &Default::default()).expect("read");
+    let truth = generating_model();
+    let mut total = 0.0;
+    for (i, (r, s)) in rows.iter().zip(&inputs.sequences).enumerate() {
+        let ll = truth.score(&s.trajectory).expect("score");
+        let x: f64 = r[2].parse().expect("ll");
+        assert_eq!(r[1], "20");
+        assert!((x - ll).abs() <= 1e-12 * ll.abs(), "{x} vs {ll}");
+        assert_eq!(v["sequences"][i]["log_likelihood"].as_f64(), Some(x));
+        total += x;
+    }
+    assert!((v["total"].as_f64().expect("total") - total).abs() <= 1e-9 * total.abs());
+}
+
+#[test]
+fn results_do_not_depend_on_the_number_of_threads() {
+    let data = example("synthetic.csv");
+    let fit = |threads: &str| {
+        run_ok([
+            "fit".as_ref(),
+            data.as_os_str(),
+            "--n-init".as_ref(),
+            "2".as_ref(),
+            "--max-iter".as_ref(),
+            "3".as_ref(),
+            "--seed".as_ref(),
+            "9".as_ref(),
+            "--threads".as_ref(),
+            threads.as_ref(),
+        ])
+    };
+    let one = fit("1");
+    assert!(one.contains("\"format\": \"hmmlfm-model\""));
+    assert_eq!(one, fit("2"));
+}
+
+#[test]
+fn skip_frames_and_resample() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let m = example("thesis_synthetic_model.json");
+    let (y, _) = generating_model().sample(3, 1).expect("sample");
+    // irregular times: frame i at 0.1 i + 0.03 sin(i)
+    let mut text = String::from("time,y0,y1,y2,y3\n");
+    for f in 0..y.n_frames() {
+        let t = 0.1 * f as f64 + 0.03 * (f as f64).sin();
+        let v = y.frame(f);
+        text += &format!("{t},{},{},{},{}\n", v[0], v[1], v[2], v[3]);
+    }
+    let irregular = write(tmp.path(), "irregular.csv", &text);
+    let o = run([m.as_os_str(), irregular.as_os_str()].iter().fold(
+        vec![std::ffi::OsString::from("score")],
+        |mut v, a| {
+            v.push(a.into());
+            v
+        },
+    ));
+    assert_eq!(o.status.code(), Some(2));
+    let e = stderr(&o);
+    assert!(
+        e.contains("irregular.csv:4: the time column is not uniform"),
+        "{e}"
+    );
+    assert!(e.contains("--resample"), "{e}");
+    let mut a: Vec<std::ffi::OsString> =
+        vec!["score".into(), m.clone().into(), irregular.clone().into()];
+    a.extend([
+        "--resample".into(),
+        "10".into(),
+        "--skip-frames".into(),
+        "1".into(),
+    ]);
+    let o = run(&a);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (_, rows) = read_csv(&String::from_utf8(o.stdout.clone()).expect("utf-8"));
+    // 58 frames, 1 skipped; the other 57 span 5.59 s: 56 frames at 10 Hz, 2 segments (39
+    // frames), 17 dropped
+    assert_eq!(rows[0][1], "2");
+    let e = stderr(&o);
+    assert!(
+        e.contains("56 frames after skipping 1 and resampling at 10 Hz"),
+        "{e}"
+    );
+    assert!(e.contains("17 trailing frames dropped"), "{e}");
+}
+
+/// Runs a command that must fail on bad input: exit code 2, exactly one `error:` line that
+/// contains every `expected` piece, no panic, and no `out` file left behind.
+fn bad_input(args: &[&std::ffi::OsStr], out: &Path, expected: &[&str]) {
+    let o = hmmlfm().args(args).output().expect("run hmmlfm");
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+    assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
+    let errors: Vec<&str> = err.lines().filter(|l| l.contains("error:")).collect();
+    assert_eq!(errors.len(), 1, "{args:?}: {err}");
+    for piece in expected {
+        assert!(
+            errors[0].contains(piece),
+            "{args:?}: {:?} lacks {piece:?}",
+            errors[0]
+        );
+    }
+    assert!(!out.exists(), "{args:?} left {} behind", out.display());
+    assert!(o.stdout.is_empty(), "{args:?} printed results");
+    let leftovers: Vec<_> = std::fs::read_dir(out.parent().expect("dir"))
+        .expect("list")
+        .filter_map(Result::ok)
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty(), "temporary files left: {leftovers:?}");
+}
+
+const ASF: &str = "# test skeleton\n:version 1.10\n:name VICON\n:units\n  angle deg\n:root\n   order TX TY TZ RX RY RZ  \n:bonedata\n  begin\n     id 1\n     name knee\n     dof rx\n     limits (-10.0 170.0)\n  end\n  begin\n     id 2\n     name hip\n     dof ry rz\n     limits (-20.0 10.0)\n            (0.0 20.0)\n  end\n:hierarchy\n  begin\n    root knee hip\n  end\n";
+
+fn amc_text(frames: usize, edit: impl Fn(usize, &str) -> Option<String>) -> String {
+    let mut s = String::from("#!OML:ASF F:\\x.ASF\n:FULLY-SPECIFIED\n:DEGREES\n");
+    for f in 1..=frames {
+        s += &format!("{f}\n");
+        for line in [
+            format!("root 1 2 3 4 5 {f}"),
+            format!("hip {} 0.5", f as f64 * 0.1),
+            format!("knee {}e-001", f),
+        ] {
+            match edit(f, &line) {
+                Some(l) if l.is_empty() => {}
+                Some(l) => s += &format!("{l}\n"),
+                None => s += &format!("{line}\n"),
+            }
+        }
+    }
+    s
+}
+
+#[test]
+fn bad_input_fails_cleanly_with_one_line_naming_the_place() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let dir = tmp.path();
+    let out = dir.join("out.json");
+    let os = |s: &str| std::ffi::OsString::from(s);
+    let p = |path: &Path| path.as_os_str().to_os_string();
+    let fit = |file: &Path, extra: &[&str]| -> Vec<std::ffi::OsString> {
+        let mut v = vec![os("fit"), p(file)];
+        v.extend(extra.iter().map(|s| os(s)));
+        v.extend([os("-o"), p(&out)]);
+        v
+    };
+    let check = |args: Vec<std::ffi::OsString>, expected: &[&str]| {
+        let refs: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
+        bad_input(&refs, &out, expected);
+    };
+
+    // CSV
+    let header = "y0,y1\n";
+    let rows: String = (0..40).map(|i| format!("{},{}\n", i, i * 2)).collect();
+    let cases: [(&str, String, &[&str]); 8] = [
+        (
+            "empty.csv",
+            String::new(),
+            &["empty.csv: empty file", "header row"],
+        ),
+        ("header.csv", header.into(), &["header.csv: no data rows"]),
+        (
+            "text.csv",
+            format!("{header}1,2\n3,abc\n{rows}"),
+            &["text.csv:3:", "column \"y1\"", "\"abc\" is not a number"],
+        ),
+        (
+            "nan.csv",
+            format!("{header}1,NaN\n{rows}"),
+            &["nan.csv:2:", "NaN is not a finite"],
+        ),
+        (
+            "inf.csv",
+            format!("{header}{rows}-inf,1\n"),
+            &["inf.csv:42:", "-inf is not a finite"],
+        ),
+        (
+            "ragged.csv",
+            format!("{header}1,2\n3\n{rows}"),
+            &["ragged.csv:3:", "row has 1 fields, the header has 2"],
+        ),
+        (
+            "short.csv",
+            format!("{header}{}", &rows[..rows.find("10,").expect("row 10")]),
+            &[
+                "short.csv:",
+                "10 frames, fewer than one segment of 20 frames",
+            ],
+        ),
+        (
+            "blank.csv",
+            format!("{header}1,\n{rows}"),
+            &["blank.csv:2:", "column \"y1\" is empty"],
+        ),
+    ];
+    for (name, text, expected) in cases {
+        let f = write(dir, name, text);
+        check(fit(&f, &[]), expected);
+    }
+    let good = write(dir, "good.csv", format!("{header}{rows}"));
+    check(
+        fit(&good, &["--columns", "y0,y9"]),
+        &["good.csv: no column \"y9\""],
+    );
+    check(
+        fit(&good, &["--skip-frames", "1,2"]),
+        &["--skip-frames lists 2 numbers for 1 input files"],
+    );
+    check(
+        fit(&good, &["--skip-frames", "40"]),
+        &["good.csv: --skip-frames 40 drops all of its 40 frames"],
+    );
+    check(
+        fit(&good, &["--skip-frames", "25"]),
+        &["good.csv: 15 frames after skipping 25, fewer than one segment"],
+    );
+    let flat = write(dir, "flat.csv", format!("{header}{}", "1,1\n".repeat(40)));
+    check(fit(&flat, &["--scale", "none"]), &["fit:", "zero variance"]);
+
+    // AMC / ASF
+    let asf = write(dir, "skel.asf", ASF);
+    let ok_amc = write(dir, "ok.amc", amc_text(40, |_, _| None));
+    check(fit(&ok_amc, &[]), &["fit on AMC files needs --joints"]);
+    check(
+        fit(&ok_amc, &["--joints", "ankle.rx"]),
+        &["skel.asf: unknown joint \"ankle.rx\"", "no bone \"ankle\""],
+    );
+    check(
+        fit(&ok_amc, &["--joints", "knee.ry"]),
+        &["skel.asf: bone \"knee\" has no DOF \"ry\" (its DOFs: rx)"],
+    );
+    let missing = write(
+        dir,
+        "missing.amc",
+        amc_text(40, |f, l| {
+            (f == 7 && l.starts_with("hip")).then(String::new)
+        }),
+    );
+    check(
+        fit(&missing, &["--joints", "knee.rx"]),
+        &["missing.amc:", "frame 7 is missing bone(s) hip"],
+    );
+    let text_value = write(
+        dir,
+        "text.amc",
+        amc_text(40, |f, l| {
+            (f == 3 && l.starts_with("knee")).then(|| "knee 1.5x".into())
+        }),
+    );
+    check(
+        fit(&text_value, &["--joints", "knee"]),
+        &[
+            "text.amc:15:",
+            "bone \"knee\", DOF rx: \"1.5x\" is not a number",
+        ],
+    );
+    let no_asf_dir = dir.join("noasf");
+    std::fs::create_dir(&no_asf_dir).expect("mkdir");
+    let lonely = write(&no_asf_dir, "lonely.amc", amc_text(40, |_, _| None));
+    check(
+        fit(&lonely, &["--joints", "knee"]),
+        &["lonely.amc: no ASF skeleton", "--asf"],
+    );
+
+    // model JSON
+    let data = example("synthetic.csv");
+    let truth: serde_json::Value = serde_json::from_str(&generating_model().to_json()).expect("j");
+    let segment = |model: &Path| vec![os("segment"), p(model), p(&data), os("-o"), p(&out)];
+    let mutate = |f: &dyn Fn(&mut serde_json::Value)| {
+        let mut v = truth.clone();
+        f(&mut v);
+        v.to_string()
+    };
+    let models: Vec<(&str, String, &[&str])> = vec![
+        (
+            "notjson.json",
+            "{ this is not json".into(),
+            &[
+                "notjson.json: invalid model: (document): not a valid model JSON",
+                "line 1",
+            ],
+        ),
+        (
+            "version.json",
+            mutate(&|v| v["version"] = 2.into()),
+            &["version.json: invalid model: version: 2; this build reads version 1"],
+        ),
+        (
+            "missing.json",
+            mutate(&|v| {
+                v.as_object_mut().expect("object").remove("states");
+            }),
+            &["missing.json:", "missing field `states`"],
+        ),
+        (
+            "spring.json",
+            mutate(&|v| v["states"][1]["spring"][0] = (-1.0).into()),
+            &[
+                "spring.json:",
+                "states[1].spring[0]: -1; expected a positive number",
+            ],
+        ),
+        (
+            "nan.json",
+            truth
+                .to_string()
+                .replacen("\"lengthscale\":[10.0]", "\"lengthscale\":[NaN]", 1),
+            &["nan.json:", "not a valid model JSON"],
+        ),
+        (
+            "rows.json",
+            mutate(&|v| v["transition_matrix"][2] = serde_json::json!([0.5, 0.5, 0.5])),
+            &[
+                "rows.json:",
+                "transition_matrix[2]: sums to 1.5, expected 1",
+            ],
+        ),
+        (
+            "shape.json",
+            mutate(&|v| v["states"][0]["damper"] = serde_json::json!([1.0, 2.0])),
+            &["shape.json:", "states[0].damper: has 2 entries, expected 4"],
+        ),
+        (
+            "square.json",
+            mutate(&|v| v["transition_matrix"][0] = serde_json::json!([0.5, 0.5])),
+            &[
+                "square.json:",
+                "transition_matrix[0]: has 2 entries, expected 3",
+            ],
+        ),
+        (
+            "pi.json",
+            mutate(&|v| v["initial_probs"] = serde_json::json!([0.5, 0.5])),
+            &["pi.json:", "initial_probs: has 2 entries, expected 3"],
+        ),
+    ];
+    for (name, text, expected) in &models {
+        assert!(name.ends_with(".json"));
+        let f = write(dir, name, text);
+        check(segment(&f), expected);
+    }
+    assert!(truth.to_string().contains("\"lengthscale\":[10.0]"));
+    let good_model = write(dir, "good_model.json", truth.to_string());
+    let wrong_width = write(
+        dir,
+        "wide.csv",
+        format!("y0,y1,y2\n{}", "1,2,3\n".repeat(40)),
+    );
+    check(
+        vec![
+            os("score"),
+            p(&good_model),
+            p(&wrong_width),
+            os("-o"),
+            p(&out),
+        ],
+        &["wide.csv: no column \"y3\""],
+    );
+
+    // an output in a folder that does not exist is refused before any work
+    let nowhere = dir.join("no/such/folder/model.json");
+    let o = hmmlfm()
+        .args([os("fit"), p(&good), os("-o"), p(&nowhere)])
+        .output()
+        .expect("run");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("does not exist"), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("fitting"), "{}", stderr(&o));
+
+    // an output that is also an input is refused, and the input is untouched
+    let before = std::fs::read(&good).expect("read");
+    for args in [
+        vec![os("fit"), p(&good), os("-o"), p(&good)],
+        vec![
+            os("fit"),
+            p(&good),
+            os("-o"),
+            p(&dir.join("noasf/../good.csv")),
+        ],
+        vec![
+            os("segment"),
+            p(&good_model),
+            p(&data),
+            os("-o"),
+            p(&good_model),
+        ],
+        vec![
+            os("sample"),
+            p(&good_model),
+            os("--segments"),
+            os("2"),
+            os("-o"),
+            p(&good_model),
+        ],
+        vec![
+            os("fit"),
+            p(&ok_amc),
+            os("--joints"),
+            os("knee"),
+            os("-o"),
+            p(&asf),
+        ],
+    ] {
+        let o = hmmlfm().args(&args).output().expect("run");
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+        let e = stderr(&o);
+        assert!(e.contains("the output is also the input"), "{e}");
+    }
+    assert_eq!(std::fs::read(&good).expect("read"), before);
+    assert_eq!(
+        std::fs::read_to_string(&good_model).expect("read"),
+        truth.to_string()
+    );
+    assert_eq!(std::fs::read_to_string(&asf).expect("read"), ASF);
 }

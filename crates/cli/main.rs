@@ -1,19 +1,14 @@
-//! The `hmmlfm` command line (skeleton: subcommands arrive with the CLI issue).
+//! The `hmmlfm` command line: `fit`, `segment`, `sample` and `score` on CSV and CMU AMC
+//! trajectories, with JSON models (SPEC §7–8). See `hmmlfm --help`.
+//!
+//! Two stages, as in ripgrep: clap derive structs (`app::args`) are turned into one
+//! validated configuration per subcommand, which the subcommand's module runs. Only this
+//! binary prints: results to stdout (or `-o FILE`), everything human-facing to stderr.
 
 #![allow(clippy::print_stdout, clippy::print_stderr)]
 
+mod app;
+
 fn main() {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    match args.first().map(String::as_str) {
-        Some("--version") | Some("-V") => {
-            println!("hmmlfm {}", env!("CARGO_PKG_VERSION"));
-        }
-        _ => {
-            eprintln!(
-                "hmmlfm {}: the fit/segment/sample/score subcommands are not implemented yet",
-                env!("CARGO_PKG_VERSION")
-            );
-            std::process::exit(2);
-        }
-    }
+    std::process::exit(app::main());
 }

@@ -1,0 +1,504 @@
+//! The raw command line, as clap derive structs. `super::*::Config::new` turns each into a
+//! validated configuration.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use hmmlfm::input::SkipFrames;
+use lfm_kernel::{FirstPoint, InitStrategy, Scale};
+
+const ABOUT: &str = "Learn motor primitives from movement data: hidden Markov models whose \
+                     states are latent force models (HMM-LFM)";
+
+const LONG_ABOUT: &str = "\
+Learn motor primitives from movement data: hidden Markov models whose states are latent force
+models (HMM-LFM).
+
+A trajectory (CSV or CMU Acclaim AMC) is cut into segments of --segment-len frames that share
+one frame with the next segment; each segment is emitted by one hidden state, and each state is
+a second-order latent force model. `fit` learns a model and writes it as JSON, `segment` gives
+the most likely state of every segment (Viterbi), `score` the log-likelihood of every sequence,
+and `sample` draws new trajectories from a model.
+
+Results go to stdout unless -o FILE is given (files are written to a temporary file and renamed,
+so a failed command leaves no partial output). Messages, warnings and the progress bar go to
+stderr. Exit codes: 0 success, 2 usage or input error, 1 internal failure.";
+
+const EXAMPLES: &str = "\
+Examples:
+  # Fit the bundled synthetic data, then segment it
+  hmmlfm fit examples/synthetic.csv -o model.json
+  hmmlfm segment model.json examples/synthetic.csv
+
+  # The thesis' walking experiment from raw CMU AMC files (07.asf beside them)
+  hmmlfm fit 07_01.amc 07_02.amc 07_03.amc --joints ltibia.rx,rtibia.rx,lradius.rx,rradius.rx \\
+      --skip-frames 2,17,0 --forces 3 --scale 102.121 -o walking.json
+  hmmlfm score walking.json 07_10.amc 07_11.amc --skip-frames 83,100 --format json
+
+  # Draw 6 sequences of 20 segments from a model (the bundled examples/synthetic.csv)
+  hmmlfm sample examples/thesis_synthetic_model.json --segments 20 --sequences 6 --seed 1";
+
+/// The `hmmlfm` command line.
+#[derive(Debug, Parser)]
+#[command(
+    name = "hmmlfm",
+    version,
+    about = ABOUT,
+    long_about = LONG_ABOUT,
+    after_help = EXAMPLES,
+    propagate_version = true,
+    arg_required_else_help = true
+)]
+pub struct Cli {
+    /// The subcommand.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Fit a model to trajectories and write it as JSON.
+    #[command(long_about = FIT_ABOUT, after_help = FIT_EXAMPLES)]
+    Fit(FitArgs),
+    /// Segment trajectories: the most likely state of every segment (Viterbi).
+    #[command(long_about = SEGMENT_ABOUT, after_help = SEGMENT_EXAMPLES)]
+    Segment(SegmentArgs),
+    /// Draw trajectories from a model (CSV that `fit` reads back).
+    #[command(long_about = SAMPLE_ABOUT, after_help = SAMPLE_EXAMPLES)]
+    Sample(SampleArgs),
+    /// Log-likelihood of every sequence under a model.
+    #[command(long_about = SCORE_ABOUT, after_help = SCORE_EXAMPLES)]
+    Score(ScoreArgs),
+}
+
+const FIT_ABOUT: &str = "\
+Fit a model to trajectories and write it as JSON.
+
+Fits an HMM whose states are latent force models by (generalised) EM from --n-init seeded
+restarts, keeping the best. The defaults reproduce the thesis: 3 states, segments of 20 frames
+observed at 20 sample locations spread over 0.1…5.1. A progress bar (restart, iteration,
+log-likelihood, relative improvement, elapsed time) is drawn on stderr when stderr is a
+terminal; a summary (states used, log-likelihood, AIC/BIC, time) is printed at the end. The same
+--seed gives the same model whatever --threads is.";
+
+const FIT_EXAMPLES: &str = "\
+Examples:
+  hmmlfm fit examples/synthetic.csv -o model.json
+  hmmlfm fit a.csv b.csv --columns knee,elbow --states 4 --seed 7 -o model.json
+  hmmlfm fit 07_01.amc 07_02.amc --joints ltibia.rx,rtibia.rx,lradius.rx,rradius.rx \\
+      --skip-frames 2,17 --forces 3 --scale 102.121 --threads 2 -o walking.json
+  hmmlfm fit log.csv --resample 100 --first-point joint --n-init 8 --max-iter 200 -o m.json";
+
+const SEGMENT_ABOUT: &str = "\
+Segment trajectories: the most likely state of every segment (Viterbi).
+
+Writes CSV `sequence,segment,start_frame,end_frame,state` (frames 0-based and inclusive, counted
+after --skip-frames), with --posteriors also `p_0 … p_{K-1}`; or, with --format json,
+{\"sequences\": [{\"sequence\", \"states\", \"log_probability\", \"start_frames\",
+\"posteriors\"}]}. Outputs default to the model's outputs.";
+
+const SEGMENT_EXAMPLES: &str = "\
+Examples:
+  hmmlfm segment model.json examples/synthetic.csv
+  hmmlfm segment model.json walk.csv --posteriors -o segments.csv
+  hmmlfm segment walking.json 07_10.amc --skip-frames 83 --format json --first-point joint";
+
+const SAMPLE_ABOUT: &str = "\
+Draw trajectories from a model.
+
+Writes CSV `sequence,frame,state,<outputs>` in the user's units (values multiplied by the
+model's input_scale). A sequence of N segments has N·(S−1)+1 frames and starts at 0; `state` is
+the ground truth of every frame (a frame shared by two segments carries the later segment's
+state). `hmmlfm fit` reads the file back without flags: `sequence`, `frame` and `state` are
+reserved columns. Sequence i is drawn with seed `seed·1000003 + i`.";
+
+const SAMPLE_EXAMPLES: &str = "\
+Examples:
+  hmmlfm sample examples/thesis_synthetic_model.json --segments 20 --sequences 6 --seed 1 \\
+      -o examples/synthetic.csv
+  hmmlfm sample model.json --segments 50 | head";
+
+const SCORE_ABOUT: &str = "\
+Log-likelihood of every sequence under a model.
+
+Writes CSV `sequence,segments,log_likelihood`, or with --format json {\"sequences\":
+[{\"sequence\", \"segments\", \"log_likelihood\"}], \"total\": x}. Log-likelihoods are in model
+units (data divided by input_scale, no Jacobian term), in the model's first-point mode unless
+--first-point overrides it. The total is also printed on stderr.";
+
+const SCORE_EXAMPLES: &str = "\
+Examples:
+  hmmlfm score model.json held_out.csv
+  hmmlfm score walking.json 07_10.amc 07_11.amc --skip-frames 83,100 --format json
+  hmmlfm score thesis.json 07_10.amc --skip-frames 83 --first-point condition -o scores.csv";
+
+/// The flags that read trajectories, the same on every subcommand that reads them.
+#[derive(Debug, Args)]
+#[command(next_help_heading = "Input")]
+pub struct InputArgs {
+    /// Output columns of CSV files, comma-separated, e.g. `--columns knee,elbow`.
+    ///
+    /// Default: every column except the reserved `sequence`, `frame`, `time`, `state` and
+    /// `segment` (for `segment`/`score`: the model's outputs). A `sequence` column splits a
+    /// file into sequences named FILE#ID; a `time` column must be uniform unless --resample.
+    #[arg(long, value_delimiter = ',', value_name = "NAMES")]
+    pub columns: Option<Vec<String>>,
+    /// AMC channels, comma-separated: `bone.dof`, or a bone for all its DOFs, e.g.
+    /// `--joints ltibia.rx,lfemur`.
+    ///
+    /// `--joints ltibia.rx,rtibia.rx,lradius.rx,rradius.rx` are the thesis' knees and elbows;
+    /// a bone name alone selects all its DOFs (`lfemur` = lfemur.rx,lfemur.ry,lfemur.rz). DOFs come from the ASF
+    /// `dof` lines; the root is `root.tx … root.rz`. `fit` on AMC files requires it;
+    /// `segment`/`score` default to the model's outputs. Also accepted for CSV (as --columns).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "JOINTS",
+        conflicts_with = "columns"
+    )]
+    pub joints: Option<Vec<String>>,
+    /// The ASF skeleton of the AMC files, e.g. `--asf data/07/07.asf`.
+    ///
+    /// Default: the single `*.asf` file in each AMC file's folder.
+    #[arg(long, value_name = "FILE")]
+    pub asf: Option<PathBuf>,
+    /// Leading frames to drop: N for every file, or N1,N2,… one per input file, e.g.
+    /// `--skip-frames 2,17,0`.
+    ///
+    /// The thesis drops a different number per trial (07_01:2, 07_02:17, 07_03:0, …). For
+    /// a CSV with a `sequence` column, the file's number applies to each of its sequences.
+    /// Frames are counted after skipping everywhere (e.g. segment start_frame).
+    #[arg(long, value_name = "N|N1,N2,…")]
+    pub skip_frames: Option<SkipFrames>,
+    /// Resample onto a uniform grid of HZ frames per second (linear interpolation), e.g.
+    /// `--resample 100`.
+    ///
+    /// Needs a `time` column (CSV) or AMC files (read at
+    /// --amc-rate). Without it a `time` column whose steps vary by more than 1e-6 (relative)
+    /// is an error.
+    #[arg(long, value_name = "HZ")]
+    pub resample: Option<f64>,
+    /// Frame rate of AMC files in Hz, used only by --resample (CMU lists its trials at 120),
+    /// e.g. `--amc-rate 60`.
+    #[arg(long, value_name = "HZ", default_value_t = 120.0)]
+    pub amc_rate: f64,
+}
+
+/// `--first-point`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum FirstPointArg {
+    /// The density of each segment given its first sample (SPEC §3; default).
+    Condition,
+    /// The joint density of the whole residual (compatibility with the original code).
+    Joint,
+}
+
+impl From<FirstPointArg> for FirstPoint {
+    fn from(a: FirstPointArg) -> Self {
+        match a {
+            FirstPointArg::Condition => Self::Condition,
+            FirstPointArg::Joint => Self::Joint,
+        }
+    }
+}
+
+/// `--init`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum InitArg {
+    /// Cluster the segments (seeded k-means++), then fit each state to its cluster.
+    Cluster,
+    /// Plausible random parameters for the data.
+    Random,
+}
+
+impl From<InitArg> for InitStrategy {
+    fn from(a: InitArg) -> Self {
+        match a {
+            InitArg::Cluster => Self::Cluster,
+            InitArg::Random => Self::Random,
+        }
+    }
+}
+
+/// `--format`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum FormatArg {
+    /// Comma-separated values with a header row.
+    Csv,
+    /// JSON.
+    Json,
+}
+
+impl From<FormatArg> for hmmlfm::output::Format {
+    fn from(a: FormatArg) -> Self {
+        match a {
+            FormatArg::Csv => Self::Csv,
+            FormatArg::Json => Self::Json,
+        }
+    }
+}
+
+/// Parses `--scale max-abs|none|VALUE`.
+pub fn parse_scale(s: &str) -> Result<Scale, String> {
+    match s {
+        "max-abs" => Ok(Scale::MaxAbs),
+        "none" => Ok(Scale::None),
+        v => match v.parse::<f64>() {
+            Ok(x) if x > 0.0 && x.is_finite() => Ok(Scale::Value(x)),
+            _ => Err(format!(
+                "{v:?}: expected max-abs, none or a positive number (e.g. 102.121)"
+            )),
+        },
+    }
+}
+
+/// Parses `--times FIRST:LAST`.
+pub fn parse_times(s: &str) -> Result<(f64, f64), String> {
+    let bad = || format!("{s:?}: expected FIRST:LAST with 0 <= FIRST < LAST (e.g. 0.1:5.1)");
+    let (a, b) = s.split_once(':').ok_or_else(bad)?;
+    let (a, b): (f64, f64) = (
+        a.trim().parse().map_err(|_| bad())?,
+        b.trim().parse().map_err(|_| bad())?,
+    );
+    if a >= 0.0 && b > a && b.is_finite() {
+        Ok((a, b))
+    } else {
+        Err(bad())
+    }
+}
+
+fn positive(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!("{s:?}: expected a whole number >= 1")),
+    }
+}
+
+fn positive_f64(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if x > 0.0 && x.is_finite() => Ok(x),
+        _ => Err(format!("{s:?}: expected a positive number")),
+    }
+}
+
+fn non_negative_f64(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if x >= 0.0 && x.is_finite() => Ok(x),
+        _ => Err(format!("{s:?}: expected a number >= 0")),
+    }
+}
+
+/// `hmmlfm fit`.
+#[derive(Debug, Args)]
+pub struct FitArgs {
+    /// Training trajectories: CSV files, or CMU `.amc` files (with --joints).
+    #[arg(required = true, value_name = "FILES")]
+    pub files: Vec<PathBuf>,
+    /// Write the model JSON here (default: stdout), e.g. `-o model.json`.
+    #[arg(short, long, value_name = "MODEL.json")]
+    pub output: Option<PathBuf>,
+    #[command(flatten)]
+    pub input: InputArgs,
+    /// Number of hidden states K, e.g. `--states 4`.
+    #[arg(long, value_name = "K", default_value_t = 3, value_parser = positive, help_heading = "Model")]
+    pub states: usize,
+    /// Number of latent forces Q per state, e.g. `--forces 3` (the thesis' walking model).
+    #[arg(long, value_name = "Q", default_value_t = 1, value_parser = positive, help_heading = "Model")]
+    pub forces: usize,
+    /// Segment length S in frames (consecutive segments share one frame), e.g. `--segment-len 20`.
+    #[arg(long, value_name = "S", default_value_t = 20, help_heading = "Model")]
+    pub segment_len: usize,
+    /// First and last sample location of a segment: χ = linspace(FIRST, LAST, S), e.g. `--times 0.1:5.1`.
+    #[arg(long, value_name = "FIRST:LAST", default_value = "0.1:5.1", value_parser = parse_times, help_heading = "Model")]
+    pub times: (f64, f64),
+    /// Input scale (model value = raw value / scale): `max-abs` (the largest |value| over the
+    /// selected outputs of the training files, after --skip-frames), `none` (1) or a number,
+    /// e.g. `--scale 102.121` (the thesis' constant for CMU subject 07).
+    #[arg(long, value_name = "max-abs|none|VALUE", default_value = "max-abs", value_parser = parse_scale, help_heading = "Model")]
+    pub scale: Scale,
+    /// How a segment's first sample enters its density, e.g. `--first-point joint`.
+    #[arg(long, value_enum, value_name = "MODE", default_value_t = FirstPointArg::Condition, help_heading = "Model")]
+    pub first_point: FirstPointArg,
+    /// EM iteration limit per restart (reaching it is not an error), e.g. `--max-iter 200`.
+    #[arg(
+        long,
+        value_name = "N",
+        default_value_t = 100,
+        help_heading = "Fitting"
+    )]
+    pub max_iter: usize,
+    /// Stop when the relative improvement of the log-likelihood falls below TOL, e.g. `--tol 1e-8`.
+    #[arg(long, value_name = "TOL", default_value_t = 1e-6, value_parser = positive_f64, help_heading = "Fitting")]
+    pub tol: f64,
+    /// Restarts from seeded initialisations; the best is kept, e.g. `--n-init 8`.
+    #[arg(long, value_name = "N", default_value_t = 4, value_parser = positive, help_heading = "Fitting")]
+    pub n_init: usize,
+    /// Seed of every random choice, e.g. `--seed 7`.
+    #[arg(
+        long,
+        value_name = "SEED",
+        default_value_t = 0,
+        help_heading = "Fitting"
+    )]
+    pub seed: u64,
+    /// Initialisation strategy of each restart, e.g. `--init random`.
+    #[arg(long, value_enum, value_name = "STRATEGY", default_value_t = InitArg::Cluster, help_heading = "Fitting")]
+    pub init: InitArg,
+    /// Dirichlet pseudo-count added to the counts of π and A, e.g. `--pseudo-count 1`.
+    #[arg(long, value_name = "C", default_value_t = 0.0, value_parser = non_negative_f64, help_heading = "Fitting")]
+    pub pseudo_count: f64,
+    /// Worker threads (default: one per core); results do not depend on it, e.g. `--threads 2`.
+    #[arg(long, value_name = "N", value_parser = positive, help_heading = "Fitting")]
+    pub threads: Option<usize>,
+}
+
+/// `hmmlfm segment`.
+#[derive(Debug, Args)]
+pub struct SegmentArgs {
+    /// The model JSON (written by `hmmlfm fit`).
+    #[arg(value_name = "MODEL.json")]
+    pub model: PathBuf,
+    /// Trajectories to segment: CSV or `.amc` files.
+    #[arg(required = true, value_name = "FILES")]
+    pub files: Vec<PathBuf>,
+    /// Write the segmentation here (default: stdout), e.g. `-o segments.csv`.
+    #[arg(short, long, value_name = "FILE")]
+    pub output: Option<PathBuf>,
+    /// Also write the posterior state probabilities p_0 … p_{K-1} of every segment, e.g.
+    /// `hmmlfm segment model.json walk.csv --posteriors`.
+    #[arg(long)]
+    pub posteriors: bool,
+    /// Output format (default: json when -o ends in .json, else csv), e.g. `--format json`.
+    #[arg(long, value_enum, value_name = "FORMAT")]
+    pub format: Option<FormatArg>,
+    /// Evaluate in this first-point mode instead of the model's, e.g. `--first-point joint`.
+    #[arg(long, value_enum, value_name = "MODE")]
+    pub first_point: Option<FirstPointArg>,
+    /// Worker threads (default: one per core); results do not depend on it, e.g. `--threads 2`.
+    #[arg(long, value_name = "N", value_parser = positive)]
+    pub threads: Option<usize>,
+    #[command(flatten)]
+    pub input: InputArgs,
+}
+
+/// `hmmlfm score`.
+#[derive(Debug, Args)]
+pub struct ScoreArgs {
+    /// The model JSON (written by `hmmlfm fit`).
+    #[arg(value_name = "MODEL.json")]
+    pub model: PathBuf,
+    /// Trajectories to score: CSV or `.amc` files.
+    #[arg(required = true, value_name = "FILES")]
+    pub files: Vec<PathBuf>,
+    /// Write the scores here (default: stdout), e.g. `-o scores.csv`.
+    #[arg(short, long, value_name = "FILE")]
+    pub output: Option<PathBuf>,
+    /// Output format (default: json when -o ends in .json, else csv), e.g. `--format json`.
+    #[arg(long, value_enum, value_name = "FORMAT")]
+    pub format: Option<FormatArg>,
+    /// Evaluate in this first-point mode instead of the model's, e.g. `--first-point condition`.
+    #[arg(long, value_enum, value_name = "MODE")]
+    pub first_point: Option<FirstPointArg>,
+    /// Worker threads (default: one per core); results do not depend on it, e.g. `--threads 2`.
+    #[arg(long, value_name = "N", value_parser = positive)]
+    pub threads: Option<usize>,
+    #[command(flatten)]
+    pub input: InputArgs,
+}
+
+/// `hmmlfm sample`.
+#[derive(Debug, Args)]
+pub struct SampleArgs {
+    /// The model JSON.
+    #[arg(value_name = "MODEL.json")]
+    pub model: PathBuf,
+    /// Segments per sequence N (each sequence has N·(S−1)+1 frames), e.g. `--segments 20`.
+    #[arg(long, value_name = "N", value_parser = positive)]
+    pub segments: usize,
+    /// Number of sequences, e.g. `--sequences 4`.
+    #[arg(long, value_name = "M", default_value_t = 1, value_parser = positive)]
+    pub sequences: usize,
+    /// Seed (sequence i uses seed·1000003 + i), e.g. `--seed 1`.
+    #[arg(long, value_name = "SEED", default_value_t = 0)]
+    pub seed: u64,
+    /// Write the samples here (default: stdout), e.g. `-o synthetic.csv`.
+    #[arg(short, long, value_name = "FILE")]
+    pub output: Option<PathBuf>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn the_command_line_is_consistent() {
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn fit_defaults_are_the_library_defaults() {
+        let cli = Cli::try_parse_from(["hmmlfm", "fit", "x.csv"]).unwrap();
+        let Command::Fit(a) = cli.command else {
+            panic!("fit")
+        };
+        let d = lfm_kernel::FitOptions::default();
+        assert_eq!(a.states, d.n_states);
+        assert_eq!(a.forces, d.n_forces);
+        assert_eq!(a.segment_len, d.segment_len);
+        assert_eq!(a.times, d.times);
+        assert_eq!(a.scale, d.scale);
+        assert_eq!(FirstPoint::from(a.first_point), d.first_point);
+        assert_eq!(a.max_iter, d.max_iter);
+        assert_eq!(a.tol, d.tol);
+        assert_eq!(a.n_init, d.n_init);
+        assert_eq!(a.seed, d.seed);
+        assert_eq!(InitStrategy::from(a.init), d.init);
+        assert_eq!(a.pseudo_count, d.pseudo_count);
+    }
+
+    #[test]
+    fn every_flag_and_argument_has_help_with_an_example() {
+        let cli = Cli::command();
+        for sub in cli.get_subcommands() {
+            assert!(
+                sub.get_after_help().is_some(),
+                "{}: no examples",
+                sub.get_name()
+            );
+            for arg in sub.get_arguments() {
+                let id = arg.get_id().as_str();
+                if id == "help" || id == "version" {
+                    continue;
+                }
+                let help = format!(
+                    "{} {}",
+                    arg.get_help().map(ToString::to_string).unwrap_or_default(),
+                    arg.get_long_help()
+                        .map(ToString::to_string)
+                        .unwrap_or_default()
+                );
+                assert!(help.trim().len() > 10, "{} {id}: no help", sub.get_name());
+                if arg.get_long().is_some() {
+                    assert!(
+                        help.to_lowercase().contains("e.g."),
+                        "{} --{id}: no example",
+                        sub.get_name()
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn scale_and_times_parse() {
+        assert_eq!(parse_scale("max-abs"), Ok(Scale::MaxAbs));
+        assert_eq!(parse_scale("none"), Ok(Scale::None));
+        assert_eq!(parse_scale("102.121"), Ok(Scale::Value(102.121)));
+        assert!(parse_scale("-1").is_err());
+        assert_eq!(parse_times("0.1:5.1"), Ok((0.1, 5.1)));
+        assert!(parse_times("5:1").is_err());
+        assert!(parse_times("1").is_err());
+    }
+}

@@ -1,0 +1,127 @@
+//! The command line's error type: a message that names the file and line or field, and the
+//! exit code it maps to (SPEC §8: 2 for usage and input errors, 1 for internal failures).
+
+use std::fmt;
+use std::path::Path;
+
+use lfm_kernel::LfmError;
+
+/// What kind of failure an error is, which decides the exit code.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ErrorKind {
+    /// A bad flag or flag combination (exit code 2).
+    Usage,
+    /// Unreadable, malformed or unsuitable input, or an output that cannot be written
+    /// (exit code 2).
+    Input,
+    /// Something that should not happen on valid input (exit code 1).
+    Internal,
+}
+
+/// An error of the command line: one line of text and its kind.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CliError {
+    kind: ErrorKind,
+    message: String,
+}
+
+impl CliError {
+    /// A usage error.
+    pub fn usage(message: impl Into<String>) -> Self {
+        Self {
+            kind: ErrorKind::Usage,
+            message: message.into(),
+        }
+    }
+
+    /// An input error.
+    pub fn input(message: impl Into<String>) -> Self {
+        Self {
+            kind: ErrorKind::Input,
+            message: message.into(),
+        }
+    }
+
+    /// An internal failure.
+    pub fn internal(message: impl Into<String>) -> Self {
+        Self {
+            kind: ErrorKind::Internal,
+            message: message.into(),
+        }
+    }
+
+    /// An input error at `file:line`.
+    pub fn at_line(file: &str, line: u64, message: impl fmt::Display) -> Self {
+        Self::input(format!("{file}:{line}: {message}"))
+    }
+
+    /// An input error about a whole file.
+    pub fn in_file(file: &str, message: impl fmt::Display) -> Self {
+        Self::input(format!("{file}: {message}"))
+    }
+
+    /// An I/O error while reading `path`.
+    pub fn io(path: &Path, action: &str, e: &std::io::Error) -> Self {
+        Self::input(format!("{}: cannot {action}: {e}", path.display()))
+    }
+
+    /// A library error, with `context` (usually a file or sequence name) in front and the
+    /// chain of its causes after it. Bad data or options (also when an engine error wraps
+    /// them) are input errors; numerical and engine failures are internal.
+    pub fn from_lfm(context: &str, e: &LfmError) -> Self {
+        let mut message = if context.is_empty() {
+            e.to_string()
+        } else {
+            format!("{context}: {e}")
+        };
+        let mut kind = lfm_kind(e);
+        let mut last = e.to_string();
+        let mut source = std::error::Error::source(e);
+        while let Some(s) = source {
+            let text = s.to_string();
+            if text != last {
+                message.push_str(": ");
+                message.push_str(&text);
+            }
+            if let Some(inner) = s.downcast_ref::<LfmError>() {
+                kind = lfm_kind(inner);
+            }
+            last = text;
+            source = s.source();
+        }
+        Self { kind, message }
+    }
+
+    /// The kind.
+    pub fn kind(&self) -> ErrorKind {
+        self.kind
+    }
+
+    /// The message (one line, no `error:` prefix).
+    pub fn message(&self) -> &str {
+        &self.message
+    }
+
+    /// The process exit code: 2 for usage and input errors, 1 for internal failures.
+    pub fn exit_code(&self) -> i32 {
+        match self.kind {
+            ErrorKind::Usage | ErrorKind::Input => 2,
+            ErrorKind::Internal => 1,
+        }
+    }
+}
+
+fn lfm_kind(e: &LfmError) -> ErrorKind {
+    match e {
+        LfmError::Hmm(_) | LfmError::NotPositiveDefinite { .. } => ErrorKind::Internal,
+        _ => ErrorKind::Input,
+    }
+}
+
+impl fmt::Display for CliError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.message)
+    }
+}
+
+impl std::error::Error for CliError {}

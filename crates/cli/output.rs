@@ -1,0 +1,290 @@
+//! Result files (SPEC §7) and how they are written: to stdout, or to a temporary file in the
+//! destination's folder that is renamed over the destination only once it is complete, so a
+//! failed command leaves no partial output. An output that is also an input is refused.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use crate::error::CliError;
+
+/// Where results go.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Output {
+    /// Standard output.
+    Stdout,
+    /// A file, written atomically.
+    File(PathBuf),
+}
+
+impl Output {
+    /// `-o PATH`, or stdout without it (`-` is stdout too).
+    pub fn from_arg(path: Option<&Path>) -> Self {
+        match path {
+            Some(p) if p.as_os_str() != "-" => Self::File(p.to_path_buf()),
+            _ => Self::Stdout,
+        }
+    }
+
+    /// The file, if any.
+    pub fn path(&self) -> Option<&Path> {
+        match self {
+            Self::Stdout => None,
+            Self::File(p) => Some(p),
+        }
+    }
+
+    /// Checks the destination before any work is done: its folder must exist, it must not be
+    /// a folder, and it must not be one of `inputs` (the same file after resolving links).
+    ///
+    /// # Errors
+    /// A usage error naming the path (and the input it would overwrite).
+    pub fn check_destination<'a>(
+        &self,
+        inputs: impl IntoIterator<Item = &'a Path>,
+    ) -> Result<(), CliError> {
+        let Self::File(out) = self else {
+            return Ok(());
+        };
+        if out.is_dir() {
+            return Err(CliError::usage(format!(
+                "-o {}: is a folder; expected a file name",
+                out.display()
+            )));
+        }
+        let dir = match out.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => Path::new("."),
+        };
+        if !dir.is_dir() {
+            return Err(CliError::usage(format!(
+                "-o {}: the folder {} does not exist",
+                out.display(),
+                dir.display()
+            )));
+        }
+        for input in inputs {
+            if same_file(out, input) {
+                return Err(CliError::usage(format!(
+                    "-o {}: the output is also the input {}; refusing to overwrite an input",
+                    out.display(),
+                    input.display()
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Writes `bytes`: to stdout, or to a temporary file beside the destination that is then
+    /// renamed over it.
+    ///
+    /// # Errors
+    /// The destination's folder cannot be written (an input error naming it).
+    pub fn write(&self, bytes: &[u8]) -> Result<(), CliError> {
+        match self {
+            Self::Stdout => {
+                let mut out = std::io::stdout().lock();
+                match out.write_all(bytes).and_then(|()| out.flush()) {
+                    Ok(()) => Ok(()),
+                    // `hmmlfm … | head`: the reader went away, nothing more to do
+                    Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+                    Err(e) => Err(CliError::input(format!("cannot write to stdout: {e}"))),
+                }
+            }
+            Self::File(path) => write_atomic(path, bytes),
+        }
+    }
+}
+
+fn same_file(a: &Path, b: &Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(x), Ok(y)) if x == y => return true,
+        (Err(_), _) | (_, Err(_)) => return false,
+        _ => {}
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        if let (Ok(x), Ok(y)) = (a.metadata(), b.metadata()) {
+            return x.dev() == y.dev() && x.ino() == y.ino();
+        }
+    }
+    false
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CliError> {
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let fail =
+        |e: std::io::Error| CliError::input(format!("-o {}: cannot write it: {e}", path.display()));
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(".hmmlfm-").suffix(".tmp");
+    // an ordinary file (0666 less the umask), not the temporary file's private 0600
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        builder.permissions(std::fs::Permissions::from_mode(0o666));
+    }
+    let mut tmp = builder.tempfile_in(&dir).map_err(fail)?;
+    tmp.write_all(bytes).map_err(fail)?;
+    tmp.as_file().sync_all().map_err(fail)?;
+    tmp.persist(path).map_err(|e| fail(e.error))?;
+    Ok(())
+}
+
+/// Result file formats.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    /// Comma-separated values with a header row.
+    Csv,
+    /// JSON.
+    Json,
+}
+
+impl Format {
+    /// The explicit `--format`, or JSON when the output file ends in `.json`, else CSV.
+    pub fn choose(explicit: Option<Self>, output: &Output) -> Self {
+        explicit.unwrap_or_else(|| match output.path().and_then(|p| p.extension()) {
+            Some(e) if e.eq_ignore_ascii_case("json") => Self::Json,
+            _ => Self::Csv,
+        })
+    }
+}
+
+/// A number as text that reads back to the same `f64`.
+pub fn num(x: f64) -> String {
+    format!("{x:?}")
+}
+
+fn csv_bytes(header: &[String], rows: impl IntoIterator<Item = Vec<String>>) -> Vec<u8> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record(header).expect("writing to memory");
+    for r in rows {
+        w.write_record(&r).expect("writing to memory");
+    }
+    w.into_inner().expect("writing to memory")
+}
+
+fn json_bytes<T: Serialize>(value: &T) -> Vec<u8> {
+    let mut v = serde_json::to_vec_pretty(value).expect("results serialise");
+    v.push(b'\n');
+    v
+}
+
+/// The segmentation of one sequence.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SegmentResult {
+    /// `FILE` or `FILE#ID`.
+    pub sequence: String,
+    /// One state per segment.
+    pub states: Vec<usize>,
+    /// `log p(Y, z*)` of the Viterbi path (model units).
+    pub log_probability: f64,
+    /// First frame of every segment (0-based, after `--skip-frames`).
+    pub start_frames: Vec<usize>,
+    /// Posterior state probabilities (`N × K`), with `--posteriors`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub posteriors: Option<Vec<Vec<f64>>>,
+}
+
+/// Segmentation CSV: `sequence,segment,start_frame,end_frame,state[,p_0…p_{K−1}]`;
+/// `end_frame = start_frame + S − 1` (inclusive).
+pub fn segmentation_csv(results: &[SegmentResult], segment_len: usize, n_states: usize) -> Vec<u8> {
+    let posteriors = results.iter().any(|r| r.posteriors.is_some());
+    let mut header: Vec<String> = ["sequence", "segment", "start_frame", "end_frame", "state"]
+        .map(String::from)
+        .to_vec();
+    if posteriors {
+        header.extend((0..n_states).map(|k| format!("p_{k}")));
+    }
+    let rows = results.iter().flat_map(|r| {
+        (0..r.states.len()).map(move |n| {
+            let mut row = vec![
+                r.sequence.clone(),
+                n.to_string(),
+                r.start_frames[n].to_string(),
+                (r.start_frames[n] + segment_len - 1).to_string(),
+                r.states[n].to_string(),
+            ];
+            if let Some(p) = &r.posteriors {
+                row.extend(p[n].iter().map(|&x| num(x)));
+            }
+            row
+        })
+    });
+    csv_bytes(&header, rows)
+}
+
+/// Segmentation JSON: `{"sequences": [{"sequence", "states", "log_probability",
+/// "start_frames", "posteriors"?}]}`.
+pub fn segmentation_json(results: &[SegmentResult]) -> Vec<u8> {
+    #[derive(Serialize)]
+    struct File<'a> {
+        sequences: &'a [SegmentResult],
+    }
+    json_bytes(&File { sequences: results })
+}
+
+/// The score of one sequence.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ScoreResult {
+    /// `FILE` or `FILE#ID`.
+    pub sequence: String,
+    /// Number of segments.
+    pub segments: usize,
+    /// `log p(Y)` in model units.
+    pub log_likelihood: f64,
+}
+
+/// Scores CSV: `sequence,segments,log_likelihood`.
+pub fn scores_csv(results: &[ScoreResult]) -> Vec<u8> {
+    let header = ["sequence", "segments", "log_likelihood"].map(String::from);
+    csv_bytes(
+        &header,
+        results.iter().map(|r| {
+            vec![
+                r.sequence.clone(),
+                r.segments.to_string(),
+                num(r.log_likelihood),
+            ]
+        }),
+    )
+}
+
+/// Scores JSON: `{"sequences": [...], "total": x}`.
+pub fn scores_json(results: &[ScoreResult]) -> Vec<u8> {
+    #[derive(Serialize)]
+    struct File<'a> {
+        sequences: &'a [ScoreResult],
+        total: f64,
+    }
+    json_bytes(&File {
+        sequences: results,
+        total: results.iter().map(|r| r.log_likelihood).sum(),
+    })
+}
+
+/// Samples CSV: `sequence,frame,state,<outputs>` (values as given, i.e. user units). Frame
+/// `f` of a sequence carries the state of segment `min(⌊f/(S−1)⌋, N−1)`: a frame shared by
+/// two segments carries the later one's.
+pub fn samples_csv(
+    outputs: &[String],
+    samples: &[(lfm_kernel::Trajectory, Vec<usize>)],
+    segment_len: usize,
+) -> Vec<u8> {
+    let mut header: Vec<String> = ["sequence", "frame", "state"].map(String::from).to_vec();
+    header.extend(outputs.iter().cloned());
+    let step = segment_len - 1;
+    let rows = samples.iter().enumerate().flat_map(|(i, (y, z))| {
+        (0..y.n_frames()).map(move |f| {
+            let seg = (f / step).min(z.len() - 1);
+            let mut row = vec![i.to_string(), f.to_string(), z[seg].to_string()];
+            row.extend(y.frame(f).iter().map(|&x| num(x)));
+            row
+        })
+    });
+    csv_bytes(&header, rows)
+}
