@@ -1,0 +1,167 @@
+"""Type stubs of hmmlfm (the native module ``hmmlfm._hmmlfm``, re-exported here)."""
+
+import os
+from typing import Any, Callable, Literal, Optional, Sequence, Tuple, TypedDict, Union, final
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+__all__ = ["HmmLfm", "HmmLfmError", "lfm_covariance", "__version__"]
+
+_ArrayLike = npt.ArrayLike
+_Path = Union[str, "os.PathLike[str]"]
+
+class HmmLfmError(ValueError):
+    """Raised for invalid inputs, invalid models and failures of the library."""
+
+class _Progress(TypedDict):
+    """What the fit callback receives after every EM iteration."""
+
+    restart: int
+    iteration: int
+    log_likelihood: float
+    objective: float
+    relative_improvement: Optional[float]
+
+class _RestartSummary(TypedDict):
+    termination: Literal["converged", "max_iter"]
+    iterations: int
+    objective: float
+
+class _FitReport(TypedDict):
+    """What ``HmmLfm.fit`` returns (a plain dict at run time)."""
+
+    log_likelihood: float
+    log_prior: float
+    iterations: int
+    termination: Literal["converged", "max_iter"]
+    history: list[float]
+    objective_history: list[float]
+    aic: float
+    bic: float
+    n_free_params: int
+    n_observations: int
+    restart: int
+    restarts: list[_RestartSummary]
+    warnings: list[dict[str, Any]]
+    seed: int
+
+class _FitInfo(TypedDict):
+    """The fit summary stored in the model JSON (``fit`` field)."""
+
+    log_likelihood: float
+    iterations: int
+    termination: str
+    history: list[float]
+    seed: int
+    aic: float
+    bic: float
+
+@final
+class HmmLfm:
+    """A hidden Markov model whose states are second-order latent force models.
+
+    Every invalid input raises ``HmmLfmError`` naming the argument. Parameters are in model
+    units (data divided by ``input_scale``). Methods other than ``fit`` need a fitted (or
+    loaded) model and raise ``HmmLfmError("model is not fitted ...")`` otherwise.
+    """
+
+    def __new__(
+        cls,
+        n_states: int,
+        n_forces: int = 1,
+        segment_len: int = 20,
+        times: Tuple[float, float] = (0.1, 5.1),
+        first_point: Literal["condition", "joint"] = "condition",
+        scale: Union[Literal["max-abs", "none"], float] = "max-abs",
+        n_init: Optional[int] = None,
+        max_iter: int = 100,
+        tol: float = 1e-6,
+        seed: Optional[int] = None,
+        outputs: Optional[Sequence[str]] = None,
+    ) -> "HmmLfm": ...
+    def fit(
+        self,
+        list_of_arrays: Sequence[_ArrayLike],
+        callback: Optional[Callable[[_Progress], object]] = None,
+    ) -> _FitReport:
+        """Fits the model to trajectories, each a (T_i, D) array; returns the fit report."""
+    def segment(self, Y: _ArrayLike) -> npt.NDArray[np.int64]:
+        """The Viterbi state of every segment of a (T, D) trajectory, shape (N,)."""
+    def posteriors(self, Y: _ArrayLike) -> npt.NDArray[np.float64]:
+        """Posterior state probabilities of every segment, shape (N, K)."""
+    def score(self, Y: _ArrayLike) -> float:
+        """log p(Y) in model units, in the model's first_point mode."""
+    def sample(
+        self, n_segments: int, seed: Optional[int] = None
+    ) -> Tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]:
+        """(Y, states): Y of shape (n_segments*(S-1)+1, D) in user units, states (n_segments,)."""
+    def to_json(self) -> str:
+        """The model JSON (the command line's model files)."""
+    @classmethod
+    def from_json(cls, s: str) -> "HmmLfm":
+        """A model from its JSON."""
+    @classmethod
+    def load(cls, path: _Path) -> "HmmLfm":
+        """A model from a JSON file."""
+    def save(self, path: _Path) -> None:
+        """Writes the model JSON to a file atomically."""
+    def __reduce__(self) -> Tuple[Any, Tuple[Any, ...], Optional[str]]: ...
+    def __setstate__(self, state: str) -> None: ...
+    @property
+    def is_fitted(self) -> bool: ...
+    @property
+    def n_states(self) -> int:
+        """K."""
+    @property
+    def n_forces(self) -> int:
+        """Q."""
+    @property
+    def segment_len(self) -> int:
+        """S."""
+    @property
+    def n_outputs(self) -> int:
+        """D (fitted models only)."""
+    @property
+    def first_point(self) -> Literal["condition", "joint"]: ...
+    @property
+    def outputs(self) -> Optional[list[str]]: ...
+    @property
+    def input_scale(self) -> float: ...
+    @property
+    def sample_locations(self) -> npt.NDArray[np.float64]:
+        """χ, shape (S,)."""
+    @property
+    def initial_probs(self) -> npt.NDArray[np.float64]:
+        """π, shape (K,)."""
+    @property
+    def transition_matrix(self) -> npt.NDArray[np.float64]:
+        """A, shape (K, K)."""
+    @property
+    def spring(self) -> npt.NDArray[np.float64]:
+        """B, shape (K, D)."""
+    @property
+    def damper(self) -> npt.NDArray[np.float64]:
+        """C, shape (K, D)."""
+    @property
+    def sensitivity(self) -> npt.NDArray[np.float64]:
+        """S, shape (K, D, Q)."""
+    @property
+    def lengthscale(self) -> npt.NDArray[np.float64]:
+        """l, shape (K, Q)."""
+    @property
+    def noise_var(self) -> npt.NDArray[np.float64]:
+        """σ², shape (K, D)."""
+    @property
+    def fit_info(self) -> Optional[_FitInfo]: ...
+
+def lfm_covariance(
+    spring: _ArrayLike,
+    damper: _ArrayLike,
+    sensitivity: _ArrayLike,
+    lengthscale: _ArrayLike,
+    t: _ArrayLike,
+    tp: Optional[_ArrayLike] = None,
+) -> npt.NDArray[np.float64]:
+    """Noise-free K_ff, shape (len(t)*D, len(tp)*D), row i*D + d = output d at t[i]."""

@@ -1,0 +1,860 @@
+//! `hmmlfm.HmmLfm`: the wrapper of [`lfm_kernel::HmmLfm`].
+
+use std::panic::{self, AssertUnwindSafe};
+use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
+
+use hmm::Progress;
+use lfm_kernel::{FirstPoint, FitOptions, HmmLfm, Scale, Trajectory, linspace};
+use numpy::ndarray::{Array2, Array3};
+use numpy::{PyArray1, PyArray2, PyArray3};
+use pyo3::exceptions::PyOSError;
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList, PyString, PyTuple, PyType};
+
+use crate::convert::{self, count, integer, real, real_array, string, trajectory, type_name};
+use crate::{Error, Result};
+
+/// What `sample` returns: the trajectory `(T, D)` and the states `(N,)`.
+type Sample<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<i64>>);
+
+/// The settings given to the constructor: what [`PyHmmLfm::fit`] uses.
+#[derive(Debug, Clone, PartialEq)]
+struct Settings {
+    n_states: usize,
+    n_forces: usize,
+    segment_len: usize,
+    times: (f64, f64),
+    first_point: FirstPoint,
+    scale: Scale,
+    /// `None`: the library default ([`FitOptions::default`]).
+    n_init: Option<usize>,
+    max_iter: usize,
+    tol: f64,
+    seed: u64,
+    outputs: Option<Vec<String>>,
+}
+
+impl Settings {
+    fn fit_options(&self) -> FitOptions {
+        let default = FitOptions::default();
+        FitOptions {
+            n_states: self.n_states,
+            n_forces: self.n_forces,
+            segment_len: self.segment_len,
+            times: self.times,
+            first_point: self.first_point,
+            scale: self.scale,
+            n_init: self.n_init.unwrap_or(default.n_init),
+            max_iter: self.max_iter,
+            tol: self.tol,
+            seed: self.seed,
+            outputs: self.outputs.clone(),
+            ..default
+        }
+    }
+
+    /// The settings that describe a loaded model (fit settings at their defaults).
+    fn of_model(model: &HmmLfm) -> Self {
+        let em = model.emission();
+        let chi = em.sample_locations();
+        let default = FitOptions::default();
+        Self {
+            n_states: model.n_states(),
+            n_forces: em.n_forces(),
+            segment_len: em.segment_len(),
+            times: (chi[0], chi[chi.len() - 1]),
+            first_point: em.first_point(),
+            scale: Scale::MaxAbs,
+            n_init: None,
+            max_iter: default.max_iter,
+            tol: default.tol,
+            seed: model.fit_info().map_or(default.seed, |f| f.seed),
+            outputs: Some(model.outputs().to_vec()),
+        }
+    }
+}
+
+fn first_point_of(obj: &Bound<'_, PyAny>) -> Result<FirstPoint> {
+    match string(obj, "first_point")?.as_str() {
+        "condition" => Ok(FirstPoint::Condition),
+        "joint" => Ok(FirstPoint::Joint),
+        other => Err(Error::invalid(format!(
+            "first_point must be \"condition\" or \"joint\", got {other:?}"
+        ))),
+    }
+}
+
+fn scale_of(obj: &Bound<'_, PyAny>) -> Result<Scale> {
+    if obj.is_instance_of::<PyString>() {
+        return match string(obj, "scale")?.as_str() {
+            "max-abs" => Ok(Scale::MaxAbs),
+            "none" => Ok(Scale::None),
+            other => Err(Error::invalid(format!(
+                "scale must be \"max-abs\", \"none\" or a positive number, got {other:?}"
+            ))),
+        };
+    }
+    let v = real(obj, "scale").map_err(|_| {
+        Error::invalid(format!(
+            "scale must be \"max-abs\", \"none\" or a positive number, got {} ({})",
+            convert::repr(obj),
+            type_name(obj)
+        ))
+    })?;
+    if v > 0.0 {
+        Ok(Scale::Value(v))
+    } else {
+        Err(Error::invalid(format!(
+            "scale must be \"max-abs\", \"none\" or a positive number, got {v}"
+        )))
+    }
+}
+
+fn times_of(obj: &Bound<'_, PyAny>) -> Result<(f64, f64)> {
+    let a = real_array(obj, "times", 1, "(2,)").map_err(|_| {
+        Error::invalid(format!(
+            "times must be a pair (first, last) of sample locations, got {}",
+            convert::repr(obj)
+        ))
+    })?;
+    let [t0, t1] = a.data[..] else {
+        return Err(Error::invalid(format!(
+            "times must be a pair (first, last) of sample locations, got {} values",
+            a.data.len()
+        )));
+    };
+    if !(t0 >= 0.0 && t1 > t0) {
+        return Err(Error::invalid(format!(
+            "times must satisfy 0 <= first < last, got ({t0}, {t1})"
+        )));
+    }
+    Ok((t0, t1))
+}
+
+fn outputs_of(obj: &Bound<'_, PyAny>) -> Result<Vec<String>> {
+    let bad = || {
+        Error::invalid(format!(
+            "outputs must be a list of str (one name per column) or None, got {}",
+            convert::repr(obj)
+        ))
+    };
+    if obj.is_instance_of::<PyString>() {
+        return Err(bad());
+    }
+    let mut names = Vec::new();
+    for (i, item) in obj.try_iter().map_err(|_| bad())?.enumerate() {
+        names.push(string(&item?, &format!("outputs[{i}]"))?);
+    }
+    if names.is_empty() {
+        return Err(Error::invalid(
+            "outputs must not be empty (or None for y0 … y{D-1})",
+        ));
+    }
+    Ok(names)
+}
+
+fn first_point_name(fp: FirstPoint) -> &'static str {
+    match fp {
+        FirstPoint::Condition => "condition",
+        FirstPoint::Joint => "joint",
+    }
+}
+
+fn termination_name(t: hmm::Termination) -> &'static str {
+    match t {
+        hmm::Termination::Converged => "converged",
+        _ => "max_iter",
+    }
+}
+
+/// The marker payload that unwinds out of [`HmmLfm::fit`] when the progress callback raised
+/// (or Ctrl-C was pressed): the library's observer cannot stop a fit, so the bindings unwind
+/// through it with [`panic::resume_unwind`] (which does not run the panic hook, so nothing is
+/// printed) and catch the unwind right around the call. The observer is only called between
+/// EM iterations, on the calling thread, outside any parallel section.
+struct FitAborted;
+
+/// Calls the progress callback (if any) with one iteration's progress, then checks for
+/// pending signals (Ctrl-C raises `KeyboardInterrupt` out of `fit`).
+fn report_progress(py: Python<'_>, callback: Option<&Py<PyAny>>, p: &Progress) -> PyResult<()> {
+    if let Some(cb) = callback {
+        let d = PyDict::new(py);
+        d.set_item("restart", p.restart)?;
+        d.set_item("iteration", p.iteration)?;
+        d.set_item("log_likelihood", p.log_likelihood)?;
+        d.set_item("objective", p.objective)?;
+        d.set_item("relative_improvement", p.relative_improvement)?;
+        cb.call1(py, (d,))?;
+    }
+    py.check_signals()
+}
+
+fn warning_dict<'py>(py: Python<'py>, w: &hmm::FitWarning) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    match w {
+        hmm::FitWarning::DeadState {
+            iteration,
+            state,
+            responsibility,
+        } => {
+            d.set_item("kind", "dead_state")?;
+            d.set_item("iteration", iteration)?;
+            d.set_item("state", state)?;
+            d.set_item("responsibility", responsibility)?;
+        }
+        hmm::FitWarning::DeadTransitionRow {
+            iteration,
+            row,
+            responsibility,
+        } => {
+            d.set_item("kind", "dead_transition_row")?;
+            d.set_item("iteration", iteration)?;
+            d.set_item("row", row)?;
+            d.set_item("responsibility", responsibility)?;
+        }
+        hmm::FitWarning::ObjectiveDecreased {
+            iteration,
+            previous,
+            current,
+        } => {
+            d.set_item("kind", "objective_decreased")?;
+            d.set_item("iteration", iteration)?;
+            d.set_item("previous", previous)?;
+            d.set_item("current", current)?;
+        }
+        other => {
+            d.set_item("kind", "other")?;
+            d.set_item("message", format!("{other:?}"))?;
+        }
+    }
+    Ok(d)
+}
+
+fn report_dict<'py>(
+    py: Python<'py>,
+    model: &HmmLfm,
+    report: &hmm::FitReport,
+) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("log_likelihood", report.log_likelihood)?;
+    d.set_item("log_prior", report.log_prior)?;
+    d.set_item("iterations", report.iterations)?;
+    d.set_item("termination", termination_name(report.termination))?;
+    d.set_item("history", report.history.clone())?;
+    d.set_item("objective_history", report.objective_history.clone())?;
+    d.set_item("aic", report.aic)?;
+    d.set_item("bic", report.bic)?;
+    d.set_item("n_free_params", report.n_free_params)?;
+    d.set_item("n_observations", report.n_observations)?;
+    d.set_item("restart", report.restart)?;
+    let restarts = PyList::empty(py);
+    for r in &report.restarts {
+        let rd = PyDict::new(py);
+        rd.set_item("termination", termination_name(r.termination))?;
+        rd.set_item("iterations", r.iterations)?;
+        rd.set_item("objective", r.objective)?;
+        restarts.append(rd)?;
+    }
+    d.set_item("restarts", restarts)?;
+    let warnings = PyList::empty(py);
+    for w in &report.warnings {
+        warnings.append(warning_dict(py, w)?)?;
+    }
+    d.set_item("warnings", warnings)?;
+    d.set_item("seed", model.fit_info().map(|f| f.seed))?;
+    Ok(d)
+}
+
+fn fit_info_dict<'py>(py: Python<'py>, f: &lfm_kernel::FitInfo) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("log_likelihood", f.log_likelihood)?;
+    d.set_item("iterations", f.iterations)?;
+    d.set_item("termination", &f.termination)?;
+    d.set_item("history", f.history.clone())?;
+    d.set_item("seed", f.seed)?;
+    d.set_item("aic", f.aic)?;
+    d.set_item("bic", f.bic)?;
+    Ok(d)
+}
+
+/// A distinct temporary name beside `path` for an atomic write.
+fn temp_path(path: &Path) -> Result<std::path::PathBuf> {
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let name = path
+        .file_name()
+        .ok_or_else(|| Error::invalid(format!("path {} has no file name", path.display())))?;
+    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+    let tmp = format!(".{}.{}.{n}.tmp", name.to_string_lossy(), std::process::id());
+    Ok(path.with_file_name(tmp))
+}
+
+/// An `OSError` of the right subclass (`FileNotFoundError`, `PermissionError`, …) naming
+/// `path`.
+fn os_error(e: &std::io::Error, path: &Path) -> Error {
+    let shown = path.display().to_string();
+    Error::Python(match e.raw_os_error() {
+        Some(code) => PyOSError::new_err((code, e.to_string(), shown)),
+        None => PyOSError::new_err(format!("{shown}: {e}")),
+    })
+}
+
+/// Writes `text` to `path` atomically: a temporary file in the same directory, flushed to
+/// disk, then renamed over `path` (readers see the old file or the new one, never a part).
+fn write_atomic(path: &Path, text: &str) -> Result<()> {
+    use std::io::Write;
+    let tmp = temp_path(path)?;
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(text.as_bytes())?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    result.map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        os_error(&e, path)
+    })
+}
+
+/// A hidden Markov model whose states are second-order latent force models (HMM-LFM), for
+/// segmenting movement data into motor primitives (SPEC §9).
+///
+/// ``HmmLfm(n_states, n_forces=1, segment_len=20, times=(0.1, 5.1), first_point="condition",
+/// scale="max-abs", n_init=None, max_iter=100, tol=1e-6, seed=None, outputs=None)``
+///
+/// - ``n_states``: number of hidden states K (primitives).
+/// - ``n_forces``: latent forces Q per state.
+/// - ``segment_len``: frames per segment S; consecutive segments share one frame, so a
+///   trajectory of T frames has N = (T - 1) // (S - 1) segments.
+/// - ``times``: the first and last within-segment sample location; χ = linspace(first, last,
+///   S).
+/// - ``first_point``: ``"condition"`` (density of a segment given its first sample) or
+///   ``"joint"`` (the original code's density over all samples).
+/// - ``scale``: ``"max-abs"`` (divide the data by its largest absolute value), ``"none"`` or a
+///   positive number (model value = raw value / scale).
+/// - ``n_init``: restarts from seeded initialisations (``None``: the library default, 4).
+/// - ``max_iter``, ``tol``: EM iteration limit and relative-improvement tolerance.
+/// - ``seed``: seed of every random choice (``None`` means 0: fits are reproducible).
+/// - ``outputs``: names of the D columns (default ``y0 … y{D-1}``).
+///
+/// Every invalid input raises ``HmmLfmError`` (a ValueError) naming the argument. Fitting,
+/// decoding and sampling release the GIL. Parameters are in model units (data divided by
+/// ``input_scale``).
+#[pyclass(module = "hmmlfm", name = "HmmLfm", frozen)]
+pub struct PyHmmLfm {
+    settings: Settings,
+    /// The fitted model (replaced whole by `fit` and `__setstate__`; read by everything else).
+    model: Mutex<Option<Arc<HmmLfm>>>,
+}
+
+impl PyHmmLfm {
+    fn with_model(model: HmmLfm) -> Self {
+        Self {
+            settings: Settings::of_model(&model),
+            model: Mutex::new(Some(Arc::new(model))),
+        }
+    }
+
+    fn current(&self) -> Option<Arc<HmmLfm>> {
+        self.model
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clone()
+    }
+
+    fn set(&self, model: HmmLfm) {
+        *self.model.lock().unwrap_or_else(PoisonError::into_inner) = Some(Arc::new(model));
+    }
+
+    /// The fitted model, or `HmmLfmError("model is not fitted ...")`.
+    fn fitted(&self) -> Result<Arc<HmmLfm>> {
+        self.current().ok_or_else(|| {
+            Error::invalid(
+                "model is not fitted: call fit(...) first, or create it with \
+                 HmmLfm.from_json / HmmLfm.load",
+            )
+        })
+    }
+
+    /// `Y` as a trajectory for `model` (checked width and length).
+    fn trajectory_for(model: &HmmLfm, y: &Bound<'_, PyAny>, name: &str) -> Result<Trajectory> {
+        let d = model.emission().n_outputs();
+        let like = format!("the model's outputs {}", model.outputs().join(", "));
+        trajectory(
+            y,
+            name,
+            Some((d, like.as_str())),
+            model.emission().segment_len(),
+        )
+    }
+
+    fn per_state<'py>(
+        &self,
+        py: Python<'py>,
+        f: impl Fn(&lfm_kernel::LfmState) -> Vec<f64>,
+    ) -> Result<Bound<'py, PyArray2<f64>>> {
+        let m = self.fitted()?;
+        let rows: Vec<Vec<f64>> = m.emission().states().iter().map(f).collect();
+        let cols = rows.first().map_or(0, Vec::len);
+        let a = Array2::from_shape_fn((rows.len(), cols), |(i, j)| rows[i][j]);
+        Ok(PyArray2::from_owned_array(py, a))
+    }
+}
+
+#[pymethods]
+impl PyHmmLfm {
+    #[new]
+    #[pyo3(
+        signature = (
+            n_states, n_forces = None, segment_len = None, times = None, first_point = None,
+            scale = None, n_init = None, max_iter = None, tol = None, seed = None, outputs = None
+        ),
+        text_signature = "(n_states, n_forces=1, segment_len=20, times=(0.1, 5.1), \
+                          first_point='condition', scale='max-abs', n_init=None, max_iter=100, \
+                          tol=1e-06, seed=None, outputs=None)"
+    )]
+    #[allow(clippy::too_many_arguments)]
+    fn new<'py>(
+        n_states: &Bound<'py, PyAny>,
+        n_forces: Option<&Bound<'py, PyAny>>,
+        segment_len: Option<&Bound<'py, PyAny>>,
+        times: Option<&Bound<'py, PyAny>>,
+        first_point: Option<&Bound<'py, PyAny>>,
+        scale: Option<&Bound<'py, PyAny>>,
+        n_init: Option<&Bound<'py, PyAny>>,
+        max_iter: Option<&Bound<'py, PyAny>>,
+        tol: Option<&Bound<'py, PyAny>>,
+        seed: Option<&Bound<'py, PyAny>>,
+        outputs: Option<&Bound<'py, PyAny>>,
+    ) -> Result<Self> {
+        let default = FitOptions::default();
+        let given = |o: Option<&Bound<'py, PyAny>>| o.filter(|x| !x.is_none()).cloned();
+        let tol = match given(tol) {
+            Some(t) => {
+                let v = real(&t, "tol")?;
+                if v < 0.0 {
+                    return Err(Error::invalid(format!("tol must be >= 0, got {v}")));
+                }
+                v
+            }
+            None => default.tol,
+        };
+        let settings = Settings {
+            n_states: count(n_states, "n_states", 1)?,
+            n_forces: given(n_forces).map_or(Ok(default.n_forces), |x| count(&x, "n_forces", 1))?,
+            segment_len: given(segment_len)
+                .map_or(Ok(default.segment_len), |x| count(&x, "segment_len", 2))?,
+            times: given(times).map_or(Ok(default.times), |x| times_of(&x))?,
+            first_point: given(first_point)
+                .map_or(Ok(default.first_point), |x| first_point_of(&x))?,
+            scale: given(scale).map_or(Ok(default.scale), |x| scale_of(&x))?,
+            n_init: given(n_init).map(|x| count(&x, "n_init", 1)).transpose()?,
+            max_iter: given(max_iter).map_or(Ok(default.max_iter), |x| count(&x, "max_iter", 0))?,
+            tol,
+            seed: given(seed).map_or(Ok(default.seed), |x| integer(&x, "seed", 0))?,
+            outputs: given(outputs).map(|x| outputs_of(&x)).transpose()?,
+        };
+        Ok(Self {
+            settings,
+            model: Mutex::new(None),
+        })
+    }
+
+    /// Fits the model to a list of trajectories, each a (T_i, D) array (T_i >= segment_len),
+    /// replacing any previous fit.
+    ///
+    /// ``callback``, if given, is called after every EM iteration of every restart with a dict
+    /// ``{"restart", "iteration", "log_likelihood", "objective", "relative_improvement"}``
+    /// (``relative_improvement`` is None at iteration 0). An exception raised by the callback
+    /// (or Ctrl-C) stops the fit and propagates; the model is then left as it was.
+    ///
+    /// Returns the fit report: a dict with ``log_likelihood``, ``iterations``,
+    /// ``termination`` (``"converged"`` or ``"max_iter"``), ``history`` (log-likelihood after
+    /// every iteration, the first entry being the starting model), ``aic``, ``bic``,
+    /// ``n_free_params``, ``n_observations``, ``log_prior``, ``objective_history``,
+    /// ``restart`` (the kept one), ``restarts``, ``warnings`` and ``seed``.
+    #[pyo3(signature = (list_of_arrays, callback = None))]
+    fn fit<'py>(
+        &self,
+        py: Python<'py>,
+        list_of_arrays: &Bound<'py, PyAny>,
+        callback: Option<&Bound<'py, PyAny>>,
+    ) -> Result<Bound<'py, PyDict>> {
+        let expected = "list_of_arrays must be a list of (T, D) arrays";
+        let is_ndarray = list_of_arrays
+            .getattr("ndim")
+            .and_then(|n| n.extract::<usize>())
+            .ok();
+        if is_ndarray == Some(2) {
+            return Err(Error::invalid(format!(
+                "{expected}, got a single 2-D array: pass [Y] to fit one trajectory"
+            )));
+        }
+        if list_of_arrays.is_instance_of::<PyString>() {
+            return Err(Error::invalid(format!("{expected}, got str")));
+        }
+        let iter = list_of_arrays.try_iter().map_err(|_| {
+            Error::invalid(format!("{expected}, got {}", type_name(list_of_arrays)))
+        })?;
+        let s = self.settings.segment_len;
+        let mut trajs: Vec<Trajectory> = Vec::new();
+        for (i, item) in iter.enumerate() {
+            let item = item?;
+            let name = format!("list_of_arrays[{i}]");
+            let first = trajs
+                .first()
+                .map(|t: &Trajectory| (t.n_outputs(), "like list_of_arrays[0]"));
+            trajs.push(trajectory(&item, &name, first, s)?);
+        }
+        if trajs.is_empty() {
+            return Err(Error::invalid(format!(
+                "{expected}, got an empty sequence (at least one trajectory is needed)"
+            )));
+        }
+        if let Some(o) = &self.settings.outputs
+            && o.len() != trajs[0].n_outputs()
+        {
+            return Err(Error::invalid(format!(
+                "outputs names {} columns but the arrays have {}",
+                o.len(),
+                trajs[0].n_outputs()
+            )));
+        }
+        let callback: Option<Py<PyAny>> = match callback.filter(|c| !c.is_none()) {
+            Some(c) if c.is_callable() => Some(c.clone().unbind()),
+            Some(c) => {
+                return Err(Error::invalid(format!(
+                    "callback must be callable or None, got {}",
+                    type_name(c)
+                )));
+            }
+            None => None,
+        };
+        let options = self.settings.fit_options();
+        let fitted = py.detach(|| {
+            let mut failure: Option<PyErr> = None;
+            let caught = panic::catch_unwind(AssertUnwindSafe(|| {
+                HmmLfm::fit(&trajs, &options, |p: &Progress| {
+                    if let Err(e) = Python::attach(|py| report_progress(py, callback.as_ref(), p)) {
+                        failure = Some(e);
+                        panic::resume_unwind(Box::new(FitAborted));
+                    }
+                })
+            }));
+            match caught {
+                Ok(r) => r.map_err(Error::from),
+                Err(payload) if payload.is::<FitAborted>() => Err(Error::Python(
+                    failure
+                        .take()
+                        .expect("the error is stored before unwinding"),
+                )),
+                Err(payload) => panic::resume_unwind(payload),
+            }
+        });
+        let (model, report) = fitted?;
+        let d = report_dict(py, &model, &report)?;
+        self.set(model);
+        Ok(d)
+    }
+
+    /// The Viterbi segmentation of one (T, D) trajectory: an int64 array with one state per
+    /// segment (N = (T - 1) // (S - 1) entries; trailing frames are dropped).
+    #[pyo3(signature = (Y))]
+    #[allow(non_snake_case)]
+    fn segment<'py>(
+        &self,
+        py: Python<'py>,
+        Y: &Bound<'py, PyAny>,
+    ) -> Result<Bound<'py, PyArray1<i64>>> {
+        let m = self.fitted()?;
+        let t = Self::trajectory_for(&m, Y, "Y")?;
+        let seg = py.detach(|| m.segment(&t))?;
+        let states: Vec<i64> = seg.states.iter().map(|&s| s as i64).collect();
+        Ok(PyArray1::from_vec(py, states))
+    }
+
+    /// Posterior state probabilities of every segment of one (T, D) trajectory: an (N, K)
+    /// float64 array whose rows sum to 1.
+    #[pyo3(signature = (Y))]
+    #[allow(non_snake_case)]
+    fn posteriors<'py>(
+        &self,
+        py: Python<'py>,
+        Y: &Bound<'py, PyAny>,
+    ) -> Result<Bound<'py, PyArray2<f64>>> {
+        let m = self.fitted()?;
+        let t = Self::trajectory_for(&m, Y, "Y")?;
+        let g = py.detach(|| m.posteriors(&t))?;
+        let a = Array2::from_shape_vec((g.rows(), g.cols()), g.into_vec())
+            .expect("a row-major N × K buffer");
+        Ok(PyArray2::from_owned_array(py, a))
+    }
+
+    /// ``log p(Y)`` of one (T, D) trajectory, in model units (data divided by
+    /// ``input_scale``, no Jacobian term), in the model's ``first_point`` mode.
+    #[pyo3(signature = (Y))]
+    #[allow(non_snake_case)]
+    fn score(&self, py: Python<'_>, Y: &Bound<'_, PyAny>) -> Result<f64> {
+        let m = self.fitted()?;
+        let t = Self::trajectory_for(&m, Y, "Y")?;
+        Ok(py.detach(|| m.score(&t))?)
+    }
+
+    /// Samples one trajectory of ``n_segments`` segments from the model, starting at 0.
+    ///
+    /// Returns ``(Y, states)``: Y of shape (n_segments·(S−1)+1, D) in the user's units (model
+    /// values times ``input_scale``) and the int64 states of the segments. Deterministic given
+    /// ``seed`` (``None`` means 0).
+    #[pyo3(signature = (n_segments, seed = None))]
+    fn sample<'py>(
+        &self,
+        py: Python<'py>,
+        n_segments: &Bound<'py, PyAny>,
+        seed: Option<&Bound<'py, PyAny>>,
+    ) -> Result<Sample<'py>> {
+        let m = self.fitted()?;
+        let n = count(n_segments, "n_segments", 1)?;
+        let seed = match seed.filter(|s| !s.is_none()) {
+            Some(s) => integer(s, "seed", 0)?,
+            None => 0,
+        };
+        let (y, z) = py.detach(|| m.sample(n, seed))?;
+        let (t, d) = (y.n_frames(), y.n_outputs());
+        let a = Array2::from_shape_vec((t, d), y.as_slice().to_vec())
+            .expect("a row-major T × D buffer");
+        let states: Vec<i64> = z.iter().map(|&s| s as i64).collect();
+        Ok((
+            PyArray2::from_owned_array(py, a),
+            PyArray1::from_vec(py, states),
+        ))
+    }
+
+    /// The model as its JSON document (SPEC §7; the same files as the command line's).
+    fn to_json(&self) -> Result<String> {
+        Ok(self.fitted()?.to_json())
+    }
+
+    /// A model from its JSON document (SPEC §7), e.g. written by ``to_json``, ``save`` or
+    /// ``hmmlfm fit``. Invalid documents raise HmmLfmError naming the field.
+    #[classmethod]
+    #[pyo3(signature = (s))]
+    fn from_json(_cls: &Bound<'_, PyType>, py: Python<'_>, s: &Bound<'_, PyAny>) -> Result<Self> {
+        let text = string(s, "s")?;
+        let model = py.detach(|| HmmLfm::from_json(&text))?;
+        Ok(Self::with_model(model))
+    }
+
+    /// A model from a JSON file (``str`` or ``os.PathLike``). A missing or unreadable file
+    /// raises the corresponding OSError; an invalid document HmmLfmError naming the file and
+    /// the field.
+    #[classmethod]
+    #[pyo3(signature = (path))]
+    fn load(_cls: &Bound<'_, PyType>, py: Python<'_>, path: &Bound<'_, PyAny>) -> Result<Self> {
+        let path = convert::path(path, "path")?;
+        let text = std::fs::read_to_string(&path).map_err(|e| os_error(&e, &path))?;
+        let model = py
+            .detach(|| HmmLfm::from_json(&text))
+            .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
+        Ok(Self::with_model(model))
+    }
+
+    /// Writes the model's JSON to ``path`` atomically (a temporary file in the same
+    /// directory, then a rename).
+    #[pyo3(signature = (path))]
+    fn save(&self, path: &Bound<'_, PyAny>) -> Result<()> {
+        let m = self.fitted()?;
+        let path = convert::path(path, "path")?;
+        write_atomic(&path, &m.to_json())
+    }
+
+    /// Pickling: the constructor arguments and, when fitted, the model JSON as the state.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyType>, Bound<'py, PyTuple>, Option<String>)> {
+        let py = slf.py();
+        let me = slf.get();
+        let s = &me.settings;
+        let scale = match s.scale {
+            Scale::MaxAbs => "max-abs".into_pyobject(py)?.into_any(),
+            Scale::None => "none".into_pyobject(py)?.into_any(),
+            Scale::Value(v) => v.into_pyobject(py)?.into_any(),
+        };
+        let args = PyTuple::new(
+            py,
+            [
+                s.n_states.into_pyobject(py)?.into_any(),
+                s.n_forces.into_pyobject(py)?.into_any(),
+                s.segment_len.into_pyobject(py)?.into_any(),
+                (s.times.0, s.times.1).into_pyobject(py)?.into_any(),
+                first_point_name(s.first_point)
+                    .into_pyobject(py)?
+                    .into_any(),
+                scale,
+                s.n_init.into_pyobject(py)?.into_any(),
+                s.max_iter.into_pyobject(py)?.into_any(),
+                s.tol.into_pyobject(py)?.into_any(),
+                s.seed.into_pyobject(py)?.into_any(),
+                s.outputs.clone().into_pyobject(py)?.into_any(),
+            ],
+        )?;
+        let state = me.current().map(|m| m.to_json());
+        Ok((slf.get_type(), args, state))
+    }
+
+    /// Restores the fitted model from its JSON (the state of ``__reduce__``).
+    fn __setstate__(&self, py: Python<'_>, state: &Bound<'_, PyAny>) -> Result<()> {
+        let text = string(state, "state")?;
+        let model = py.detach(|| HmmLfm::from_json(&text))?;
+        self.set(model);
+        Ok(())
+    }
+
+    fn __repr__(&self) -> String {
+        let s = &self.settings;
+        let mut r = format!(
+            "HmmLfm(n_states={}, n_forces={}, segment_len={}, first_point='{}'",
+            s.n_states,
+            s.n_forces,
+            s.segment_len,
+            first_point_name(s.first_point)
+        );
+        match self.current() {
+            Some(m) => r.push_str(&format!(
+                ", fitted: outputs=[{}], input_scale={})",
+                m.outputs().join(", "),
+                m.input_scale()
+            )),
+            None => r.push_str(", not fitted)"),
+        }
+        r
+    }
+
+    /// Whether the model has parameters (fitted or loaded).
+    #[getter]
+    fn is_fitted(&self) -> bool {
+        self.current().is_some()
+    }
+
+    /// Number of hidden states K.
+    #[getter]
+    fn n_states(&self) -> usize {
+        self.current()
+            .map_or(self.settings.n_states, |m| m.n_states())
+    }
+
+    /// Number of latent forces Q per state.
+    #[getter]
+    fn n_forces(&self) -> usize {
+        self.current()
+            .map_or(self.settings.n_forces, |m| m.emission().n_forces())
+    }
+
+    /// Segment length S (frames per segment).
+    #[getter]
+    fn segment_len(&self) -> usize {
+        self.current()
+            .map_or(self.settings.segment_len, |m| m.emission().segment_len())
+    }
+
+    /// Number of outputs D (fitted models only).
+    #[getter]
+    fn n_outputs(&self) -> Result<usize> {
+        Ok(self.fitted()?.emission().n_outputs())
+    }
+
+    /// ``"condition"`` or ``"joint"``.
+    #[getter]
+    fn first_point(&self) -> &'static str {
+        first_point_name(
+            self.current()
+                .map_or(self.settings.first_point, |m| m.emission().first_point()),
+        )
+    }
+
+    /// Output names (``None`` before fitting when not given to the constructor).
+    #[getter]
+    fn outputs(&self) -> Option<Vec<String>> {
+        self.current()
+            .map(|m| m.outputs().to_vec())
+            .or_else(|| self.settings.outputs.clone())
+    }
+
+    /// Model value = raw value / ``input_scale`` (fitted models only).
+    #[getter]
+    fn input_scale(&self) -> Result<f64> {
+        Ok(self.fitted()?.input_scale())
+    }
+
+    /// The within-segment sample locations χ, shape (S,).
+    #[getter]
+    fn sample_locations<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        let chi = match self.current() {
+            Some(m) => m.emission().sample_locations().to_vec(),
+            None => {
+                let s = &self.settings;
+                linspace(s.times.0, s.times.1, s.segment_len)
+            }
+        };
+        PyArray1::from_vec(py, chi)
+    }
+
+    /// Initial state probabilities π, shape (K,).
+    #[getter]
+    fn initial_probs<'py>(&self, py: Python<'py>) -> Result<Bound<'py, PyArray1<f64>>> {
+        let m = self.fitted()?;
+        Ok(PyArray1::from_vec(py, m.hmm().initial_probs().to_vec()))
+    }
+
+    /// Transition matrix A (rows sum to 1), shape (K, K).
+    #[getter]
+    fn transition_matrix<'py>(&self, py: Python<'py>) -> Result<Bound<'py, PyArray2<f64>>> {
+        let m = self.fitted()?;
+        let a = m.hmm().transition_matrix();
+        let arr = Array2::from_shape_vec((a.rows(), a.cols()), a.as_slice().to_vec())
+            .expect("a row-major K × K buffer");
+        Ok(PyArray2::from_owned_array(py, arr))
+    }
+
+    /// Springs B of every state and output, shape (K, D).
+    #[getter]
+    fn spring<'py>(&self, py: Python<'py>) -> Result<Bound<'py, PyArray2<f64>>> {
+        self.per_state(py, |s| s.params.spring().to_vec())
+    }
+
+    /// Dampers C of every state and output, shape (K, D).
+    #[getter]
+    fn damper<'py>(&self, py: Python<'py>) -> Result<Bound<'py, PyArray2<f64>>> {
+        self.per_state(py, |s| s.params.damper().to_vec())
+    }
+
+    /// Lengthscales l of every state and latent force, shape (K, Q).
+    #[getter]
+    fn lengthscale<'py>(&self, py: Python<'py>) -> Result<Bound<'py, PyArray2<f64>>> {
+        self.per_state(py, |s| s.params.lengthscale().to_vec())
+    }
+
+    /// Noise variances σ² of every state and output (model units), shape (K, D).
+    #[getter]
+    fn noise_var<'py>(&self, py: Python<'py>) -> Result<Bound<'py, PyArray2<f64>>> {
+        self.per_state(py, |s| s.noise.as_slice().to_vec())
+    }
+
+    /// Sensitivities S of every state, output and latent force, shape (K, D, Q).
+    #[getter]
+    fn sensitivity<'py>(&self, py: Python<'py>) -> Result<Bound<'py, PyArray3<f64>>> {
+        let m = self.fitted()?;
+        let em = m.emission();
+        let (k, d, q) = (m.n_states(), em.n_outputs(), em.n_forces());
+        let states = em.states();
+        let a = Array3::from_shape_fn((k, d, q), |(i, j, l)| states[i].params.sensitivity(j, l));
+        Ok(PyArray3::from_owned_array(py, a))
+    }
+
+    /// The fit summary stored with the model (as in its JSON ``fit`` field), or None.
+    #[getter]
+    fn fit_info<'py>(&self, py: Python<'py>) -> Result<Option<Bound<'py, PyDict>>> {
+        let m = self.fitted()?;
+        Ok(m.fit_info().map(|f| fit_info_dict(py, f)).transpose()?)
+    }
+}

@@ -1,0 +1,175 @@
+"""The model JSON (SPEC §7): Python round trips (to_json/from_json, save/load, pickle) and
+the round trip with the command line (a model saved from Python is segmented by
+``hmmlfm segment`` with the same states, and a model fitted by ``hmmlfm fit`` loads in
+Python)."""
+
+import copy
+import csv
+import json
+import os
+import pickle
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hmmlfm
+from conftest import REPO
+
+
+def test_json_round_trip_is_identical(fitted):
+    model, test = fitted
+    text = model.to_json()
+    doc = json.loads(text)
+    assert doc["format"] == "hmmlfm-model" and doc["version"] == 1
+    assert doc["fit"]["termination"] in ("converged", "max_iter")
+    again = hmmlfm.HmmLfm.from_json(text)
+    assert again.to_json() == text
+    for y in test:
+        assert again.score(y) == model.score(y)
+        assert np.array_equal(again.segment(y), model.segment(y))
+        assert np.array_equal(again.posteriors(y), model.posteriors(y))
+    assert again.fit_info == model.fit_info
+
+
+def test_pickle_round_trip_is_identical(fitted):
+    model, test = fitted
+    for protocol in range(2, pickle.HIGHEST_PROTOCOL + 1):
+        again = pickle.loads(pickle.dumps(model, protocol=protocol))
+        assert type(again) is hmmlfm.HmmLfm
+        assert again.to_json() == model.to_json()
+        assert repr(again) == repr(model)
+        for y in test:
+            assert again.score(y) == model.score(y)
+    assert copy.deepcopy(model).to_json() == model.to_json()
+    assert copy.copy(model).to_json() == model.to_json()
+
+
+def test_pickling_an_unfitted_model_keeps_its_settings():
+    m = hmmlfm.HmmLfm(4, n_forces=2, segment_len=12, times=(0.0, 3.0), first_point="joint",
+                      scale=2.5, n_init=2, max_iter=7, tol=1e-3, seed=11, outputs=["a", "b"])
+    again = pickle.loads(pickle.dumps(m))
+    assert not again.is_fitted
+    assert repr(again) == repr(m)
+    assert pickle.dumps(again) == pickle.dumps(m)
+    assert again.outputs == ["a", "b"] and again.segment_len == 12
+
+
+def test_save_and_load_are_atomic_and_identical(fitted, tmp_path):
+    model, test = fitted
+    path = tmp_path / "model.json"
+    path.write_text("old contents")
+    model.save(path)  # os.PathLike
+    assert path.read_text() == model.to_json()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model.json"]  # no temp file left
+    loaded = hmmlfm.HmmLfm.load(str(path))  # str
+    assert loaded.to_json() == model.to_json()
+    assert loaded.score(test[0]) == model.score(test[0])
+    with pytest.raises(FileNotFoundError):
+        hmmlfm.HmmLfm.load(tmp_path / "missing.json")
+    with pytest.raises(FileNotFoundError):
+        model.save(tmp_path / "no-such-dir" / "model.json")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    with pytest.raises(hmmlfm.HmmLfmError, match="bad.json"):
+        hmmlfm.HmmLfm.load(bad)
+
+
+def test_from_json_errors_name_the_field(fitted):
+    model, _ = fitted
+    doc = json.loads(model.to_json())
+    doc["transition_matrix"][1] = [0.5, 0.5, 0.5]
+    with pytest.raises(hmmlfm.HmmLfmError, match=r"transition_matrix\[1\]"):
+        hmmlfm.HmmLfm.from_json(json.dumps(doc))
+    doc = json.loads(model.to_json())
+    doc["states"][2]["spring"][0] = -1.0
+    with pytest.raises(hmmlfm.HmmLfmError, match=r"states\[2\]\.spring\[0\]"):
+        hmmlfm.HmmLfm.from_json(json.dumps(doc))
+    with pytest.raises(hmmlfm.HmmLfmError, match="not a valid model JSON"):
+        hmmlfm.HmmLfm.from_json("not json")
+    with pytest.raises(hmmlfm.HmmLfmError, match="s must be a str"):
+        hmmlfm.HmmLfm.from_json(b"{}")
+
+
+# --- the command line -------------------------------------------------------------------
+
+
+def _cli():
+    """The `hmmlfm` binary and the reason when it cannot be used."""
+    candidates = []
+    if os.environ.get("HMMLFM_BIN"):
+        candidates.append(Path(os.environ["HMMLFM_BIN"]))
+    if os.environ.get("CARGO_TARGET_DIR"):
+        candidates.append(Path(os.environ["CARGO_TARGET_DIR"]) / "release" / "hmmlfm")
+    candidates.append(REPO / "target" / "release" / "hmmlfm")
+    for c in candidates:
+        if c.is_file() and os.access(c, os.X_OK):
+            return c
+    return None
+
+
+def _cli_or_skip(*subcommands):
+    exe = _cli()
+    if exe is None:
+        pytest.skip("the hmmlfm command line is not built (no $HMMLFM_BIN, "
+                    "$CARGO_TARGET_DIR/release/hmmlfm or target/release/hmmlfm)")
+    for sub in subcommands:
+        r = subprocess.run([str(exe), sub, "--help"], capture_output=True, text=True,
+                           timeout=120)
+        if r.returncode != 0:
+            pytest.skip(f"{exe} does not support `{sub}` yet "
+                        f"(`{sub} --help` exited {r.returncode}: {r.stderr.strip()[:200]})")
+    return exe
+
+
+def _write_csv(path, y, names):
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(names)
+        for row in y:
+            w.writerow([repr(float(v)) for v in row])
+
+
+def _cli_states(exe, model_path, data_path):
+    r = subprocess.run([str(exe), "segment", str(model_path), str(data_path)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, f"hmmlfm segment failed ({r.returncode}): {r.stderr}"
+    rows = list(csv.DictReader(r.stdout.splitlines()))
+    assert rows, f"no segments in the output of hmmlfm segment:\n{r.stdout}"
+    assert {"sequence", "segment", "start_frame", "end_frame", "state"} <= set(rows[0])
+    assert [int(x["segment"]) for x in rows] == list(range(len(rows)))
+    return np.array([int(x["state"]) for x in rows])
+
+
+def test_a_model_saved_from_python_segments_from_the_shell(fitted, tmp_path):
+    exe = _cli_or_skip("segment")
+    model, test = fitted
+    model_path = tmp_path / "model.json"
+    model.save(model_path)
+    for i, y in enumerate(test):
+        data = tmp_path / f"data{i}.csv"
+        _write_csv(data, y, model.outputs)
+        states = _cli_states(exe, model_path, data)
+        assert np.array_equal(states, model.segment(y)), f"sequence {i}"
+
+
+def test_a_model_fitted_by_the_shell_loads_in_python(fitted, tmp_path):
+    exe = _cli_or_skip("fit", "segment")
+    _, test = fitted
+    data = tmp_path / "train.csv"
+    _write_csv(data, test[0], ["y0", "y1", "y2", "y3"])
+    model_path = tmp_path / "cli-model.json"
+    r = subprocess.run(
+        [str(exe), "fit", str(data), "-o", str(model_path), "--states", "3",
+         "--max-iter", "3", "--n-init", "1", "--seed", "0"],
+        capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, f"hmmlfm fit failed ({r.returncode}): {r.stderr}"
+    model = hmmlfm.HmmLfm.load(model_path)
+    assert model.n_states == 3 and model.outputs == ["y0", "y1", "y2", "y3"]
+    assert model.fit_info is not None
+    assert hmmlfm.HmmLfm.from_json(model.to_json()).to_json() == model.to_json()
+    for i, y in enumerate(test):
+        p = tmp_path / f"data{i}.csv"
+        _write_csv(p, y, model.outputs)
+        assert np.array_equal(_cli_states(exe, model_path, p), model.segment(y)), i

@@ -1,0 +1,255 @@
+"""Fitting, decoding and the NumPy surface of hmmlfm.HmmLfm: recovery of sampled states,
+the progress callback, GIL release, parameter properties and accepted array-likes."""
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hmmlfm
+from conftest import best_permutation_accuracy, sample_set, thesis_model_dict
+
+
+def test_fit_then_segment_recovers_the_sampled_states(thesis_model):
+    train, _ = sample_set(thesis_model, 6, 20, seed=101)
+    test, truth = sample_set(thesis_model, 5, 20, seed=201)
+    model = hmmlfm.HmmLfm(n_states=3, seed=0)  # library defaults otherwise
+    report = model.fit(train)
+    assert report["termination"] in ("converged", "max_iter")
+    assert len(report["history"]) == report["iterations"] + 1
+    assert all(b >= a - 1e-9 * abs(a) for a, b in zip(report["history"], report["history"][1:]))
+    assert np.isfinite(report["aic"]) and np.isfinite(report["bic"])
+    assert report["log_likelihood"] == report["history"][-1]
+    assert model.fit_info["log_likelihood"] == report["log_likelihood"]
+    decoded = [model.segment(y) for y in test]
+    acc = best_permutation_accuracy(decoded, truth, 3)
+    print(f"held-out accuracy {100 * acc:.1f} % after {report['iterations']} iterations")
+    assert acc >= 0.95, f"held-out accuracy {acc:.3f}"
+    # the posteriors agree with the Viterbi path where they are confident
+    g = model.posteriors(test[0])
+    assert g.shape == (20, 3)
+    np.testing.assert_allclose(g.sum(axis=1), 1.0, atol=1e-12)
+    sure = g.max(axis=1) > 0.99
+    assert np.array_equal(g.argmax(axis=1)[sure], decoded[0][sure])
+
+
+def test_the_callback_sees_every_iteration_and_nothing_is_printed(thesis_model, capfd):
+    train, _ = sample_set(thesis_model, 2, 8, seed=5)
+    calls = []
+    model = hmmlfm.HmmLfm(3, n_init=2, max_iter=4, seed=1)
+    report = model.fit(train, callback=calls.append)
+    assert set(calls[0]) == {"restart", "iteration", "log_likelihood", "objective",
+                             "relative_improvement"}
+    assert calls[0]["iteration"] == 0 and calls[0]["relative_improvement"] is None
+    assert [c["restart"] for c in calls].count(0) >= 2 and calls[-1]["restart"] == 1
+    assert len(calls) == sum(r["iterations"] + 1 for r in report["restarts"])
+    kept = [c for c in calls if c["restart"] == report["restart"]]
+    assert [c["log_likelihood"] for c in kept] == report["history"]
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""
+
+
+class Stop(Exception):
+    pass
+
+
+def test_an_exception_in_the_callback_stops_the_fit_and_propagates(thesis_model):
+    train, _ = sample_set(thesis_model, 2, 8, seed=5)
+    seen = []
+
+    def callback(p):
+        seen.append(p["iteration"])
+        if p["iteration"] == 2:
+            raise Stop("enough")
+
+    model = hmmlfm.HmmLfm(3, n_init=3, max_iter=50, tol=0.0, seed=1)
+    with pytest.raises(Stop, match="enough"):
+        model.fit(train, callback=callback)
+    assert seen == [0, 1, 2]  # stopped at once, not after 3 restarts × 50 iterations
+    assert not model.is_fitted
+    with pytest.raises(hmmlfm.HmmLfmError, match="model is not fitted"):
+        model.score(train[0])
+
+
+def test_a_failed_fit_keeps_the_previous_model(thesis_model):
+    train, _ = sample_set(thesis_model, 2, 8, seed=5)
+    model = hmmlfm.HmmLfm(3, n_init=1, max_iter=2, seed=1)
+    model.fit(train)
+    before = model.to_json()
+
+    def boom(p):
+        raise RuntimeError("callback failed")
+
+    with pytest.raises(RuntimeError, match="callback failed"):
+        model.fit(train, callback=boom)
+    assert model.to_json() == before
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="needs POSIX signals")
+def test_ctrl_c_interrupts_a_fit():
+    code = r"""
+import json, sys, time, hmmlfm
+sys.path.insert(0, sys.argv[1])
+from conftest import thesis_model_dict, sample_set
+truth = hmmlfm.HmmLfm.from_json(json.dumps(thesis_model_dict()))
+train, _ = sample_set(truth, 2, 8, seed=5)
+m = hmmlfm.HmmLfm(3, n_init=1000, max_iter=1000, tol=0.0)
+print("fitting", flush=True)
+t0 = time.perf_counter()
+try:
+    m.fit(train)
+except KeyboardInterrupt:
+    print(f"interrupted after {time.perf_counter() - t0:.2f} s, fitted: {m.is_fitted}")
+"""
+    p = subprocess.Popen([sys.executable, "-c", code, str(Path(__file__).parent)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().strip() == "fitting"
+        time.sleep(1.0)
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=60)
+    finally:
+        p.kill()
+    assert "interrupted after" in out and "fitted: False" in out, (out, err)
+    print(out.strip())
+
+
+def test_fitting_releases_the_gil(thesis_model):
+    train, _ = sample_set(thesis_model, 3, 10, seed=9)
+    model = hmmlfm.HmmLfm(3, n_init=1, max_iter=15, tol=0.0, seed=2)
+    count = 0
+    stop = threading.Event()
+
+    def spin():
+        nonlocal count
+        while not stop.is_set():
+            count += 1
+
+    # the counter's rate when it runs alone
+    worker = threading.Thread(target=spin)
+    t0 = time.perf_counter()
+    worker.start()
+    time.sleep(0.3)
+    alone = count / (time.perf_counter() - t0)
+    # and while the fit runs in this thread
+    c0, t0 = count, time.perf_counter()
+    model.fit(train)
+    c1, t1 = count, time.perf_counter()
+    stop.set()
+    worker.join()
+    during = (c1 - c0) / (t1 - t0)
+    print(f"counter: {alone:.3g}/s alone, {during:.3g}/s during a {t1 - t0:.2f} s fit")
+    assert t1 - t0 > 0.2, "the fit is too short to tell"
+    # Holding the GIL would stop the counter completely for the duration of the fit; sharing
+    # the cores with the fit's threads slows it down by a small factor only.
+    assert during > 0.1 * alone, f"{during:.3g}/s during the fit vs {alone:.3g}/s alone"
+
+
+def test_decoding_releases_the_gil(thesis_model):
+    y, _ = thesis_model.sample(400, seed=3)
+    results = []
+    threads = [threading.Thread(target=lambda: results.append(thesis_model.segment(y)))
+               for _ in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(results) == 3 and all(np.array_equal(r, results[0]) for r in results)
+
+
+def test_properties_are_numpy_arrays_of_the_documented_shapes(thesis_model):
+    m = thesis_model
+    doc = thesis_model_dict()
+    k, d, q, s = 3, 4, 1, 20
+    assert (m.n_states, m.n_outputs, m.n_forces, m.segment_len) == (k, d, q, s)
+    assert m.is_fitted and m.first_point == "condition" and m.input_scale == 1.0
+    assert m.outputs == ["y0", "y1", "y2", "y3"]
+    assert m.fit_info is None  # not fitted here, loaded
+    expected = {
+        "initial_probs": ((k,), np.array(doc["initial_probs"])),
+        "transition_matrix": ((k, k), np.array(doc["transition_matrix"])),
+        "spring": ((k, d), np.array([st["spring"] for st in doc["states"]])),
+        "damper": ((k, d), np.array([st["damper"] for st in doc["states"]])),
+        "sensitivity": ((k, d, q), np.array([st["sensitivity"] for st in doc["states"]])),
+        "lengthscale": ((k, q), np.array([st["lengthscale"] for st in doc["states"]])),
+        "noise_var": ((k, d), np.array([st["noise_var"] for st in doc["states"]])),
+        "sample_locations": ((s,), np.array(doc["sample_locations"])),
+    }
+    for name, (shape, values) in expected.items():
+        a = getattr(m, name)
+        assert isinstance(a, np.ndarray) and a.dtype == np.float64, name
+        assert a.shape == shape, name
+        np.testing.assert_array_equal(a, values, err_msg=name)
+    # read-only: attributes cannot be set, and the arrays are copies
+    with pytest.raises(AttributeError):
+        m.spring = np.zeros((k, d))
+    m.spring[0, 0] = 123.0
+    assert m.spring[0, 0] == 3.0
+
+
+def test_unfitted_model_knows_its_settings():
+    m = hmmlfm.HmmLfm(2, n_forces=2, segment_len=10, times=(0.0, 2.0), first_point="joint",
+                      outputs=["a", "b"])
+    assert not m.is_fitted
+    assert (m.n_states, m.n_forces, m.segment_len, m.first_point) == (2, 2, 10, "joint")
+    assert m.outputs == ["a", "b"]
+    np.testing.assert_allclose(m.sample_locations, np.linspace(0.0, 2.0, 10), rtol=1e-15)
+    for name in ["initial_probs", "transition_matrix", "spring", "damper", "sensitivity",
+                 "lengthscale", "noise_var", "input_scale", "n_outputs", "fit_info"]:
+        with pytest.raises(hmmlfm.HmmLfmError, match="model is not fitted"):
+            getattr(m, name)
+    for call in [lambda: m.segment(np.zeros((30, 2))), lambda: m.posteriors(np.zeros((30, 2))),
+                 lambda: m.score(np.zeros((30, 2))), lambda: m.sample(2), m.to_json,
+                 lambda: m.save("never-written.json")]:
+        with pytest.raises(hmmlfm.HmmLfmError, match="model is not fitted"):
+            call()
+
+
+def test_sample_shapes_units_and_seeds():
+    doc = thesis_model_dict()
+    doc["input_scale"] = 10.0
+    m = hmmlfm.HmmLfm.from_json(json.dumps(doc))
+    y, z = m.sample(5, seed=3)
+    assert y.shape == (5 * 19 + 1, 4) and y.dtype == np.float64
+    assert z.shape == (5,) and z.dtype == np.int64 and set(z.tolist()) <= {0, 1, 2}
+    assert np.all(y[0] == 0.0)
+    y2, z2 = m.sample(5, seed=3)
+    assert np.array_equal(y, y2) and np.array_equal(z, z2)
+    y3, _ = m.sample(5, seed=4)
+    assert not np.array_equal(y, y3)
+    assert np.array_equal(m.sample(5)[0], m.sample(5, seed=0)[0])  # None means 0
+    # user units: the same draw at scale 1 is 10 times smaller
+    doc["input_scale"] = 1.0
+    y1, _ = hmmlfm.HmmLfm.from_json(json.dumps(doc)).sample(5, seed=3)
+    np.testing.assert_allclose(y, 10.0 * y1, rtol=1e-14)
+
+
+def test_any_real_array_like_gives_the_same_answers(thesis_model):
+    y, _ = thesis_model.sample(6, seed=21)  # (115, 4)
+    ref_score = thesis_model.score(y)
+    ref_path = thesis_model.segment(y)
+    wide = np.zeros((y.shape[0], 8))
+    wide[:, ::2] = y
+    variants = {
+        "list": y.tolist(),
+        "tuple of tuples": tuple(map(tuple, y)),
+        "Fortran order": np.asfortranarray(y),
+        "strided view": wide[:, ::2],
+        "reversed twice": y[::-1][::-1],
+    }
+    for name, v in variants.items():
+        assert thesis_model.score(v) == ref_score, name
+        assert np.array_equal(thesis_model.segment(v), ref_path), name
+    y32 = y.astype(np.float32)
+    assert thesis_model.score(y32) == thesis_model.score(y32.astype(np.float64))
+    yi = np.round(100 * y).astype(np.int32)
+    assert thesis_model.score(yi) == thesis_model.score(yi.astype(np.float64))
+    # trailing frames that do not fill a segment are dropped
+    assert thesis_model.segment(y[:-1]).shape == (5,)
+    assert thesis_model.segment(np.vstack([y, y[-1:] + 0.01])).shape == (6,)
