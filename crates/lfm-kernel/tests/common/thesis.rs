@@ -104,3 +104,64 @@ pub fn best_permutation_accuracy(
     }
     best
 }
+
+/// Numbers of a Python repr array, in order.
+pub fn numbers(s: &str) -> Vec<f64> {
+    s.split(|c: char| !(c.is_ascii_digit() || c == '.' || c == '-' || c == 'e' || c == '+'))
+        .filter(|t| !t.is_empty() && t.chars().any(|c| c.is_ascii_digit()))
+        .map(|t| t.parse().expect("number"))
+        .collect()
+}
+
+pub fn array_after<'a>(s: &'a str, key: &str) -> &'a str {
+    let start = s.find(&format!("'{key}': array(")).expect("key") + key.len() + 10;
+    let end = start + s[start..].find(')').expect("close");
+    &s[start..end]
+}
+
+/// The thesis' trained walking model (`MO_MOCAP_3_forces.param`) in our schema: 3 states,
+/// 4 outputs (the knees and elbows), 3 forces, χ = linspace(0.1, 5.1, 20), its shared noise
+/// copied into every state, input_scale 102.121.
+pub fn walking_model(shared: &std::path::Path, fp: FirstPoint) -> HmmLfm {
+    let text = std::fs::read_to_string(shared.join("data/cmu/derived/MO_MOCAP_3_forces.param"))
+        .expect("read");
+    let parts: Vec<&str> = text.split('#').collect();
+    let (k, d, q) = (3, 4, 3);
+    let spring = numbers(array_after(parts[0], "spring"));
+    let damper = numbers(array_after(parts[0], "damper"));
+    let ls = numbers(array_after(parts[0], "lengthscales"));
+    let sensi = numbers(array_after(parts[0], "sensi"));
+    let noise = numbers(array_after(parts[0], "noise_var"));
+    let a = numbers(parts[1]);
+    let pi = numbers(parts[2]);
+    assert_eq!(
+        (
+            spring.len(),
+            damper.len(),
+            ls.len(),
+            sensi.len(),
+            noise.len(),
+            a.len(),
+            pi.len()
+        ),
+        (12, 12, 9, 36, 4, 9, 3)
+    );
+    let states = (0..k)
+        .map(|s| LfmState {
+            params: LfmParams::from_flat(
+                spring[s * d..(s + 1) * d].to_vec(),
+                damper[s * d..(s + 1) * d].to_vec(),
+                sensi[s * d * q..(s + 1) * d * q].to_vec(),
+                ls[s * q..(s + 1) * q].to_vec(),
+            )
+            .expect("valid"),
+            noise: NoiseVar::new(noise.clone()).expect("noise"),
+        })
+        .collect();
+    let em = LfmEmission::new(linspace(0.1, 5.1, 20), fp, states).expect("emission");
+    let rows: Vec<Vec<f64>> = a.chunks(3).map(<[f64]>::to_vec).collect();
+    let names = ["ltibia.rx", "rtibia.rx", "lradius.rx", "rradius.rx"]
+        .map(String::from)
+        .to_vec();
+    HmmLfm::from_parts(names, 102.121, pi, &rows, em).expect("model")
+}
