@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use hmmlfm::CliError;
 use hmmlfm::input::{FileKind, Inputs, ReadOptions, SkipFrames, read_inputs};
+use hmmlfm::output::Output;
 use lfm_kernel::{FirstPoint, HmmLfm};
 
 use super::args::InputArgs;
@@ -140,4 +141,24 @@ pub fn in_pool<T: Send>(
             Ok(pool.install(f))
         }
     }
+}
+
+/// The prologue of `segment` and `score`: refuses an output that is the model file, loads the
+/// model (in `first_point` mode if given), reads the inputs with the model's outputs, and
+/// refuses an output that is one of the files read.
+///
+/// # Errors
+/// As [`load_model`] and [`inputs_for_model`], and an output path equal to an input.
+pub fn model_and_inputs(
+    output: &Output,
+    model_path: &Path,
+    first_point: Option<FirstPoint>,
+    files: &[PathBuf],
+    read: ReadOptions,
+) -> Result<(HmmLfm, Inputs), CliError> {
+    output.check_destination([model_path])?;
+    let model = load_model(model_path, first_point)?;
+    let inputs = inputs_for_model(&model, files, read)?;
+    output.check_destination(inputs.files_read.iter().map(PathBuf::as_path))?;
+    Ok((model, inputs))
 }

@@ -9,7 +9,7 @@ use lfm_kernel::FirstPoint;
 use rayon::prelude::*;
 
 use super::args::ScoreArgs;
-use super::common::{in_pool, inputs_for_model, load_model, note, read_options};
+use super::common::{in_pool, model_and_inputs, note, read_options};
 
 /// The validated configuration of `score`.
 pub struct Config {
@@ -40,11 +40,13 @@ impl Config {
 
 /// Runs `score`.
 pub fn run(cfg: Config) -> Result<(), CliError> {
-    cfg.output.check_destination([cfg.model.as_path()])?;
-    let model = load_model(&cfg.model, cfg.first_point)?;
-    let inputs = inputs_for_model(&model, &cfg.files, cfg.read.clone())?;
-    cfg.output
-        .check_destination(inputs.files_read.iter().map(PathBuf::as_path))?;
+    let (model, inputs) = model_and_inputs(
+        &cfg.output,
+        &cfg.model,
+        cfg.first_point,
+        &cfg.files,
+        cfg.read.clone(),
+    )?;
     let s = model.emission().segment_len();
     let results = in_pool(cfg.threads, || {
         inputs
