@@ -86,6 +86,15 @@ pub enum MStep<P> {
     Update(P),
     /// Keep the current parameters (e.g. the optimiser found no improving step).
     Keep,
+    /// The state's optimiser failed (`reason` says how). `params`, if any, is the best point it
+    /// evaluated that improves on the current parameters (installed like [`MStep::Update`]);
+    /// the engine reports the failure in [`FitWarning::MStepSolverFailed`](crate::FitWarning).
+    SolverFailed {
+        /// An improving point found before the failure, if any.
+        params: Option<P>,
+        /// The solver's own description of the failure.
+        reason: String,
+    },
 }
 
 /// Learning an emission by (generalised) EM from posterior-weighted sufficient statistics.
@@ -109,8 +118,9 @@ pub enum MStep<P> {
 /// For EM to be monotone (`log p(Y)` non-decreasing), an [`MStep::Update`] must not decrease
 /// `Σ_n γ_n(k) log p(y_n | θ_k)` computed from the statistics; return [`MStep::Keep`] when it
 /// would. Anything the likelihood depends on besides the parameters (e.g. a jitter) must stay
-/// fixed during a fit.
-pub trait LearnEmission: Emission {
+/// fixed during a fit. The engine clones the model once per iteration, to return the model
+/// before an M-step that decreased the objective.
+pub trait LearnEmission: Emission + Clone {
     /// Options for [`initialize`](LearnEmission::initialize) (hyperparameters the emission
     /// needs besides the data, e.g. its dimension-independent settings).
     type InitOptions: Sync;

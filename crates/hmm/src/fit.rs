@@ -149,13 +149,105 @@ pub struct BaumWelch {
 }
 
 /// How a fit ended. Reaching the iteration limit is a normal outcome, not an error.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+///
+/// [`Display`](std::fmt::Display) and [`Termination::name`] give the one name used in every
+/// report (`converged`, `max-iter`, `stopped`, `objective-decreased`, `m-step-failed`);
+/// [`FromStr`](std::str::FromStr) reads it back.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[non_exhaustive]
 pub enum Termination {
-    /// The relative improvement fell below the tolerance (or was not positive).
+    /// The relative improvement of the objective fell below the tolerance (an improvement
+    /// that is not positive, down to a relative decrease of `1e-9`, counts as converged).
     Converged,
     /// `max_iter` M-steps were done.
     MaxIterations,
+    /// The observer asked to stop ([`FitControl`]); the model is the last one evaluated.
+    Stopped,
+    /// The objective fell by more than `1e-9` relative after an M-step; the model before that
+    /// M-step is returned (it is the best one evaluated).
+    ObjectiveDecreased,
+    /// In one iteration every state's M-step solver failed without an improving point, so
+    /// the emission could not move.
+    MStepFailed,
+}
+
+impl Termination {
+    /// Every termination, in declaration order.
+    pub const ALL: [Termination; 5] = [
+        Termination::Converged,
+        Termination::MaxIterations,
+        Termination::Stopped,
+        Termination::ObjectiveDecreased,
+        Termination::MStepFailed,
+    ];
+
+    /// The name used in reports and files.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Termination::Converged => "converged",
+            Termination::MaxIterations => "max-iter",
+            Termination::Stopped => "stopped",
+            Termination::ObjectiveDecreased => "objective-decreased",
+            Termination::MStepFailed => "m-step-failed",
+        }
+    }
+}
+
+impl std::fmt::Display for Termination {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Termination {
+    type Err = String;
+    /// Reads a [`Termination::name`]; `max_iter` (the spelling of early model files) is
+    /// accepted for [`Termination::MaxIterations`].
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "max_iter" {
+            return Ok(Termination::MaxIterations);
+        }
+        Termination::ALL
+            .into_iter()
+            .find(|t| t.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Termination::ALL.iter().map(|t| t.name()).collect();
+                format!(
+                    "unknown termination {s:?}: expected one of {}",
+                    names.join(", ")
+                )
+            })
+    }
+}
+
+/// What an observer returns after each evaluation: whether the fit goes on.
+///
+/// Implemented for `()` (always go on: `|_| {}` is a valid observer), for
+/// [`ControlFlow<()>`](std::ops::ControlFlow) (`Break` stops) and for `bool` (`false` stops).
+/// A stopped fit is not an error: it returns the models evaluated so far with
+/// [`Termination::Stopped`].
+pub trait FitControl {
+    /// `true` to stop the fit.
+    fn stop(self) -> bool;
+}
+
+impl FitControl for () {
+    fn stop(self) -> bool {
+        false
+    }
+}
+
+impl FitControl for std::ops::ControlFlow<()> {
+    fn stop(self) -> bool {
+        self.is_break()
+    }
+}
+
+impl FitControl for bool {
+    fn stop(self) -> bool {
+        !self
+    }
 }
 
 /// Something worth knowing about a fit that did not stop it.
@@ -181,8 +273,21 @@ pub enum FitWarning {
         /// Its expected number of transitions `Σ_k X_jk`.
         responsibility: f64,
     },
+    /// The M-step solver of `state` failed at M-step `iteration` (`reason`); `moved` says
+    /// whether an improving point found before the failure was installed.
+    MStepSolverFailed {
+        /// The M-step (1-based).
+        iteration: usize,
+        /// The state.
+        state: usize,
+        /// Whether the state's parameters changed anyway.
+        moved: bool,
+        /// The solver's description.
+        reason: String,
+    },
     /// The objective decreased by more than `1e-9` relative after M-step `iteration` (this
-    /// points at an emission whose M-step does not respect generalised EM).
+    /// points at an emission whose M-step does not respect generalised EM); the fit ended
+    /// with [`Termination::ObjectiveDecreased`] and the model before the M-step.
     ObjectiveDecreased {
         /// The M-step (1-based).
         iteration: usize,
@@ -307,7 +412,7 @@ impl BaumWelch {
     /// [`HmmError::NoSequences`]; any error of the E-step ([`HmmError::EmptySequence`],
     /// [`HmmError::ImpossibleObservation`], …, naming the sequence) or of the emission
     /// ([`HmmError::Emission`]). Hitting `max_iter` is not an error.
-    pub fn fit<E, Q, F>(
+    pub fn fit<E, Q, F, C>(
         &self,
         model: Hmm<E>,
         sequences: &[Q],
@@ -316,13 +421,15 @@ impl BaumWelch {
     where
         E: LearnEmission,
         Q: Borrow<E::Sequence> + Sync,
-        F: FnMut(&Progress),
+        F: FnMut(&Progress) -> C,
+        C: FitControl,
     {
         let seqs: Vec<&E::Sequence> = sequences.iter().map(Borrow::borrow).collect();
         if seqs.is_empty() {
             return Err(HmmError::NoSequences);
         }
-        let run = self.run(model, &seqs, 0, &mut observer)?;
+        let mut observe = |p: &Progress| observer(p).stop();
+        let run = self.run(model, &seqs, 0, &mut observe)?;
         Ok(Self::finish(vec![run], 0))
     }
 
@@ -336,7 +443,7 @@ impl BaumWelch {
     /// # Errors
     /// As [`BaumWelch::fit`], plus [`HmmError::NoStates`] for `n_states = 0` and
     /// [`HmmError::Emission`] (stage [`EmissionStage::Initialize`]).
-    pub fn fit_from_data<E, Q, F>(
+    pub fn fit_from_data<E, Q, F, C>(
         &self,
         options: &E::InitOptions,
         n_states: usize,
@@ -346,7 +453,8 @@ impl BaumWelch {
     where
         E: LearnEmission,
         Q: Borrow<E::Sequence> + Sync,
-        F: FnMut(&Progress),
+        F: FnMut(&Progress) -> C,
+        C: FitControl,
     {
         if n_states == 0 {
             return Err(HmmError::NoStates);
@@ -364,7 +472,13 @@ impl BaumWelch {
             let transition = random_transition(n_states, &mut rng);
             let initial = vec![1.0 / n_states as f64; n_states];
             let model = Hmm::new(initial, transition, emission)?;
-            runs.push(self.run(model, &seqs, r, &mut observer)?);
+            let mut observe = |p: &Progress| observer(p).stop();
+            let run = self.run(model, &seqs, r, &mut observe)?;
+            let stopped = run.termination == Termination::Stopped;
+            runs.push(run);
+            if stopped {
+                break;
+            }
         }
         // Strictly better replaces: ties go to the earliest restart.
         let best = (1..runs.len()).fold(0, |b, i| {
@@ -386,10 +500,16 @@ impl BaumWelch {
                 objective: r.objective(),
             })
             .collect();
+        let stopped = runs.iter().any(|r| r.termination == Termination::Stopped);
         let run = runs.into_iter().nth(best).expect("best is a valid restart");
         let log_likelihood = *run.history.last().expect("at least the starting model");
         let report = FitReport {
-            termination: run.termination,
+            // a stop ends the whole fit, whichever restart is kept
+            termination: if stopped {
+                Termination::Stopped
+            } else {
+                run.termination
+            },
             iterations: run.history.len() - 1,
             log_likelihood,
             log_prior: run.log_prior,
@@ -411,7 +531,7 @@ impl BaumWelch {
         mut model: Hmm<E>,
         seqs: &[&E::Sequence],
         restart: usize,
-        observer: &mut dyn FnMut(&Progress),
+        observer: &mut dyn FnMut(&Progress) -> bool,
     ) -> Result<Run<E>, HmmError> {
         let mut counts = e_step(&model, seqs)?;
         let mut log_prior = self.log_prior(&model);
@@ -419,19 +539,27 @@ impl BaumWelch {
         let mut history = vec![counts.log_likelihood];
         let mut objective_history = vec![objective];
         let mut warnings = Vec::new();
-        observer(&Progress {
+        let stop = observer(&Progress {
             restart,
             iteration: 0,
             log_likelihood: counts.log_likelihood,
             objective,
             relative_improvement: None,
         });
-        let mut termination = Termination::MaxIterations;
-        for iteration in 1..=self.params.max_iter {
-            model = self.m_step(model, &counts, iteration, &mut warnings)?;
-            counts = e_step(&model, seqs)?;
-            log_prior = self.log_prior(&model);
-            let new_objective = counts.log_likelihood + log_prior;
+        let mut termination = if stop {
+            Termination::Stopped
+        } else {
+            Termination::MaxIterations
+        };
+        let mut iteration = 0;
+        while termination == Termination::MaxIterations && iteration < self.params.max_iter {
+            iteration += 1;
+            let previous = model.clone();
+            let (next, stuck) = self.m_step(model, &counts, iteration, &mut warnings)?;
+            model = next;
+            let new_counts = e_step(&model, seqs)?;
+            let new_log_prior = self.log_prior(&model);
+            let new_objective = new_counts.log_likelihood + new_log_prior;
             let rel = relative(new_objective, objective);
             if rel < -1e-9 {
                 warnings.push(FitWarning::ObjectiveDecreased {
@@ -439,20 +567,29 @@ impl BaumWelch {
                     previous: objective,
                     current: new_objective,
                 });
+                // keep the better model evaluated before this M-step
+                model = previous;
+                termination = Termination::ObjectiveDecreased;
+                break;
             }
+            counts = new_counts;
+            log_prior = new_log_prior;
             objective = new_objective;
             history.push(counts.log_likelihood);
             objective_history.push(objective);
-            observer(&Progress {
+            let stop = observer(&Progress {
                 restart,
                 iteration,
                 log_likelihood: counts.log_likelihood,
                 objective,
                 relative_improvement: Some(rel),
             });
-            if rel < self.params.tol || rel <= 0.0 {
+            if stop {
+                termination = Termination::Stopped;
+            } else if stuck {
+                termination = Termination::MStepFailed;
+            } else if rel < self.params.tol || rel <= 0.0 {
                 termination = Termination::Converged;
-                break;
             }
         }
         Ok(Run {
@@ -489,7 +626,7 @@ impl BaumWelch {
         counts: &Counts<E::Stats>,
         iteration: usize,
         warnings: &mut Vec<FitWarning>,
-    ) -> Result<Hmm<E>, HmmError> {
+    ) -> Result<(Hmm<E>, bool), HmmError> {
         let c = self.params.pseudo_count;
         let threshold = self.params.min_responsibility;
         let (old_initial, old_transition, mut emission) = model.into_parts();
@@ -535,16 +672,43 @@ impl BaumWelch {
                 .map(|state| live[state].then(|| em.m_step_state(state, &counts.emission)))
                 .collect()
         };
+        // `stuck`: at least one live state, and every live state's solver failed unmoved
+        let mut stuck = live.iter().any(|&l| l);
         for (state, update) in updates.into_iter().enumerate() {
-            match update {
-                None | Some(Ok(MStep::Keep)) => {}
-                Some(Ok(MStep::Update(p))) => emission
-                    .set_state(state, p)
-                    .map_err(|e| HmmError::emission(EmissionStage::SetState { state }, e))?,
+            let install = match update {
+                None => None,
+                Some(Ok(MStep::Keep)) => {
+                    stuck = false;
+                    None
+                }
+                Some(Ok(MStep::Update(p))) => {
+                    stuck = false;
+                    Some(p)
+                }
+                Some(Ok(MStep::SolverFailed { params, reason })) => {
+                    warnings.push(FitWarning::MStepSolverFailed {
+                        iteration,
+                        state,
+                        moved: params.is_some(),
+                        reason,
+                    });
+                    if params.is_some() {
+                        stuck = false;
+                    }
+                    params
+                }
                 Some(Err(e)) => return Err(HmmError::emission(EmissionStage::MStep { state }, e)),
+            };
+            if let Some(p) = install {
+                emission
+                    .set_state(state, p)
+                    .map_err(|e| HmmError::emission(EmissionStage::SetState { state }, e))?;
             }
         }
-        Ok(Hmm::from_parts_unchecked(initial, transition, emission))
+        Ok((
+            Hmm::from_parts_unchecked(initial, transition, emission),
+            stuck,
+        ))
     }
 }
 

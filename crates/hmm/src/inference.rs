@@ -285,6 +285,16 @@ fn forward_rolling(
     tr: Transitions<'_>,
     log_emission: &RowMatrix,
 ) -> Result<f64, usize> {
+    forward_rolling_steps(log_initial, tr, log_emission, None)
+}
+
+/// The rolling forward pass; with `steps`, pushes `log p(y_0..=y_n)` after every step.
+fn forward_rolling_steps(
+    log_initial: &[f64],
+    tr: Transitions<'_>,
+    log_emission: &RowMatrix,
+    mut steps: Option<&mut Vec<f64>>,
+) -> Result<f64, usize> {
     let k = log_initial.len();
     let mut prev: Vec<f64> = log_initial
         .iter()
@@ -298,12 +308,18 @@ fn forward_rolling(
     if m == f64::NEG_INFINITY {
         return Err(0);
     }
+    if let Some(v) = steps.as_deref_mut() {
+        v.push(log_sum_exp_iter(prev.iter().copied()));
+    }
     for n in 1..log_emission.rows() {
         m = forward_step(&prev, m, tr, log_emission.row(n), &mut next, &mut p, &mut s);
         if m == f64::NEG_INFINITY {
             return Err(n);
         }
         std::mem::swap(&mut prev, &mut next);
+        if let Some(v) = steps.as_deref_mut() {
+            v.push(log_sum_exp_iter(prev.iter().copied()));
+        }
     }
     Ok(log_sum_exp_iter(prev.iter().copied()))
 }
@@ -505,6 +521,43 @@ pub(crate) fn log_likelihood_unchecked(
 ) -> Result<f64, HmmError> {
     forward_rolling(log_initial, tr, log_emission)
         .map_err(|step| HmmError::ImpossibleObservation { sequence: 0, step })
+}
+
+/// The log-likelihood of every step given the steps before it,
+/// `log p(y_n | y_0, …, y_{n−1})` (`log p(y_0)` for the first), by the forward pass of
+/// [`log_likelihood`]. The entries sum to `log p(Y)` up to rounding.
+///
+/// # Errors
+/// As [`forward_backward`].
+pub fn step_log_likelihoods(
+    log_initial: &[f64],
+    log_transition: &RowMatrix,
+    log_emission: &RowMatrix,
+) -> Result<Vec<f64>, HmmError> {
+    check(log_initial, log_transition, log_emission)?;
+    let a = log_transition.map(f64::exp);
+    let tr = Transitions {
+        a: a.as_slice(),
+        log_a: log_transition.as_slice(),
+    };
+    step_log_likelihoods_unchecked(log_initial, tr, log_emission)
+}
+
+pub(crate) fn step_log_likelihoods_unchecked(
+    log_initial: &[f64],
+    tr: Transitions<'_>,
+    log_emission: &RowMatrix,
+) -> Result<Vec<f64>, HmmError> {
+    let mut prefix = Vec::with_capacity(log_emission.rows());
+    forward_rolling_steps(log_initial, tr, log_emission, Some(&mut prefix))
+        .map_err(|step| HmmError::ImpossibleObservation { sequence: 0, step })?;
+    let mut out = Vec::with_capacity(prefix.len());
+    let mut before = 0.0;
+    for &p in &prefix {
+        out.push(p - before);
+        before = p;
+    }
+    Ok(out)
 }
 
 /// The Viterbi path: the state sequence maximising `log p(z, Y)`, and that maximum.

@@ -44,7 +44,7 @@
 //!
 //! let fitter = BaumWelchParams::new().n_init(2).seed(7).build()?;
 //! let mut iterations_seen = 0;
-//! let (model, report) = fitter.fit_from_data::<GaussianEmission, _, _>(
+//! let (model, report) = fitter.fit_from_data::<GaussianEmission, _, _, _>(
 //!     &GaussianInit::default(),
 //!     2,
 //!     &sequences,
@@ -80,9 +80,12 @@ pub use emission::{Emission, LearnEmission, MStep};
 pub use error::{EmissionStage, GaussianParameter, HmmError, Operand, Setting};
 pub use fit::{
     BaumWelch, BaumWelchParams, DEFAULT_MAX_ITER, DEFAULT_MIN_RESPONSIBILITY, DEFAULT_TOL,
-    FitReport, FitWarning, Progress, RestartSummary, Termination,
+    FitControl, FitReport, FitWarning, Progress, RestartSummary, Termination,
 };
 pub use gaussian::{GaussianEmission, GaussianInit, GaussianState, GaussianStats, kmeans};
-pub use inference::{Pairwise, Posteriors, ViterbiPath, forward_backward, log_likelihood, viterbi};
+pub use inference::{
+    Pairwise, Posteriors, ViterbiPath, forward_backward, log_likelihood, step_log_likelihoods,
+    viterbi,
+};
 pub use matrix::RowMatrix;
 pub use model::{Hmm, STOCHASTIC_TOLERANCE, Sample};

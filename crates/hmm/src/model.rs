@@ -264,6 +264,17 @@ impl<E: Emission> Hmm<E> {
         self.score_indexed(sequence, 0)
     }
 
+    /// `log p(y_n | y_0, …, y_{n−1})` of every step of one sequence (see
+    /// [`step_log_likelihoods`](crate::inference::step_log_likelihoods)); they sum to
+    /// [`Hmm::score`].
+    ///
+    /// # Errors
+    /// As [`Hmm::score`].
+    pub fn step_scores(&self, sequence: &E::Sequence) -> Result<Vec<f64>, HmmError> {
+        let m = self.emission_matrix(sequence, 0)?;
+        crate::inference::step_log_likelihoods_unchecked(&self.log_initial, self.transitions(), &m)
+    }
+
     fn score_indexed(&self, sequence: &E::Sequence, index: usize) -> Result<f64, HmmError> {
         let m = self.emission_matrix(sequence, index)?;
         log_likelihood_unchecked(&self.log_initial, self.transitions(), &m)

@@ -301,7 +301,7 @@ fn gaussian_observation_errors_name_sequence_and_step() {
     let err = BaumWelchParams::new()
         .build()
         .unwrap()
-        .fit_from_data::<GaussianEmission, _, _>(&GaussianInit::default(), 2, &none, |_| {})
+        .fit_from_data::<GaussianEmission, _, _, _>(&GaussianInit::default(), 2, &none, |_| {})
         .unwrap_err();
     assert!(
         matches!(
@@ -357,7 +357,7 @@ fn single_identical_observations_do_not_break_gaussian_fit() {
         .max_iter(5)
         .build()
         .unwrap()
-        .fit_from_data::<GaussianEmission, _, _>(&GaussianInit::default(), 3, &seqs, |_| {})
+        .fit_from_data::<GaussianEmission, _, _, _>(&GaussianInit::default(), 3, &seqs, |_| {})
         .unwrap();
     assert!(report.history.iter().all(|v| v.is_finite()));
     for k in 0..3 {

@@ -107,7 +107,7 @@ fn em_is_monotone_on_random_gaussian_data_and_starts() {
             .build()
             .unwrap();
         let (model, report) = fitter
-            .fit_from_data::<GaussianEmission, _, _>(&GaussianInit::default(), k, &seqs, |_| {})
+            .fit_from_data::<GaussianEmission, _, _, _>(&GaussianInit::default(), k, &seqs, |_| {})
             .unwrap();
         assert_monotone(&report, &format!("seed {seed} from data"));
         // The report's numbers are the returned model's.
@@ -150,7 +150,7 @@ fn em_is_monotone_for_autoregressive_emission() {
             .build()
             .unwrap();
         let (_, report) = fitter
-            .fit_from_data::<ArEmission, _, _>(&(), k, &seqs, |_| {})
+            .fit_from_data::<ArEmission, _, _, _>(&(), k, &seqs, |_| {})
             .unwrap();
         assert_monotone(&report, &format!("ar seed {seed}"));
     }
@@ -171,7 +171,7 @@ proptest! {
         let fitter = BaumWelchParams::new().max_iter(15).tol(0.0).pseudo_count(pseudo)
             .seed(seed).build().unwrap();
         let (_, report) = fitter
-            .fit_from_data::<GaussianEmission, _, _>(&GaussianInit::default(), k, &seqs, |_| {})
+            .fit_from_data::<GaussianEmission, _, _, _>(&GaussianInit::default(), k, &seqs, |_| {})
             .unwrap();
         assert_monotone(&report, "proptest");
     }
@@ -209,7 +209,7 @@ fn same_seed_same_model_with_one_and_two_threads() {
             .pseudo_count(0.5)
             .build()
             .unwrap()
-            .fit_from_data::<GaussianEmission, _, _>(&GaussianInit::default(), 4, &seqs, |_| {})
+            .fit_from_data::<GaussianEmission, _, _, _>(&GaussianInit::default(), 4, &seqs, |_| {})
             .unwrap()
     };
     let run = |n| {
@@ -243,7 +243,7 @@ fn restarts_keep_the_best() {
         .unwrap();
     let mut seen = Vec::new();
     let (_, report) = fitter
-        .fit_from_data::<GaussianEmission, _, _>(&GaussianInit::default(), 3, &seqs, |p| {
+        .fit_from_data::<GaussianEmission, _, _, _>(&GaussianInit::default(), 3, &seqs, |p| {
             seen.push((p.restart, p.iteration))
         })
         .unwrap();
@@ -428,7 +428,7 @@ fn fit_from_data_recovers_a_well_separated_model() {
         .seed(1)
         .build()
         .unwrap()
-        .fit_from_data::<GaussianEmission, _, _>(&GaussianInit::default(), 3, &seqs, |_| {})
+        .fit_from_data::<GaussianEmission, _, _, _>(&GaussianInit::default(), 3, &seqs, |_| {})
         .unwrap();
     assert_eq!(report.termination, Termination::Converged);
     // Match states by nearest mean.

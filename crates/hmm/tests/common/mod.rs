@@ -95,6 +95,10 @@ pub struct ArEmission {
     pub s: Vec<f64>,
     /// Make the M-step of this state fail (to test the error path).
     pub fail_state: Option<usize>,
+    /// Make every M-step return a noise scale 10× too large (a decrease of the objective).
+    pub overshoot: bool,
+    /// Make every M-step report a solver failure without a point.
+    pub solver_fails: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -110,6 +114,8 @@ impl ArEmission {
             b,
             s,
             fail_state: None,
+            overshoot: false,
+            solver_fails: false,
         }
     }
 
@@ -236,6 +242,12 @@ impl LearnEmission for ArEmission {
         if self.fail_state == Some(state) {
             return Err(ArError { state });
         }
+        if self.solver_fails {
+            return Ok(MStep::SolverFailed {
+                params: None,
+                reason: "stub solver gave up".into(),
+            });
+        }
         let [n, sx, sxx, sy, sxy, syy] = stats.0[state];
         // Solve [[sxx, sx], [sx, n]] (a, b) = (sxy, sy).
         let det = sxx * n - sx * sx;
@@ -247,7 +259,8 @@ impl LearnEmission for ArEmission {
         // Σγ (y − a x − b)²
         let rss = syy + a * a * sxx + b * b * n - 2.0 * a * sxy - 2.0 * b * sy + 2.0 * a * b * sx;
         let var = (rss / n).max(1e-12);
-        Ok(MStep::Update((a, b, var.sqrt())))
+        let scale = if self.overshoot { 10.0 } else { 1.0 };
+        Ok(MStep::Update((a, b, scale * var.sqrt())))
     }
 
     fn set_state(&mut self, state: usize, (a, b, s): (f64, f64, f64)) -> Result<(), ArError> {
