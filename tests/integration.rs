@@ -100,6 +100,7 @@ fn help_explains_every_flag_with_examples() {
                 "--output",
                 "--format",
                 "--first-point",
+                "--per",
                 "--threads",
                 "--columns",
                 "--joints",
@@ -364,23 +365,71 @@ fn segment_and_score_formats() {
     // scores: CSV and JSON agree with the library
     let csv = run_ok(base("score"));
     let (header, rows) = read_csv(&csv);
-    assert_eq!(header, ["sequence", "segments", "log_likelihood"]);
+    assert_eq!(
+        header,
+        [
+            "sequence",
+            "segments",
+            "frames",
+            "values",
+            "log_likelihood",
+            "per_frame"
+        ]
+    );
     let mut a = base("score");
     a.extend(["--format".into(), "json".into()]);
     let v: serde_json::Value = serde_json::from_str(&run_ok(&a)).expect("json");
-    let inputs =
-        hmmlfm::input::read_inputs(std::slice::from_ref(&data), &Default::default()).expect("read");
+    let inputs = lfm_kernel::io::read_inputs(std::slice::from_ref(&data), &Default::default())
+        .expect("read");
     let truth = generating_model();
     let mut total = 0.0;
     for (i, (r, s)) in rows.iter().zip(&inputs.sequences).enumerate() {
         let ll = truth.score(&s.trajectory).expect("score");
-        let x: f64 = r[2].parse().expect("ll");
+        let x: f64 = r[4].parse().expect("ll");
         assert_eq!(r[1], "20");
+        // condition mode: 19 frames of 4 outputs per segment
+        assert_eq!(r[2], "380");
+        assert_eq!(r[3], "1520");
         assert!((x - ll).abs() <= 1e-12 * ll.abs(), "{x} vs {ll}");
+        let per_frame: f64 = r[5].parse().expect("per frame");
+        assert!((per_frame - x / 380.0).abs() <= 1e-12 * per_frame.abs());
         assert_eq!(v["sequences"][i]["log_likelihood"].as_f64(), Some(x));
         total += x;
     }
-    assert!((v["total"].as_f64().expect("total") - total).abs() <= 1e-9 * total.abs());
+    let t = &v["total"];
+    assert!((t["log_likelihood"].as_f64().expect("total") - total).abs() <= 1e-9 * total.abs());
+    assert_eq!(t["values"].as_u64(), Some(6 * 1520));
+    // per segment: the Viterbi states of `segment`, and figures that sum to the sequence's
+    let mut a = base("score");
+    a.extend(["--per".into(), "segment".into()]);
+    let (header, seg_rows) = read_csv(&run_ok(&a));
+    assert_eq!(
+        header,
+        [
+            "sequence",
+            "segment",
+            "start_frame",
+            "end_frame",
+            "state",
+            "log_likelihood"
+        ]
+    );
+    assert_eq!(seg_rows.len(), 6 * 20);
+    for (name, z) in &by_csv {
+        let mine: Vec<&Vec<String>> = seg_rows.iter().filter(|r| &r[0] == name).collect();
+        let states: Vec<usize> = mine.iter().map(|r| r[4].parse().expect("state")).collect();
+        assert_eq!(&states, z, "{name}");
+        let sum: f64 = mine.iter().map(|r| r[5].parse::<f64>().expect("ll")).sum();
+        let whole: f64 = rows.iter().find(|r| &r[0] == name).expect("row")[4]
+            .parse()
+            .expect("ll");
+        assert!(
+            (sum - whole).abs() <= 1e-9 * whole.abs(),
+            "{name}: {sum} vs {whole}"
+        );
+        assert_eq!(mine[1][2], "19");
+        assert_eq!(mine[1][3], "38");
+    }
 }
 
 #[test]
@@ -572,6 +621,12 @@ fn bad_input_fails_cleanly_with_one_line_naming_the_place() {
         fit(&good, &["--columns", "y0,y9"]),
         &["good.csv: no column \"y9\""],
     );
+    // options out of range are named as the command line spells them, with the range
+    check(
+        fit(&good, &["--segment-len", "1"]),
+        &["--segment-len 1: expected a whole number >= 2"],
+    );
+    check(fit(&good, &["--times", "2:1"]), &["--times", "FIRST:LAST"]);
     check(
         fit(&good, &["--skip-frames", "1,2"]),
         &["--skip-frames lists 2 numbers for 1 input files"],
@@ -652,8 +707,8 @@ fn bad_input_fails_cleanly_with_one_line_naming_the_place() {
         ),
         (
             "version.json",
-            mutate(&|v| v["version"] = 2.into()),
-            &["version.json: invalid model: version: 2; this build reads version 1"],
+            mutate(&|v| v["version"] = 3.into()),
+            &["version.json: invalid model: version: 3; this build reads versions 1 to 2"],
         ),
         (
             "missing.json",
@@ -702,6 +757,40 @@ fn bad_input_fails_cleanly_with_one_line_naming_the_place() {
             "pi.json",
             mutate(&|v| v["initial_probs"] = serde_json::json!([0.5, 0.5])),
             &["pi.json:", "initial_probs: has 2 entries, expected 3"],
+        ),
+        (
+            "pi_value.json",
+            mutate(&|v| v["initial_probs"] = serde_json::json!([1.5, -0.25, -0.25])),
+            &[
+                "pi_value.json:",
+                "initial_probs[0]: 1.5; expected a probability in [0, 1]",
+            ],
+        ),
+        (
+            "priors.json",
+            mutate(&|v| v["priors"] = serde_json::json!({"transition_pseudo_count": 1.0})),
+            &["priors.json:", "priors: is reserved for a newer hmmlfm"],
+        ),
+        (
+            "duration.json",
+            mutate(&|v| v["states"][2]["duration"] = serde_json::json!({"family": "poisson"})),
+            &[
+                "duration.json:",
+                "states[2].duration: is reserved for a newer hmmlfm",
+            ],
+        ),
+        (
+            "v1_start.json",
+            mutate(&|v| {
+                v["version"] = 1.into();
+                v["start"] = serde_json::json!({"mean": [[0.0]]});
+            }),
+            &["v1_start.json:", "start: is not a field of version 1"],
+        ),
+        (
+            "unknown.json",
+            mutate(&|v| v["colour"] = "blue".into()),
+            &["unknown.json:", "unknown field `colour`"],
         ),
     ];
     for (name, text, expected) in &models {

@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 
 use common::thesis::{segments_csv, segments_of, walking_model};
 use common::*;
-use hmmlfm::input::{ReadOptions, SkipFrames, read_inputs};
+use lfm_kernel::io::{ReadOptions, SkipFrames, read_inputs};
 use lfm_kernel::{FirstPoint, HmmLfm, Trajectory};
 
 const JOINTS: &str = "ltibia.rx,rtibia.rx,lradius.rx,rradius.rx";
@@ -132,7 +132,7 @@ fn the_binary_segments_and_scores_raw_amc_like_the_library_does_the_thesis_data(
         total += ll;
         eprintln!("{trial}: thesis model, condition mode: log-likelihood {ll:.4}, Viterbi {got:?}");
     }
-    let t = score["total"].as_f64().expect("total");
+    let t = score["total"]["log_likelihood"].as_f64().expect("total");
     assert!((t - total).abs() <= 1e-9 * total.abs());
 }
 
@@ -186,7 +186,7 @@ fn held_out(shared: &Path, model: &Path, fp: &str) -> f64 {
         args.push(a.into());
     }
     let v: serde_json::Value = serde_json::from_str(&run_ok(&args)).expect("scores JSON");
-    v["total"].as_f64().expect("total")
+    v["total"]["log_likelihood"].as_f64().expect("total")
 }
 
 /// The lag `L` in 2…10 that maximises the fraction of `n` with `z[n] = z[n+L]`, pooled over

@@ -1,10 +1,10 @@
 //! The command line's error type: a message that names the file and line or field, and the
-//! exit code it maps to (SPEC §8: 2 for usage and input errors, 1 for internal failures).
+//! exit code it maps to (2 for usage and input errors, 1 for internal failures).
 
 use std::fmt;
-use std::path::Path;
 
 use lfm_kernel::LfmError;
+use lfm_kernel::io::{ReadError, ReadErrorKind};
 
 /// What kind of failure an error is, which decides the exit code.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -50,31 +50,33 @@ impl CliError {
         }
     }
 
-    /// An input error at `file:line`.
-    pub fn at_line(file: &str, line: u64, message: impl fmt::Display) -> Self {
-        Self::input(format!("{file}:{line}: {message}"))
-    }
-
     /// An input error about a whole file.
     pub fn in_file(file: &str, message: impl fmt::Display) -> Self {
         Self::input(format!("{file}: {message}"))
-    }
-
-    /// An I/O error while reading `path`.
-    pub fn io(path: &Path, action: &str, e: &std::io::Error) -> Self {
-        Self::input(format!("{}: cannot {action}: {e}", path.display()))
     }
 
     /// A library error, with `context` (usually a file or sequence name) in front and the
     /// chain of its causes after it. Bad data or options (also when an engine error wraps
     /// them) are input errors; numerical and engine failures are internal.
     pub fn from_lfm(context: &str, e: &LfmError) -> Self {
+        match e {
+            // an option is named as the command line spells it
+            LfmError::InvalidOption(o) => {
+                return Self::usage(o.message_with(o.option.flag()));
+            }
+            LfmError::Read(r) => return Self::from(r.clone()),
+            _ => {}
+        }
         let mut message = if context.is_empty() {
             e.to_string()
         } else {
             format!("{context}: {e}")
         };
-        let mut kind = lfm_kind(e);
+        let kind = if e.is_input_error() {
+            ErrorKind::Input
+        } else {
+            ErrorKind::Internal
+        };
         let mut last = e.to_string();
         let mut source = std::error::Error::source(e);
         while let Some(s) = source {
@@ -83,23 +85,10 @@ impl CliError {
                 message.push_str(": ");
                 message.push_str(&text);
             }
-            if let Some(inner) = s.downcast_ref::<LfmError>() {
-                kind = lfm_kind(inner);
-            }
             last = text;
             source = s.source();
         }
         Self { kind, message }
-    }
-
-    /// The kind.
-    pub fn kind(&self) -> ErrorKind {
-        self.kind
-    }
-
-    /// The message (one line, no `error:` prefix).
-    pub fn message(&self) -> &str {
-        &self.message
     }
 
     /// The process exit code: 2 for usage and input errors, 1 for internal failures.
@@ -111,10 +100,16 @@ impl CliError {
     }
 }
 
-fn lfm_kind(e: &LfmError) -> ErrorKind {
-    match e {
-        LfmError::Hmm(_) | LfmError::NotPositiveDefinite { .. } => ErrorKind::Internal,
-        _ => ErrorKind::Input,
+impl From<ReadError> for CliError {
+    fn from(e: ReadError) -> Self {
+        let kind = match e.kind() {
+            ReadErrorKind::Request => ErrorKind::Usage,
+            _ => ErrorKind::Input,
+        };
+        Self {
+            kind,
+            message: e.message().to_string(),
+        }
     }
 }
 

@@ -1,4 +1,4 @@
-//! Result files (SPEC §7) and how they are written: to stdout, or to a temporary file in the
+//! Result files (`docs/format.md`) and how they are written: to stdout, or to a temporary file in the
 //! destination's folder that is renamed over the destination only once it is complete, so a
 //! failed command leaves no partial output. An output that is also an input is refused.
 
@@ -114,25 +114,8 @@ fn same_file(a: &Path, b: &Path) -> bool {
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CliError> {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let fail =
-        |e: std::io::Error| CliError::input(format!("-o {}: cannot write it: {e}", path.display()));
-    let mut builder = tempfile::Builder::new();
-    builder.prefix(".hmmlfm-").suffix(".tmp");
-    // an ordinary file (0666 less the umask), not the temporary file's private 0600
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        builder.permissions(std::fs::Permissions::from_mode(0o666));
-    }
-    let mut tmp = builder.tempfile_in(&dir).map_err(fail)?;
-    tmp.write_all(bytes).map_err(fail)?;
-    tmp.as_file().sync_all().map_err(fail)?;
-    tmp.persist(path).map_err(|e| fail(e.error))?;
-    Ok(())
+    lfm_kernel::io::write_atomic(path, bytes)
+        .map_err(|e| CliError::input(format!("-o {}", e.message())))
 }
 
 /// Result file formats.
@@ -181,7 +164,7 @@ pub struct SegmentResult {
     pub sequence: String,
     /// One state per segment.
     pub states: Vec<usize>,
-    /// `log p(Y, z*)` of the Viterbi path (model units).
+    /// `log p(Y, z*)` of the Viterbi path (the data's units).
     pub log_probability: f64,
     /// First frame of every segment (0-based, after `--skip-frames`).
     pub start_frames: Vec<usize>,
@@ -228,6 +211,21 @@ pub fn segmentation_json(results: &[SegmentResult]) -> Vec<u8> {
     json_bytes(&File { sequences: results })
 }
 
+/// One segment's score (`--per segment`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SegmentScore {
+    /// Segment index.
+    pub segment: usize,
+    /// First frame (0-based, after `--skip-frames`).
+    pub start_frame: usize,
+    /// Last frame (inclusive).
+    pub end_frame: usize,
+    /// The Viterbi state.
+    pub state: usize,
+    /// `log p(y_n | y_<n)` (the data's units).
+    pub log_likelihood: f64,
+}
+
 /// The score of one sequence.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ScoreResult {
@@ -235,35 +233,102 @@ pub struct ScoreResult {
     pub sequence: String,
     /// Number of segments.
     pub segments: usize,
-    /// `log p(Y)` in model units.
+    /// Frames scored (`docs/model.md`: `N(S−1)` in condition mode, `N·S` in joint mode).
+    pub frames: usize,
+    /// Values the density covers (frames × outputs).
+    pub values: usize,
+    /// `log p(Y)` of the data in their units.
     pub log_likelihood: f64,
+    /// `log_likelihood / frames`.
+    pub per_frame: f64,
+    /// Per-segment figures, with `--per segment`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub per_segment: Option<Vec<SegmentScore>>,
 }
 
-/// Scores CSV: `sequence,segments,log_likelihood`.
+/// Scores CSV: `sequence,segments,frames,values,log_likelihood,per_frame`, or with
+/// `--per segment` `sequence,segment,start_frame,end_frame,state,log_likelihood`.
 pub fn scores_csv(results: &[ScoreResult]) -> Vec<u8> {
-    let header = ["sequence", "segments", "log_likelihood"].map(String::from);
+    if results.iter().any(|r| r.per_segment.is_some()) {
+        let header = [
+            "sequence",
+            "segment",
+            "start_frame",
+            "end_frame",
+            "state",
+            "log_likelihood",
+        ]
+        .map(String::from);
+        let rows = results.iter().flat_map(|r| {
+            r.per_segment.iter().flatten().map(move |p| {
+                vec![
+                    r.sequence.clone(),
+                    p.segment.to_string(),
+                    p.start_frame.to_string(),
+                    p.end_frame.to_string(),
+                    p.state.to_string(),
+                    num(p.log_likelihood),
+                ]
+            })
+        });
+        return csv_bytes(&header, rows);
+    }
+    let header = [
+        "sequence",
+        "segments",
+        "frames",
+        "values",
+        "log_likelihood",
+        "per_frame",
+    ]
+    .map(String::from);
     csv_bytes(
         &header,
         results.iter().map(|r| {
             vec![
                 r.sequence.clone(),
                 r.segments.to_string(),
+                r.frames.to_string(),
+                r.values.to_string(),
                 num(r.log_likelihood),
+                num(r.per_frame),
             ]
         }),
     )
 }
 
-/// Scores JSON: `{"sequences": [...], "total": x}`.
+/// The totals of a score.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ScoreTotal {
+    /// Sum of the sequences' log-likelihoods.
+    pub log_likelihood: f64,
+    /// Values covered.
+    pub values: usize,
+    /// Frames scored.
+    pub frames: usize,
+}
+
+impl ScoreTotal {
+    /// The totals of `results`.
+    pub fn of(results: &[ScoreResult]) -> Self {
+        Self {
+            log_likelihood: results.iter().map(|r| r.log_likelihood).sum(),
+            values: results.iter().map(|r| r.values).sum(),
+            frames: results.iter().map(|r| r.frames).sum(),
+        }
+    }
+}
+
+/// Scores JSON: `{"sequences": [...], "total": {"log_likelihood", "values", "frames"}}`.
 pub fn scores_json(results: &[ScoreResult]) -> Vec<u8> {
     #[derive(Serialize)]
     struct File<'a> {
         sequences: &'a [ScoreResult],
-        total: f64,
+        total: ScoreTotal,
     }
     json_bytes(&File {
         sequences: results,
-        total: results.iter().map(|r| r.log_likelihood).sum(),
+        total: ScoreTotal::of(results),
     })
 }
 

@@ -4,8 +4,8 @@
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use hmmlfm::input::SkipFrames;
-use lfm_kernel::{FirstPoint, InitStrategy, Scale};
+use lfm_kernel::io::SkipFrames;
+use lfm_kernel::{FirstPoint, InitStrategy, Scale, defaults};
 
 const ABOUT: &str = "Learn motor primitives from movement data: hidden Markov models whose \
                      states are latent force models (HMM-LFM)";
@@ -122,16 +122,25 @@ Examples:
 const SCORE_ABOUT: &str = "\
 Log-likelihood of every sequence under a model.
 
-Writes CSV `sequence,segments,log_likelihood`, or with --format json {\"sequences\":
-[{\"sequence\", \"segments\", \"log_likelihood\"}], \"total\": x}. Log-likelihoods are in model
-units (data divided by input_scale, no Jacobian term), in the model's first-point mode unless
---first-point overrides it. The total is also printed on stderr.";
+Writes CSV `sequence,segments,frames,values,log_likelihood,per_frame`, or with --format json
+{\"sequences\": [{\"sequence\", \"segments\", \"frames\", \"values\", \"log_likelihood\",
+\"per_frame\"}], \"total\": {\"log_likelihood\", \"values\", \"frames\"}}. With --per segment, one
+CSV row per segment `sequence,segment,start_frame,end_frame,state,log_likelihood` (the Viterbi
+state, and log p(segment | the segments before it); they sum to the sequence's figure), or a
+\"per_segment\" list in each JSON sequence.
+
+Log-likelihoods are the log density of the data in the units of the files (the model's
+input_scale is accounted for), so models fitted with any --scale compare. `values` is the number
+of values the density covers; `frames` the frames scored, N(S-1) in condition mode and N*S in
+joint mode (docs/model.md), and `per_frame` = log_likelihood / frames. The model's first-point
+mode is used unless --first-point overrides it. The total is also printed on stderr.";
 
 const SCORE_EXAMPLES: &str = "\
 Examples:
   hmmlfm score model.json held_out.csv
   hmmlfm score walking.json 07_10.amc 07_11.amc --skip-frames 83,100 --format json
-  hmmlfm score thesis.json 07_10.amc --skip-frames 83 --first-point condition -o scores.csv";
+  hmmlfm score thesis.json 07_10.amc --skip-frames 83 --first-point condition -o scores.csv
+  hmmlfm score model.json held_out.csv --per segment -o segments.csv";
 
 /// The flags that read trajectories, the same on every subcommand that reads them.
 #[derive(Debug, Args)]
@@ -188,10 +197,19 @@ pub struct InputArgs {
 /// `--first-point`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum FirstPointArg {
-    /// The density of each segment given its first sample (SPEC §3; default).
+    /// The density of each segment given its first sample (docs/model.md; default).
     Condition,
     /// The joint density of the whole residual (compatibility with the original code).
     Joint,
+}
+
+impl From<FirstPoint> for FirstPointArg {
+    fn from(f: FirstPoint) -> Self {
+        match f {
+            FirstPoint::Condition => Self::Condition,
+            FirstPoint::Joint => Self::Joint,
+        }
+    }
 }
 
 impl From<FirstPointArg> for FirstPoint {
@@ -212,6 +230,15 @@ pub enum InitArg {
     Random,
 }
 
+impl From<InitStrategy> for InitArg {
+    fn from(i: InitStrategy) -> Self {
+        match i {
+            InitStrategy::Cluster => Self::Cluster,
+            InitStrategy::Random => Self::Random,
+        }
+    }
+}
+
 impl From<InitArg> for InitStrategy {
     fn from(a: InitArg) -> Self {
         match a {
@@ -230,7 +257,7 @@ pub enum FormatArg {
     Json,
 }
 
-impl From<FormatArg> for hmmlfm::output::Format {
+impl From<FormatArg> for crate::output::Format {
     fn from(a: FormatArg) -> Self {
         match a {
             FormatArg::Csv => Self::Csv,
@@ -254,7 +281,17 @@ pub fn parse_scale(s: &str) -> Result<Scale, String> {
 }
 
 /// Parses `--times FIRST:LAST`.
-pub fn parse_times(s: &str) -> Result<(f64, f64), String> {
+/// `--times FIRST:LAST`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Times(pub f64, pub f64);
+
+impl std::fmt::Display for Times {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}:{}", self.0, self.1)
+    }
+}
+
+pub fn parse_times(s: &str) -> Result<Times, String> {
     let bad = || format!("{s:?}: expected FIRST:LAST with 0 <= FIRST < LAST (e.g. 0.1:5.1)");
     let (a, b) = s.split_once(':').ok_or_else(bad)?;
     let (a, b): (f64, f64) = (
@@ -262,7 +299,7 @@ pub fn parse_times(s: &str) -> Result<(f64, f64), String> {
         b.trim().parse().map_err(|_| bad())?,
     );
     if a >= 0.0 && b > a && b.is_finite() {
-        Ok((a, b))
+        Ok(Times(a, b))
     } else {
         Err(bad())
     }
@@ -301,52 +338,52 @@ pub struct FitArgs {
     #[command(flatten)]
     pub input: InputArgs,
     /// Number of hidden states K, e.g. `--states 4`.
-    #[arg(long, value_name = "K", default_value_t = 3, value_parser = positive, help_heading = "Model")]
+    #[arg(long, value_name = "K", default_value_t = defaults::N_STATES, value_parser = positive, help_heading = "Model")]
     pub states: usize,
     /// Number of latent forces Q per state, e.g. `--forces 3` (the thesis' walking model).
-    #[arg(long, value_name = "Q", default_value_t = 1, value_parser = positive, help_heading = "Model")]
+    #[arg(long, value_name = "Q", default_value_t = defaults::N_FORCES, value_parser = positive, help_heading = "Model")]
     pub forces: usize,
     /// Segment length S in frames (consecutive segments share one frame), e.g. `--segment-len 20`.
-    #[arg(long, value_name = "S", default_value_t = 20, help_heading = "Model")]
+    #[arg(long, value_name = "S", default_value_t = defaults::SEGMENT_LEN, help_heading = "Model")]
     pub segment_len: usize,
     /// First and last sample location of a segment: χ = linspace(FIRST, LAST, S), e.g. `--times 0.1:5.1`.
-    #[arg(long, value_name = "FIRST:LAST", default_value = "0.1:5.1", value_parser = parse_times, help_heading = "Model")]
-    pub times: (f64, f64),
+    #[arg(long, value_name = "FIRST:LAST", default_value_t = Times(defaults::TIMES.0, defaults::TIMES.1), value_parser = parse_times, help_heading = "Model")]
+    pub times: Times,
     /// Input scale (model value = raw value / scale): `max-abs` (the largest |value| over the
     /// selected outputs of the training files, after --skip-frames), `none` (1) or a number,
     /// e.g. `--scale 102.121` (the thesis' constant for CMU subject 07).
-    #[arg(long, value_name = "max-abs|none|VALUE", default_value = "max-abs", value_parser = parse_scale, help_heading = "Model")]
+    #[arg(long, value_name = "max-abs|none|VALUE", default_value_t = defaults::SCALE, value_parser = parse_scale, help_heading = "Model")]
     pub scale: Scale,
     /// How a segment's first sample enters its density, e.g. `--first-point joint`.
-    #[arg(long, value_enum, value_name = "MODE", default_value_t = FirstPointArg::Condition, help_heading = "Model")]
+    #[arg(long, value_enum, value_name = "MODE", default_value_t = FirstPointArg::from(defaults::FIRST_POINT), help_heading = "Model")]
     pub first_point: FirstPointArg,
     /// EM iteration limit per restart (reaching it is not an error), e.g. `--max-iter 200`.
     #[arg(
         long,
         value_name = "N",
-        default_value_t = 100,
+        default_value_t = defaults::MAX_ITER,
         help_heading = "Fitting"
     )]
     pub max_iter: usize,
     /// Stop when the relative improvement of the log-likelihood falls below TOL, e.g. `--tol 1e-8`.
-    #[arg(long, value_name = "TOL", default_value_t = 1e-6, value_parser = positive_f64, help_heading = "Fitting")]
+    #[arg(long, value_name = "TOL", default_value_t = defaults::TOL, value_parser = positive_f64, help_heading = "Fitting")]
     pub tol: f64,
     /// Restarts from seeded initialisations; the best is kept, e.g. `--n-init 8`.
-    #[arg(long, value_name = "N", default_value_t = 4, value_parser = positive, help_heading = "Fitting")]
+    #[arg(long, value_name = "N", default_value_t = defaults::N_INIT, value_parser = positive, help_heading = "Fitting")]
     pub n_init: usize,
     /// Seed of every random choice, e.g. `--seed 7`.
     #[arg(
         long,
         value_name = "SEED",
-        default_value_t = 0,
+        default_value_t = defaults::SEED,
         help_heading = "Fitting"
     )]
     pub seed: u64,
     /// Initialisation strategy of each restart, e.g. `--init random`.
-    #[arg(long, value_enum, value_name = "STRATEGY", default_value_t = InitArg::Cluster, help_heading = "Fitting")]
+    #[arg(long, value_enum, value_name = "STRATEGY", default_value_t = InitArg::from(defaults::INIT), help_heading = "Fitting")]
     pub init: InitArg,
     /// Dirichlet pseudo-count added to the counts of π and A, e.g. `--pseudo-count 1`.
-    #[arg(long, value_name = "C", default_value_t = 0.0, value_parser = non_negative_f64, help_heading = "Fitting")]
+    #[arg(long, value_name = "C", default_value_t = defaults::PSEUDO_COUNT, value_parser = non_negative_f64, help_heading = "Fitting")]
     pub pseudo_count: f64,
     /// Worker threads (default: one per core); results do not depend on it, e.g. `--threads 2`.
     #[arg(long, value_name = "N", value_parser = positive, help_heading = "Fitting")]
@@ -400,11 +437,24 @@ pub struct ScoreArgs {
     /// Evaluate in this first-point mode instead of the model's, e.g. `--first-point condition`.
     #[arg(long, value_enum, value_name = "MODE")]
     pub first_point: Option<FirstPointArg>,
+    /// One row per segment (its Viterbi state and log p(segment | earlier segments)) instead
+    /// of one per sequence, e.g. `--per segment`.
+    #[arg(long, value_enum, value_name = "UNIT")]
+    pub per: Option<PerArg>,
     /// Worker threads (default: one per core); results do not depend on it, e.g. `--threads 2`.
     #[arg(long, value_name = "N", value_parser = positive)]
     pub threads: Option<usize>,
     #[command(flatten)]
     pub input: InputArgs,
+}
+
+/// What one row of `score` is about.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PerArg {
+    /// One row per sequence (the default).
+    Sequence,
+    /// One row per segment.
+    Segment,
 }
 
 /// `hmmlfm sample`.
@@ -443,19 +493,19 @@ mod tests {
         let Command::Fit(a) = cli.command else {
             panic!("fit")
         };
-        let d = lfm_kernel::FitOptions::default();
-        assert_eq!(a.states, d.n_states);
-        assert_eq!(a.forces, d.n_forces);
-        assert_eq!(a.segment_len, d.segment_len);
-        assert_eq!(a.times, d.times);
-        assert_eq!(a.scale, d.scale);
-        assert_eq!(FirstPoint::from(a.first_point), d.first_point);
-        assert_eq!(a.max_iter, d.max_iter);
-        assert_eq!(a.tol, d.tol);
-        assert_eq!(a.n_init, d.n_init);
-        assert_eq!(a.seed, d.seed);
-        assert_eq!(InitStrategy::from(a.init), d.init);
-        assert_eq!(a.pseudo_count, d.pseudo_count);
+        let d = lfm_kernel::FitOptions::new();
+        assert_eq!(a.states, d.get_n_states());
+        assert_eq!(a.forces, d.get_n_forces());
+        assert_eq!(a.segment_len, d.get_segment_len());
+        assert_eq!((a.times.0, a.times.1), d.get_times());
+        assert_eq!(a.scale, d.get_scale());
+        assert_eq!(FirstPoint::from(a.first_point), d.get_first_point());
+        assert_eq!(a.max_iter, d.get_max_iter());
+        assert_eq!(a.tol, d.get_tol());
+        assert_eq!(a.n_init, d.get_n_init());
+        assert_eq!(a.seed, d.get_seed());
+        assert_eq!(InitStrategy::from(a.init), d.get_init());
+        assert_eq!(a.pseudo_count, d.get_pseudo_count());
     }
 
     #[test]
@@ -497,7 +547,7 @@ mod tests {
         assert_eq!(parse_scale("none"), Ok(Scale::None));
         assert_eq!(parse_scale("102.121"), Ok(Scale::Value(102.121)));
         assert!(parse_scale("-1").is_err());
-        assert_eq!(parse_times("0.1:5.1"), Ok((0.1, 5.1)));
+        assert_eq!(parse_times("0.1:5.1"), Ok(Times(0.1, 5.1)));
         assert!(parse_times("5:1").is_err());
         assert!(parse_times("1").is_err());
     }

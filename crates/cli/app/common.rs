@@ -3,9 +3,9 @@
 
 use std::path::{Path, PathBuf};
 
-use hmmlfm::CliError;
-use hmmlfm::input::{FileKind, Inputs, ReadOptions, SkipFrames, read_inputs};
-use hmmlfm::output::Output;
+use crate::error::CliError;
+use crate::output::Output;
+use lfm_kernel::io::{FileKind, Inputs, ReadOptions, SkipFrames, read_inputs};
 use lfm_kernel::{FirstPoint, HmmLfm};
 
 use super::args::InputArgs;
@@ -96,7 +96,7 @@ pub fn load_inputs(
 
 /// Reads a model, optionally switching its first-point mode.
 pub fn load_model(path: &Path, first_point: Option<FirstPoint>) -> Result<HmmLfm, CliError> {
-    let model = hmmlfm::model_file::read_model(path)?;
+    let model = lfm_kernel::io::read_model(path)?;
     Ok(match first_point {
         Some(fp) if fp != model.emission().first_point() => model.with_first_point(fp),
         _ => model,

@@ -3,11 +3,10 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use hmm::FitWarning;
-use hmmlfm::CliError;
-use hmmlfm::input::ReadOptions;
-use hmmlfm::output::Output;
-use lfm_kernel::{FitOptions, HmmLfm, Trajectory};
+use crate::error::CliError;
+use crate::output::Output;
+use lfm_kernel::io::ReadOptions;
+use lfm_kernel::{FitOptions, FitWarning, HmmLfm, Termination, Trajectory};
 
 use super::args::FitArgs;
 use super::common::{any_amc, in_pool, load_inputs, note, read_options, warn};
@@ -25,12 +24,20 @@ pub struct Config {
 impl Config {
     /// Validates the flags.
     pub fn new(a: FitArgs) -> Result<Self, CliError> {
-        if a.segment_len < 2 {
-            return Err(CliError::usage(format!(
-                "--segment-len {}: expected at least 2 frames",
-                a.segment_len
-            )));
-        }
+        let options = FitOptions::new()
+            .n_states(a.states)
+            .n_forces(a.forces)
+            .segment_len(a.segment_len)
+            .times((a.times.0, a.times.1))
+            .first_point(a.first_point.into())
+            .scale(a.scale)
+            .n_init(a.n_init)
+            .max_iter(a.max_iter)
+            .tol(a.tol)
+            .seed(a.seed)
+            .init(a.init.into())
+            .pseudo_count(a.pseudo_count);
+        options.check().map_err(|e| CliError::from_lfm("", &e))?;
         let read = read_options(a.input)?;
         if read.selection.is_none() && any_amc(&a.files) {
             return Err(CliError::usage(
@@ -41,21 +48,7 @@ impl Config {
         Ok(Self {
             files: a.files,
             read,
-            options: FitOptions {
-                n_states: a.states,
-                n_forces: a.forces,
-                segment_len: a.segment_len,
-                times: a.times,
-                first_point: a.first_point.into(),
-                scale: a.scale,
-                n_init: a.n_init,
-                max_iter: a.max_iter,
-                tol: a.tol,
-                seed: a.seed,
-                init: a.init.into(),
-                pseudo_count: a.pseudo_count,
-                ..FitOptions::default()
-            },
+            options,
             output: Output::from_arg(a.output.as_deref()),
             threads: a.threads,
         })
@@ -84,7 +77,23 @@ fn describe(w: &FitWarning) -> String {
             iteration,
             previous,
             current,
-        } => format!("the objective decreased from {previous} to {current} at M-step {iteration}"),
+        } => format!(
+            "the objective decreased from {previous} to {current} at M-step {iteration}; the \
+             model before that M-step was kept"
+        ),
+        FitWarning::MStepSolverFailed {
+            iteration,
+            state,
+            moved,
+            reason,
+        } => format!(
+            "the optimiser of state {state} failed at M-step {iteration} ({reason}); {}",
+            if *moved {
+                "its best improving point was kept"
+            } else {
+                "the state kept its parameters"
+            }
+        ),
         other => format!("{other:?}"),
     }
 }
@@ -92,11 +101,11 @@ fn describe(w: &FitWarning) -> String {
 /// Runs `fit`.
 pub fn run(mut cfg: Config) -> Result<(), CliError> {
     let start = Instant::now();
-    let s = cfg.options.segment_len;
+    let s = cfg.options.get_segment_len();
     let inputs = load_inputs(&cfg.files, &cfg.read, s)?;
     cfg.output
         .check_destination(inputs.files_read.iter().map(PathBuf::as_path))?;
-    cfg.options.outputs = Some(inputs.outputs.clone());
+    cfg.options = cfg.options.outputs(Some(inputs.outputs.clone()));
     let trajectories: Vec<Trajectory> = inputs
         .sequences
         .iter()
@@ -105,14 +114,18 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
     let n_segments: usize = trajectories.iter().map(|t| t.n_segments(s)).sum();
     note(format!(
         "fitting {} states x {} force{} to {} sequence{} ({n_segments} segments, outputs {})",
-        cfg.options.n_states,
-        cfg.options.n_forces,
-        if cfg.options.n_forces == 1 { "" } else { "s" },
+        cfg.options.get_n_states(),
+        cfg.options.get_n_forces(),
+        if cfg.options.get_n_forces() == 1 {
+            ""
+        } else {
+            "s"
+        },
         trajectories.len(),
         if trajectories.len() == 1 { "" } else { "s" },
         inputs.outputs.join(", ")
     ));
-    let mut progress = FitProgress::new(cfg.options.n_init, cfg.options.max_iter);
+    let mut progress = FitProgress::new(cfg.options.get_n_init(), cfg.options.get_max_iter());
     let options = &cfg.options;
     let fitted = in_pool(cfg.threads, || {
         let fitted = HmmLfm::fit(&trajectories, options, |p| progress.update(p));
@@ -129,7 +142,7 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
     progress.finish();
     let (model, report, paths) = fitted.map_err(|e| CliError::from_lfm("fit", &e))?;
     cfg.output
-        .write(hmmlfm::model_file::model_json(&model).as_bytes())?;
+        .write(lfm_kernel::io::model_json(&model).as_bytes())?;
 
     for w in report.warnings.iter().take(5) {
         warn(describe(w));
@@ -142,8 +155,9 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
     }
     let k = model.n_states();
     let termination = match report.termination {
-        hmm::Termination::Converged => "converged",
-        _ => "reached --max-iter",
+        Termination::MaxIterations => "reached --max-iter".to_string(),
+        Termination::Stopped => "stopped".to_string(),
+        other => other.to_string(),
     };
     note(format!(
         "kept restart {} of {}: {termination} after {} iterations",
@@ -152,14 +166,16 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
         report.iterations
     ));
     note(format!(
-        "log-likelihood {:.6} (model units, input_scale {}), AIC {:.3}, BIC {:.3} ({} free \
-         parameters, {} segments)",
+        "log-likelihood {:.6} of the data in their units ({} values, {:.6} per frame), AIC \
+         {:.3}, BIC {:.3} ({} free parameters, {} segments; input_scale {})",
         report.log_likelihood,
-        model.input_scale(),
+        report.n_values,
+        report.log_likelihood * model.outputs().len() as f64 / report.n_values as f64,
         report.aic,
         report.bic,
         report.n_free_params,
-        report.n_observations
+        report.n_segments,
+        model.input_scale()
     ));
     if let Some(paths) = paths {
         let mut counts = vec![0usize; k];

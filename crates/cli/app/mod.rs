@@ -12,8 +12,8 @@ mod segment;
 
 use std::panic::AssertUnwindSafe;
 
+use crate::error::CliError;
 use clap::Parser;
-use hmmlfm::CliError;
 
 use args::{Cli, Command};
 

@@ -3,8 +3,8 @@
 use std::io::IsTerminal;
 use std::time::Duration;
 
-use hmm::Progress;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use lfm_kernel::FitProgress as Progress;
 
 /// Renders the fit observer's reports: restart, iteration, log-likelihood, relative
 /// improvement and elapsed time.

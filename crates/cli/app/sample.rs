@@ -2,8 +2,8 @@
 
 use std::path::PathBuf;
 
-use hmmlfm::CliError;
-use hmmlfm::output::{Output, samples_csv};
+use crate::error::CliError;
+use crate::output::{Output, samples_csv};
 
 use super::args::SampleArgs;
 use super::common::{load_model, note};

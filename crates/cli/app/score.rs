@@ -2,10 +2,12 @@
 
 use std::path::PathBuf;
 
-use hmmlfm::CliError;
-use hmmlfm::input::ReadOptions;
-use hmmlfm::output::{Format, Output, ScoreResult, scores_csv, scores_json};
+use crate::error::CliError;
+use crate::output::{
+    Format, Output, ScoreResult, ScoreTotal, SegmentScore, scores_csv, scores_json,
+};
 use lfm_kernel::FirstPoint;
+use lfm_kernel::io::ReadOptions;
 use rayon::prelude::*;
 
 use super::args::ScoreArgs;
@@ -20,6 +22,7 @@ pub struct Config {
     format: Format,
     first_point: Option<FirstPoint>,
     threads: Option<usize>,
+    per_segment: bool,
 }
 
 impl Config {
@@ -34,6 +37,7 @@ impl Config {
             output,
             first_point: a.first_point.map(Into::into),
             threads: a.threads,
+            per_segment: a.per == Some(super::args::PerArg::Segment),
         })
     }
 }
@@ -53,13 +57,35 @@ pub fn run(cfg: Config) -> Result<(), CliError> {
             .sequences
             .par_iter()
             .map(|q| {
-                let ll = model
-                    .score(&q.trajectory)
-                    .map_err(|e| CliError::from_lfm(&q.name, &e))?;
+                let fail = |e: lfm_kernel::LfmError| CliError::from_lfm(&q.name, &e);
+                let details = model.score_details(&q.trajectory).map_err(fail)?;
+                let per_segment = if cfg.per_segment {
+                    let path = model.segment(&q.trajectory).map_err(fail)?;
+                    Some(
+                        details
+                            .per_segment
+                            .iter()
+                            .enumerate()
+                            .map(|(n, &ll)| SegmentScore {
+                                segment: n,
+                                start_frame: path.start_frames[n],
+                                end_frame: path.start_frames[n] + s - 1,
+                                state: path.states[n],
+                                log_likelihood: ll,
+                            })
+                            .collect(),
+                    )
+                } else {
+                    None
+                };
                 Ok(ScoreResult {
                     sequence: q.name.clone(),
-                    segments: q.trajectory.n_segments(s),
-                    log_likelihood: ll,
+                    segments: details.n_segments,
+                    frames: details.n_frames,
+                    values: details.n_values,
+                    log_likelihood: details.log_likelihood,
+                    per_frame: details.per_frame(),
+                    per_segment,
                 })
             })
             .collect::<Result<Vec<_>, CliError>>()
@@ -69,12 +95,16 @@ pub fn run(cfg: Config) -> Result<(), CliError> {
         Format::Json => scores_json(&results),
     };
     cfg.output.write(&bytes)?;
-    let total: f64 = results.iter().map(|r| r.log_likelihood).sum();
+    let total = ScoreTotal::of(&results);
     note(format!(
-        "total log-likelihood {total:.6} over {} sequence{} ({} segments, {} mode, model units)",
+        "total log-likelihood {:.6} over {} sequence{} ({} segments, {} values; {:.6} per frame; \
+         {} mode, the data's units)",
+        total.log_likelihood,
         results.len(),
         if results.len() == 1 { "" } else { "s" },
         results.iter().map(|r| r.segments).sum::<usize>(),
+        total.values,
+        total.log_likelihood / total.frames as f64,
         model.emission().first_point()
     ));
     Ok(())

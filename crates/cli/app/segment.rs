@@ -3,10 +3,10 @@
 
 use std::path::PathBuf;
 
-use hmmlfm::CliError;
-use hmmlfm::input::ReadOptions;
-use hmmlfm::output::{Format, Output, SegmentResult, segmentation_csv, segmentation_json};
+use crate::error::CliError;
+use crate::output::{Format, Output, SegmentResult, segmentation_csv, segmentation_json};
 use lfm_kernel::FirstPoint;
+use lfm_kernel::io::ReadOptions;
 use rayon::prelude::*;
 
 use super::args::SegmentArgs;

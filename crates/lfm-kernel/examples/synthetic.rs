@@ -23,11 +23,7 @@ fn main() {
     let truth = thesis::generating_model();
     let (train, _) = thesis::sample_set(&truth, 10, 20, 1000 + seed);
     let (test, test_states) = thesis::sample_set(&truth, 10, 20, 2000 + seed);
-    let opts = FitOptions {
-        scale: Scale::None,
-        seed,
-        ..FitOptions::default()
-    };
+    let opts = FitOptions::new().scale(Scale::None).seed(seed);
     let t0 = Instant::now();
     let (model, report) = HmmLfm::fit(&train, &opts, |p| {
         println!(

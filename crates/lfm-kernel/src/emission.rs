@@ -13,13 +13,20 @@ use rand::Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
-use crate::error::LfmError;
+use crate::error::KernelError;
 use crate::gp::{Cholesky, stats_objective};
 use crate::kernel::{Layout, kyy};
+use crate::lfm_error::LfmError;
 use crate::params::{LfmParams, NoiseVar};
 use crate::trajectory::Trajectory;
 
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
+/// Whether entry `i` of the flat parameter vector ([`LfmParams::to_vec`] order: springs,
+/// dampers, sensitivities, lengthscales) is a sensitivity, the only unconstrained block.
+fn is_sensitivity(i: usize, d: usize, q: usize) -> bool {
+    (2 * d..2 * d + d * q).contains(&i)
+}
+
 /// The M-step keeps springs, dampers and lengthscales within `[PARAM_MIN, PARAM_MAX]`.
 pub const PARAM_MIN: f64 = 1e-4;
 /// See [`PARAM_MIN`].
@@ -86,8 +93,8 @@ pub struct MStepOptions {
 impl Default for MStepOptions {
     fn default() -> Self {
         Self {
-            max_iter: 25,
-            memory: 7,
+            max_iter: crate::options::defaults::M_STEP_MAX_ITER,
+            memory: crate::options::defaults::M_STEP_MEMORY,
         }
     }
 }
@@ -149,45 +156,51 @@ impl LfmEmission {
     /// Builds the emission from validated states on the sample locations `chi`.
     ///
     /// # Errors
-    /// [`LfmError::Empty`] without states, [`LfmError::ShapeMismatch`] when the states differ
-    /// in outputs or forces, bad sample locations, and [`LfmError::NotPositiveDefinite`] when a
+    /// [`KernelError::Empty`] without states, [`KernelError::ShapeMismatch`] when the states differ
+    /// in outputs or forces, bad sample locations, and [`KernelError::NotPositiveDefinite`] when a
     /// state's `K_yy` cannot be factorised.
     pub fn new(
         chi: Vec<f64>,
         first_point: FirstPoint,
         states: Vec<LfmState>,
     ) -> Result<Self, LfmError> {
-        let first = states.first().ok_or(LfmError::Empty { name: "states" })?;
+        let first = states
+            .first()
+            .ok_or(KernelError::Empty { name: "states" })?;
         let (d, q) = (first.params.n_outputs(), first.params.n_forces());
         if chi.len() < 2 {
-            return Err(LfmError::ShapeMismatch {
+            return Err(KernelError::ShapeMismatch {
                 name: "sample_locations",
                 expected: 2,
                 found: chi.len(),
-            });
+            }
+            .into());
         }
         for w in chi.windows(2) {
             if w[1] <= w[0] || !w[1].is_finite() || w[0] < 0.0 {
-                return Err(LfmError::NotIncreasing {
+                return Err(KernelError::NotIncreasing {
                     name: "sample_locations",
                     value: w[1],
-                });
+                }
+                .into());
             }
         }
         for s in &states {
             if s.params.n_outputs() != d || s.noise.len() != d {
-                return Err(LfmError::ShapeMismatch {
+                return Err(KernelError::ShapeMismatch {
                     name: "state outputs",
                     expected: d,
                     found: s.params.n_outputs(),
-                });
+                }
+                .into());
             }
             if s.params.n_forces() != q {
-                return Err(LfmError::ShapeMismatch {
+                return Err(KernelError::ShapeMismatch {
                     name: "state forces",
                     expected: q,
                     found: s.params.n_forces(),
-                });
+                }
+                .into());
             }
         }
         let layout = Layout::grid(d, &chi)?;
@@ -257,11 +270,12 @@ impl LfmEmission {
     /// matrix of `log p(r_n | θ_k)` in this emission's first-point mode.
     fn fill(&self, seq: &Trajectory, out: &mut RowMatrix) -> Result<(), LfmError> {
         if seq.n_outputs() != self.n_outputs() {
-            return Err(LfmError::ShapeMismatch {
+            return Err(KernelError::ShapeMismatch {
                 name: "trajectory outputs",
                 expected: self.n_outputs(),
                 found: seq.n_outputs(),
-            });
+            }
+            .into());
         }
         let r = seq.residuals(self.segment_len());
         let d = self.n_outputs();
@@ -306,7 +320,7 @@ impl LfmEmission {
 
 fn factor(s: &LfmState, layout: &Layout) -> Result<Cholesky, LfmError> {
     let k = kyy(&s.params, &s.noise, layout)?;
-    Cholesky::new(k.as_ref())
+    Ok(Cholesky::new(k.as_ref())?)
 }
 
 impl Emission for LfmEmission {
@@ -389,8 +403,7 @@ impl MStepProblem<'_> {
         let mut penalty = 0.0;
         let mut pgrad = vec![0.0; x.len()];
         for (i, vi) in v.iter_mut().enumerate() {
-            let is_sens = i >= 2 * d && i < 2 * d + d * q;
-            if !is_sens {
+            if !is_sensitivity(i, d, q) {
                 let c = vi.clamp(lo, hi);
                 penalty += (*vi - c) * (*vi - c);
                 pgrad[i] = 2.0 * (*vi - c);
@@ -423,11 +436,12 @@ impl MStepProblem<'_> {
             0.0,
         )?;
         if !value.is_finite() || grad.iter().any(|g| !g.is_finite()) {
-            return Err(LfmError::NonFinite {
+            return Err(KernelError::NonFinite {
                 name: "m-step objective",
                 index: 0,
                 value,
-            });
+            }
+            .into());
         }
         let (d, q) = (self.d, self.q);
         let np = 2 * d + d * q + q;
@@ -437,8 +451,7 @@ impl MStepProblem<'_> {
             .iter()
             .enumerate()
             .map(|(i, gi)| {
-                let is_sens = i >= 2 * d && i < 2 * d + d * q;
-                let chain = if i < np && is_sens {
+                let chain = if i < np && is_sensitivity(i, d, q) {
                     1.0
                 } else if i < np {
                     // clamped coordinates do not move the state
@@ -489,13 +502,7 @@ impl LfmEmission {
             .to_vec()
             .iter()
             .enumerate()
-            .map(|(i, &v)| {
-                if i >= 2 * d && i < 2 * d + d * q {
-                    v
-                } else {
-                    v.ln()
-                }
-            })
+            .map(|(i, &v)| if is_sensitivity(i, d, q) { v } else { v.ln() })
             .collect();
         // noise above the floor; a state below it (a loaded model) starts just above it
         x.extend(
@@ -507,14 +514,16 @@ impl LfmEmission {
         x
     }
 
-    /// Optimises one state's parameters on the statistics `(n, scatter)` from `start`.
-    /// Returns the best state evaluated if it improves on `start`, else `None`.
+    /// Optimises one state's parameters on the statistics `(n, scatter)` from `start`:
+    /// [`MStep::Update`] with the best state evaluated if it improves on `start`,
+    /// [`MStep::Keep`] if none does, [`MStep::SolverFailed`] (with the best improving state,
+    /// if any) when L-BFGS stopped with an error.
     fn optimise(
         &self,
         start: &LfmState,
         n: f64,
         scatter: &Mat<f64>,
-    ) -> Result<Option<LfmState>, LfmError> {
+    ) -> Result<MStep<LfmState>, LfmError> {
         let leading = match self.first_point {
             FirstPoint::Condition => self.n_outputs(),
             FirstPoint::Joint => 0,
@@ -535,23 +544,31 @@ impl LfmEmission {
             Ok((f, _)) => f,
             // The current parameters cannot be evaluated here (e.g. a loaded model below the
             // noise floor): nothing to compare against, keep them.
-            Err(_) => return Ok(None),
+            Err(_) => return Ok(MStep::Keep),
         };
         let solver = LBFGS::new(MoreThuenteLineSearch::new(), self.m_step.memory)
             .with_tolerance_grad(1e-9)
             .and_then(|s| s.with_tolerance_cost(1e-13))
             .expect("valid L-BFGS tolerances");
         let max_iter = self.m_step.max_iter;
-        // A failed run (e.g. a line search that leaves the valid region) is not an error: the
-        // best point evaluated so far is still a valid candidate.
-        let _ = Executor::new(&problem, solver)
+        // A failed run (e.g. a line search that leaves the valid region) is not an error of
+        // the fit: the best point evaluated so far is still a valid candidate, and the failure
+        // is passed up for the report.
+        let failure = Executor::new(&problem, solver)
             .configure(|st| st.param(DVector::from_vec(x0.clone())).max_iters(max_iter))
-            .run();
+            .run()
+            .err()
+            .map(|e| format!("L-BFGS stopped: {e}"));
         let best = problem.best.lock().expect("best lock").take();
-        match best {
-            Some((f, x)) if f < f0 => Ok(Some(problem.state_of(&x)?)),
-            _ => Ok(None),
-        }
+        let improved = match best {
+            Some((f, x)) if f < f0 => Some(problem.state_of(&x)?),
+            _ => None,
+        };
+        Ok(match (improved, failure) {
+            (params, Some(reason)) => MStep::SolverFailed { params, reason },
+            (Some(p), None) => MStep::Update(p),
+            (None, None) => MStep::Keep,
+        })
     }
 }
 
@@ -669,13 +686,14 @@ impl LearnEmission for LfmEmission {
     ) -> Result<Self, LfmError> {
         let first = sequences
             .first()
-            .ok_or(LfmError::Empty { name: "sequences" })?;
+            .ok_or(KernelError::Empty { name: "sequences" })?;
         let d = first.n_outputs();
         let q = options.n_forces;
         if q == 0 {
-            return Err(LfmError::Empty {
+            return Err(KernelError::Empty {
                 name: "latent forces",
-            });
+            }
+            .into());
         }
         let chi = options.sample_locations.clone();
         let s = chi.len();
@@ -712,10 +730,15 @@ impl LearnEmission for LfmEmission {
                     }
                     let xm = Mat::<f64>::from_fn(s * d, members.len(), |i, j| x[(i, members[j])]);
                     let scatter = &xm * xm.transpose();
-                    if let Some(st) =
-                        em.optimise(&em.states[k].clone(), members.len() as f64, &scatter)?
-                    {
-                        em.set_state(k, st)?;
+                    let start = em.states[k].clone();
+                    match em.optimise(&start, members.len() as f64, &scatter)? {
+                        MStep::Update(st)
+                        | MStep::SolverFailed {
+                            params: Some(st), ..
+                        } => {
+                            em.set_state(k, st)?;
+                        }
+                        _ => {}
                     }
                 }
             }
@@ -765,12 +788,7 @@ impl LearnEmission for LfmEmission {
                 scatter[(j, i)] = v;
             }
         }
-        Ok(
-            match self.optimise(&self.states[state], stats.weights[state], &scatter)? {
-                Some(s) => MStep::Update(s),
-                None => MStep::Keep,
-            },
-        )
+        self.optimise(&self.states[state], stats.weights[state], &scatter)
     }
 
     fn set_state(&mut self, state: usize, params: LfmState) -> Result<(), LfmError> {

@@ -1,14 +1,14 @@
-//! The crate's error type.
+//! The numerics core's error type.
 
 use thiserror::Error;
 
-/// Everything that can go wrong in this crate.
+/// Everything that can go wrong in the numerics core (kernel, parameters, GP utilities).
 ///
 /// Messages are lowercase without a final period, and every variant carries the data that
 /// explains it (which parameter, which index, which value).
 #[derive(Debug, Error)]
 #[non_exhaustive]
-pub enum LfmError {
+pub enum KernelError {
     /// A parameter that must be strictly positive is zero or negative.
     #[error("{name}[{index}] must be positive, got {value}")]
     NonPositive {
@@ -100,42 +100,4 @@ pub enum LfmError {
         /// The first value that is not larger than the one before it.
         value: f64,
     },
-    /// The data have no variation at all: nothing to learn.
-    #[error("the trajectories' segments have zero variance (constant data)")]
-    ConstantData,
-    /// A trajectory is shorter than one segment.
-    #[error("trajectory {index} has {frames} frames, fewer than one segment of {segment_len}")]
-    TooShort {
-        /// Index of the trajectory in the input list.
-        index: usize,
-        /// Its number of frames.
-        frames: usize,
-        /// The segment length.
-        segment_len: usize,
-    },
-    /// A model file or value is invalid; `field` names it (e.g. `states[1].spring[0]`).
-    #[error("invalid model: {field}: {reason}")]
-    InvalidModel {
-        /// The offending field, as a path into the model JSON.
-        field: String,
-        /// What is wrong and what was expected.
-        reason: String,
-    },
-    /// A fitting option is invalid.
-    #[error("invalid option {name}: {reason}")]
-    InvalidOption {
-        /// The option.
-        name: &'static str,
-        /// What is wrong and what was expected.
-        reason: String,
-    },
-    /// An error of the HMM engine (E-step, Viterbi, sampling, …).
-    #[error(transparent)]
-    Hmm(#[from] Box<hmm::HmmError>),
-}
-
-impl From<hmm::HmmError> for LfmError {
-    fn from(e: hmm::HmmError) -> Self {
-        Self::Hmm(Box::new(e))
-    }
 }

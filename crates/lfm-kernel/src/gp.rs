@@ -11,7 +11,7 @@ use faer::{Mat, MatRef, Par, Side};
 use rand::Rng;
 use rand_distr::StandardNormal;
 
-use crate::error::LfmError;
+use crate::error::KernelError;
 use crate::kernel::{KernelEval, Layout, add_noise};
 use crate::params::{LfmParams, NoiseVar};
 
@@ -33,9 +33,9 @@ impl Cholesky {
     /// Factorises `k` exactly (no jitter). Only the lower triangle is read.
     ///
     /// # Errors
-    /// [`LfmError::NotPositiveDefinite`] when a pivot is not positive,
-    /// [`LfmError::ShapeMismatch`] when `k` is not square.
-    pub fn new(k: MatRef<'_, f64>) -> Result<Self, LfmError> {
+    /// [`KernelError::NotPositiveDefinite`] when a pivot is not positive,
+    /// [`KernelError::ShapeMismatch`] when `k` is not square.
+    pub fn new(k: MatRef<'_, f64>) -> Result<Self, KernelError> {
         Self::with_jitter(k, 0.0)
     }
 
@@ -48,7 +48,7 @@ impl Cholesky {
     ///
     /// # Errors
     /// As [`Cholesky::new`].
-    pub fn with_jitter(k: MatRef<'_, f64>, max_rel_jitter: f64) -> Result<Self, LfmError> {
+    pub fn with_jitter(k: MatRef<'_, f64>, max_rel_jitter: f64) -> Result<Self, KernelError> {
         check_square(k)?;
         let n = k.nrows();
         let mean_diag = if n == 0 {
@@ -60,14 +60,14 @@ impl Cholesky {
         loop {
             match Self::with_fixed_jitter(k, jitter) {
                 Ok(c) => return Ok(c),
-                Err(LfmError::NotPositiveDefinite { pivot, .. }) => {
+                Err(KernelError::NotPositiveDefinite { pivot, .. }) => {
                     let next = if jitter == 0.0 {
                         JITTER_START * mean_diag.abs()
                     } else {
                         jitter * 10.0
                     };
                     if next <= 0.0 || !next.is_finite() || next > max_rel_jitter * mean_diag.abs() {
-                        return Err(LfmError::NotPositiveDefinite {
+                        return Err(KernelError::NotPositiveDefinite {
                             size: n,
                             pivot,
                             max_jitter: jitter,
@@ -84,14 +84,14 @@ impl Cholesky {
     ///
     /// # Errors
     /// As [`Cholesky::new`].
-    pub fn with_fixed_jitter(k: MatRef<'_, f64>, jitter: f64) -> Result<Self, LfmError> {
+    pub fn with_fixed_jitter(k: MatRef<'_, f64>, jitter: f64) -> Result<Self, KernelError> {
         check_square(k)?;
         let n = k.nrows();
         for i in 0..n {
             for j in 0..=i {
                 let v = k[(i, j)];
                 if !v.is_finite() {
-                    return Err(LfmError::NonFinite {
+                    return Err(KernelError::NonFinite {
                         name: "covariance",
                         index: i * n + j,
                         value: v,
@@ -107,7 +107,7 @@ impl Cholesky {
         }
         let llt = a.llt(Side::Lower).map_err(|e| match e {
             faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => {
-                LfmError::NotPositiveDefinite {
+                KernelError::NotPositiveDefinite {
                     size: n,
                     pivot: index,
                     max_jitter: jitter,
@@ -178,8 +178,8 @@ impl Cholesky {
     /// `log N(y; 0, K)`.
     ///
     /// # Errors
-    /// [`LfmError::ShapeMismatch`] if `y.len() != dim`, [`LfmError::NonFinite`] for NaN/inf.
-    pub fn log_density(&self, y: &[f64]) -> Result<f64, LfmError> {
+    /// [`KernelError::ShapeMismatch`] if `y.len() != dim`, [`KernelError::NonFinite`] for NaN/inf.
+    pub fn log_density(&self, y: &[f64]) -> Result<f64, KernelError> {
         let ys = MatRef::from_column_major_slice(y, y.len(), 1);
         Ok(self.log_density_many(ys)?[0])
     }
@@ -188,10 +188,10 @@ impl Cholesky {
     ///
     /// # Errors
     /// As [`Cholesky::log_density`].
-    pub fn log_density_many(&self, ys: MatRef<'_, f64>) -> Result<Vec<f64>, LfmError> {
+    pub fn log_density_many(&self, ys: MatRef<'_, f64>) -> Result<Vec<f64>, KernelError> {
         let n = self.dim();
         if ys.nrows() != n {
-            return Err(LfmError::ShapeMismatch {
+            return Err(KernelError::ShapeMismatch {
                 name: "vector",
                 expected: n,
                 found: ys.nrows(),
@@ -201,7 +201,7 @@ impl Cholesky {
             for i in 0..n {
                 let v = ys[(i, j)];
                 if !v.is_finite() {
-                    return Err(LfmError::NonFinite {
+                    return Err(KernelError::NonFinite {
                         name: "vector",
                         index: j * n + i,
                         value: v,
@@ -221,9 +221,9 @@ impl Cholesky {
     }
 }
 
-fn check_square(k: MatRef<'_, f64>) -> Result<(), LfmError> {
+fn check_square(k: MatRef<'_, f64>) -> Result<(), KernelError> {
     if k.nrows() != k.ncols() {
-        return Err(LfmError::ShapeMismatch {
+        return Err(KernelError::ShapeMismatch {
             name: "covariance (must be square)",
             expected: k.nrows(),
             found: k.ncols(),
@@ -257,15 +257,15 @@ fn symmetrize(m: &mut Mat<f64>) {
 /// Returns `(L, W)`; `W` is symmetric to the last bit.
 ///
 /// # Errors
-/// [`LfmError::ShapeMismatch`] if `scatter` is not `dim × dim`.
+/// [`KernelError::ShapeMismatch`] if `scatter` is not `dim × dim`.
 pub fn log_density_stats(
     chol: &Cholesky,
     n: f64,
     scatter: MatRef<'_, f64>,
-) -> Result<(f64, Mat<f64>), LfmError> {
+) -> Result<(f64, Mat<f64>), KernelError> {
     let p = chol.dim();
     if scatter.nrows() != p || scatter.ncols() != p {
-        return Err(LfmError::ShapeMismatch {
+        return Err(KernelError::ShapeMismatch {
             name: "scatter",
             expected: p,
             found: scatter.nrows(),
@@ -295,18 +295,18 @@ pub type Conditional = (Vec<usize>, Vec<f64>, Mat<f64>);
 /// conditional mean and covariance `K_ff − K_fo K_oo⁻¹ K_of`.
 ///
 /// # Errors
-/// [`LfmError::BadIndex`] for a repeated or out-of-range index, [`LfmError::ShapeMismatch`]
+/// [`KernelError::BadIndex`] for a repeated or out-of-range index, [`KernelError::ShapeMismatch`]
 /// when `values` and `observed` differ in length, and the errors of [`Cholesky::new`] for
 /// `K_oo`.
 pub fn condition(
     k: MatRef<'_, f64>,
     observed: &[usize],
     values: &[f64],
-) -> Result<Conditional, LfmError> {
+) -> Result<Conditional, KernelError> {
     check_square(k)?;
     let n = k.nrows();
     if values.len() != observed.len() {
-        return Err(LfmError::ShapeMismatch {
+        return Err(KernelError::ShapeMismatch {
             name: "values",
             expected: observed.len(),
             found: values.len(),
@@ -315,7 +315,7 @@ pub fn condition(
     let mut seen = vec![false; n];
     for &i in observed {
         if i >= n || seen[i] {
-            return Err(LfmError::BadIndex {
+            return Err(KernelError::BadIndex {
                 name: "observed",
                 index: i,
                 size: n,
@@ -344,24 +344,24 @@ pub fn gaussian_predict(
     k_so: MatRef<'_, f64>,
     k_ss: MatRef<'_, f64>,
     y: &[f64],
-) -> Result<(Vec<f64>, Mat<f64>), LfmError> {
+) -> Result<(Vec<f64>, Mat<f64>), KernelError> {
     let m = k_oo.nrows();
     if y.len() != m {
-        return Err(LfmError::ShapeMismatch {
+        return Err(KernelError::ShapeMismatch {
             name: "observations",
             expected: m,
             found: y.len(),
         });
     }
     if k_so.ncols() != m {
-        return Err(LfmError::ShapeMismatch {
+        return Err(KernelError::ShapeMismatch {
             name: "cross-covariance",
             expected: m,
             found: k_so.ncols(),
         });
     }
     if k_ss.nrows() != k_so.nrows() || k_ss.ncols() != k_so.nrows() {
-        return Err(LfmError::ShapeMismatch {
+        return Err(KernelError::ShapeMismatch {
             name: "prior covariance of new points",
             expected: k_so.nrows(),
             found: k_ss.nrows(),
@@ -400,7 +400,7 @@ pub fn predict_lfm(
     y: &[f64],
     new_t: &[f64],
     new_outputs: &[usize],
-) -> Result<(Vec<f64>, Mat<f64>), LfmError> {
+) -> Result<(Vec<f64>, Mat<f64>), KernelError> {
     let d = params.n_outputs();
     let lo = Layout::symmetric(d, obs_t, obs_outputs)?;
     let mut koo = KernelEval::new(params, &lo, false)?.matrix();
@@ -439,7 +439,7 @@ pub fn sample<R: Rng + ?Sized>(chol: &Cholesky, m: usize, rng: &mut R) -> Mat<f6
 /// noise variances. `jitter` is added to the diagonal (use the same value for a whole fit).
 ///
 /// # Errors
-/// Shape mismatches, and [`LfmError::NotPositiveDefinite`] if `K + jitter·I` is not
+/// Shape mismatches, and [`KernelError::NotPositiveDefinite`] if `K + jitter·I` is not
 /// positive definite.
 pub fn stats_objective(
     params: &LfmParams,
@@ -449,11 +449,11 @@ pub fn stats_objective(
     scatter: MatRef<'_, f64>,
     leading: usize,
     jitter: f64,
-) -> Result<(f64, Vec<f64>), LfmError> {
+) -> Result<(f64, Vec<f64>), KernelError> {
     let ev = KernelEval::new(params, layout, true)?;
     let mut k = ev.matrix();
     if !layout.is_symmetric() || noise.len() != params.n_outputs() {
-        return Err(LfmError::ShapeMismatch {
+        return Err(KernelError::ShapeMismatch {
             name: "noise_var or layout",
             expected: params.n_outputs(),
             found: noise.len(),
@@ -557,14 +557,14 @@ mod tests {
         let k = Mat::from_fn(3, 3, |_, _| 1.0);
         assert!(matches!(
             Cholesky::new(k.as_ref()),
-            Err(LfmError::NotPositiveDefinite { .. })
+            Err(KernelError::NotPositiveDefinite { .. })
         ));
         let c = Cholesky::with_jitter(k.as_ref(), 1e-6).unwrap();
         assert!(c.jitter() > 0.0 && c.jitter() <= 1e-6);
         let neg = Mat::from_fn(2, 2, |i, j| if i == j { -1.0 } else { 0.0 });
         assert!(matches!(
             Cholesky::with_jitter(neg.as_ref(), 1e-6),
-            Err(LfmError::NotPositiveDefinite { .. })
+            Err(KernelError::NotPositiveDefinite { .. })
         ));
     }
 

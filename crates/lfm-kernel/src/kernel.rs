@@ -36,7 +36,7 @@
 use faer::{Mat, MatRef};
 use num_complex::Complex64 as C64;
 
-use crate::error::LfmError;
+use crate::error::KernelError;
 use crate::faddeeva::{erfcx, exp_erfc};
 use crate::params::{LfmParams, NoiseVar};
 
@@ -76,22 +76,22 @@ pub struct Layout {
     cols_of: Vec<Vec<usize>>,
 }
 
-fn check_times(name: &'static str, t: &[f64]) -> Result<(), LfmError> {
+fn check_times(name: &'static str, t: &[f64]) -> Result<(), KernelError> {
     for (index, &value) in t.iter().enumerate() {
         if !value.is_finite() {
-            return Err(LfmError::NonFinite { name, index, value });
+            return Err(KernelError::NonFinite { name, index, value });
         }
         if value < 0.0 {
-            return Err(LfmError::NegativeTime { name, index, value });
+            return Err(KernelError::NegativeTime { name, index, value });
         }
     }
     Ok(())
 }
 
-fn check_outputs(name: &'static str, o: &[usize], n_outputs: usize) -> Result<(), LfmError> {
+fn check_outputs(name: &'static str, o: &[usize], n_outputs: usize) -> Result<(), KernelError> {
     for (index, &output) in o.iter().enumerate() {
         if output >= n_outputs {
-            return Err(LfmError::OutputOutOfRange {
+            return Err(KernelError::OutputOutOfRange {
                 name,
                 index,
                 output,
@@ -107,16 +107,16 @@ impl Layout {
     /// `n_outputs` outputs.
     ///
     /// # Errors
-    /// [`LfmError::ShapeMismatch`] when a time list and its output list differ in length,
-    /// [`LfmError::NonFinite`] / [`LfmError::NegativeTime`] for bad times,
-    /// [`LfmError::OutputOutOfRange`] for bad output indices.
+    /// [`KernelError::ShapeMismatch`] when a time list and its output list differ in length,
+    /// [`KernelError::NonFinite`] / [`KernelError::NegativeTime`] for bad times,
+    /// [`KernelError::OutputOutOfRange`] for bad output indices.
     pub fn new(
         n_outputs: usize,
         t: &[f64],
         outputs_t: &[usize],
         tp: &[f64],
         outputs_tp: &[usize],
-    ) -> Result<Self, LfmError> {
+    ) -> Result<Self, KernelError> {
         Self::build(n_outputs, t, outputs_t, tp, outputs_tp, false)
     }
 
@@ -125,7 +125,7 @@ impl Layout {
     ///
     /// # Errors
     /// As [`Layout::new`].
-    pub fn symmetric(n_outputs: usize, t: &[f64], outputs: &[usize]) -> Result<Self, LfmError> {
+    pub fn symmetric(n_outputs: usize, t: &[f64], outputs: &[usize]) -> Result<Self, KernelError> {
         Self::build(n_outputs, t, outputs, t, outputs, true)
     }
 
@@ -134,7 +134,7 @@ impl Layout {
     ///
     /// # Errors
     /// As [`Layout::new`].
-    pub fn grid(n_outputs: usize, times: &[f64]) -> Result<Self, LfmError> {
+    pub fn grid(n_outputs: usize, times: &[f64]) -> Result<Self, KernelError> {
         let (t, o) = grid_points(n_outputs, times);
         Self::symmetric(n_outputs, &t, &o)
     }
@@ -143,7 +143,11 @@ impl Layout {
     ///
     /// # Errors
     /// As [`Layout::new`].
-    pub fn grid_cross(n_outputs: usize, times: &[f64], times_p: &[f64]) -> Result<Self, LfmError> {
+    pub fn grid_cross(
+        n_outputs: usize,
+        times: &[f64],
+        times_p: &[f64],
+    ) -> Result<Self, KernelError> {
         let (t, o) = grid_points(n_outputs, times);
         let (tp, op) = grid_points(n_outputs, times_p);
         Self::new(n_outputs, &t, &o, &tp, &op)
@@ -156,16 +160,16 @@ impl Layout {
         tp: &[f64],
         outputs_tp: &[usize],
         symmetric: bool,
-    ) -> Result<Self, LfmError> {
+    ) -> Result<Self, KernelError> {
         if t.len() != outputs_t.len() {
-            return Err(LfmError::ShapeMismatch {
+            return Err(KernelError::ShapeMismatch {
                 name: "outputs_t",
                 expected: t.len(),
                 found: outputs_t.len(),
             });
         }
         if tp.len() != outputs_tp.len() {
-            return Err(LfmError::ShapeMismatch {
+            return Err(KernelError::ShapeMismatch {
                 name: "outputs_tp",
                 expected: tp.len(),
                 found: outputs_tp.len(),
@@ -565,11 +569,15 @@ impl<'a> KernelEval<'a> {
     /// [`KernelEval::jacobian`].
     ///
     /// # Errors
-    /// [`LfmError::ShapeMismatch`] if the layout was built for another number of outputs.
-    pub fn new(params: &'a LfmParams, layout: &'a Layout, grads: bool) -> Result<Self, LfmError> {
+    /// [`KernelError::ShapeMismatch`] if the layout was built for another number of outputs.
+    pub fn new(
+        params: &'a LfmParams,
+        layout: &'a Layout,
+        grads: bool,
+    ) -> Result<Self, KernelError> {
         let d = params.n_outputs();
         if layout.n_outputs != d {
-            return Err(LfmError::ShapeMismatch {
+            return Err(KernelError::ShapeMismatch {
                 name: "layout outputs",
                 expected: d,
                 found: layout.n_outputs,
@@ -967,7 +975,7 @@ impl<'a> KernelEval<'a> {
 /// assert_eq!((k.nrows(), k.ncols()), (3, 2));
 /// assert_eq!(k[(0, 0)], 0.0); // zero initial conditions
 /// assert!(k[(1, 0)] > 0.0 && k[(2, 1)].is_finite());
-/// # Ok::<(), lfm_kernel::LfmError>(())
+/// # Ok::<(), lfm_kernel::KernelError>(())
 /// ```
 pub fn kff(
     params: &LfmParams,
@@ -975,7 +983,7 @@ pub fn kff(
     outputs_t: &[usize],
     tp: &[f64],
     outputs_tp: &[usize],
-) -> Result<Mat<f64>, LfmError> {
+) -> Result<Mat<f64>, KernelError> {
     // The same points on both sides: compute one triangle and mirror it (exact symmetry).
     let layout = if t == tp && outputs_t == outputs_tp {
         Layout::symmetric(params.n_outputs(), t, outputs_t)?
@@ -990,7 +998,7 @@ pub fn kff(
 ///
 /// # Errors
 /// As [`Layout::new`].
-pub fn kff_grid(params: &LfmParams, times: &[f64]) -> Result<Mat<f64>, LfmError> {
+pub fn kff_grid(params: &LfmParams, times: &[f64]) -> Result<Mat<f64>, KernelError> {
     let layout = Layout::grid(params.n_outputs(), times)?;
     Ok(KernelEval::new(params, &layout, false)?.matrix())
 }
@@ -998,18 +1006,18 @@ pub fn kff_grid(params: &LfmParams, times: &[f64]) -> Result<Mat<f64>, LfmError>
 /// `K_yy = K_ff + diag(σ²)` on a symmetric layout (noise added to each point's own output).
 ///
 /// # Errors
-/// [`LfmError::ShapeMismatch`] if the layout is not symmetric (noise belongs on a diagonal)
+/// [`KernelError::ShapeMismatch`] if the layout is not symmetric (noise belongs on a diagonal)
 /// or the noise has the wrong number of outputs.
-pub fn kyy(params: &LfmParams, noise: &NoiseVar, layout: &Layout) -> Result<Mat<f64>, LfmError> {
+pub fn kyy(params: &LfmParams, noise: &NoiseVar, layout: &Layout) -> Result<Mat<f64>, KernelError> {
     if noise.len() != params.n_outputs() {
-        return Err(LfmError::ShapeMismatch {
+        return Err(KernelError::ShapeMismatch {
             name: "noise_var",
             expected: params.n_outputs(),
             found: noise.len(),
         });
     }
     if !layout.symmetric {
-        return Err(LfmError::ShapeMismatch {
+        return Err(KernelError::ShapeMismatch {
             name: "layout (K_yy needs a symmetric layout)",
             expected: layout.n_rows(),
             found: layout.n_cols(),
@@ -1040,7 +1048,11 @@ pub fn noise_contract(w: MatRef<'_, f64>, layout: &Layout) -> Vec<f64> {
 ///
 /// # Errors
 /// As [`kyy`].
-pub fn kyy_grid(params: &LfmParams, noise: &NoiseVar, times: &[f64]) -> Result<Mat<f64>, LfmError> {
+pub fn kyy_grid(
+    params: &LfmParams,
+    noise: &NoiseVar,
+    times: &[f64],
+) -> Result<Mat<f64>, KernelError> {
     let layout = Layout::grid(params.n_outputs(), times)?;
     kyy(params, noise, &layout)
 }

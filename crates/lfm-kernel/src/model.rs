@@ -1,18 +1,24 @@
 //! The HMM-LFM model: fit, segment, posteriors, score, sample, predict, and its JSON form
-//! (SPEC §7). The command line and the Python wheel are thin layers over [`HmmLfm`].
+//! (`docs/format.md`). The command line and the Python wheel are thin layers over [`HmmLfm`].
+//!
+//! Every log-likelihood here is in the user's units: the log density of the data as given,
+//! `log p_model(Y / c) − n ln c` with `c` the input scale and `n` the values the density
+//! covers ([`ScoreDetails::n_values`]; `docs/model.md`, "Units and log-likelihoods").
 
-use hmm::{BaumWelchParams, Hmm, Pairwise, Progress, RowMatrix};
+use hmm::{BaumWelchParams, FitControl, FitWarning, Hmm, Pairwise, RowMatrix, Termination};
 use serde::{Deserialize, Serialize};
 
-use crate::emission::{FirstPoint, InitStrategy, LfmEmission, LfmInit, LfmState, MStepOptions};
-use crate::error::LfmError;
+use crate::emission::{FirstPoint, LfmEmission, LfmInit, LfmState};
+use crate::error::KernelError;
+use crate::lfm_error::LfmError;
+use crate::options::{FitOption, FitOptions, OptionError};
 use crate::params::{LfmParams, NoiseVar};
 use crate::trajectory::Trajectory;
 
 /// The format tag and version of the model JSON.
 pub const MODEL_FORMAT: &str = "hmmlfm-model";
-/// The model JSON version this crate reads and writes.
-pub const MODEL_VERSION: u32 = 1;
+/// The model JSON version this crate writes (it reads versions 1 and 2).
+pub const MODEL_VERSION: u32 = 2;
 
 /// How raw values are scaled into model units (`model = raw / input_scale`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -25,57 +31,13 @@ pub enum Scale {
     Value(f64),
 }
 
-/// Options of [`HmmLfm::fit`]. The defaults reproduce the thesis' setting (S = 20,
-/// χ = 0.1…5.1) and are chosen to meet the project's speed and recovery targets together.
-#[derive(Debug, Clone, PartialEq)]
-pub struct FitOptions {
-    /// Number of hidden states `K` (default 3).
-    pub n_states: usize,
-    /// Number of latent forces `Q` (default 1).
-    pub n_forces: usize,
-    /// Segment length `S` (default 20).
-    pub segment_len: usize,
-    /// First and last sample location; `χ` is `linspace(first, last, S)` (default 0.1…5.1).
-    pub times: (f64, f64),
-    /// First-point mode (default condition).
-    pub first_point: FirstPoint,
-    /// Input scaling (default max-abs).
-    pub scale: Scale,
-    /// Restarts from seeded initialisations; the best final likelihood is kept (default 4).
-    pub n_init: usize,
-    /// EM iteration limit (default 100; reaching it is not an error).
-    pub max_iter: usize,
-    /// Relative-improvement tolerance of EM (default 1e-6).
-    pub tol: f64,
-    /// Seed of every random choice (default 0).
-    pub seed: u64,
-    /// Initialisation strategy (default: cluster the segments, then fit each state).
-    pub init: InitStrategy,
-    /// M-step optimiser settings.
-    pub m_step: MStepOptions,
-    /// Dirichlet pseudo-count added to the counts of π and A (default 0).
-    pub pseudo_count: f64,
-    /// Output names (default `y0 … y{D−1}`).
-    pub outputs: Option<Vec<String>>,
-}
-
-impl Default for FitOptions {
-    fn default() -> Self {
-        Self {
-            n_states: 3,
-            n_forces: 1,
-            segment_len: 20,
-            times: (0.1, 5.1),
-            first_point: FirstPoint::Condition,
-            scale: Scale::MaxAbs,
-            n_init: 4,
-            max_iter: 100,
-            tol: 1e-6,
-            seed: 0,
-            init: InitStrategy::Cluster,
-            m_step: MStepOptions::default(),
-            pseudo_count: 0.0,
-            outputs: None,
+impl std::fmt::Display for Scale {
+    /// `max-abs`, `none` or the value (the command line's spelling).
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Scale::MaxAbs => f.write_str("max-abs"),
+            Scale::None => f.write_str("none"),
+            Scale::Value(v) => write!(f, "{v}"),
         }
     }
 }
@@ -92,13 +54,18 @@ pub fn linspace(first: f64, last: f64, n: usize) -> Vec<f64> {
 
 /// What a fit reports, as stored in the model JSON's `fit` field.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct FitInfo {
-    /// Final total log-likelihood (model units).
+    /// Final total log-likelihood (in [`FitInfo::units`]).
     pub log_likelihood: f64,
+    /// Values the density covers (version 2; `None` in version-1 files).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub n_values: Option<usize>,
     /// EM iterations of the kept restart.
     pub iterations: usize,
-    /// `converged` or `max_iter`.
-    pub termination: String,
+    /// How the fit ended.
+    #[serde(with = "termination_serde")]
+    pub termination: Termination,
     /// Log-likelihood after every iteration (the first entry is the starting model).
     pub history: Vec<f64>,
     /// The seed of the fit.
@@ -107,6 +74,115 @@ pub struct FitInfo {
     pub aic: f64,
     /// Bayesian information criterion.
     pub bic: f64,
+    /// `data` (the user's units; every version-2 file) or `model` (a version-1 file, whose
+    /// figures are in model units).
+    #[serde(default = "units_model")]
+    pub units: String,
+}
+
+fn units_model() -> String {
+    "model".into()
+}
+
+mod termination_serde {
+    use hmm::Termination;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(t: &Termination, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(t.name())
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Termination, D::Error> {
+        let text = String::deserialize(d)?;
+        text.parse().map_err(serde::de::Error::custom)
+    }
+}
+
+/// Progress of a fit, passed to the observer after every evaluation of the objective.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub struct FitProgress {
+    /// Restart index (0-based).
+    pub restart: usize,
+    /// M-steps done so far in this restart (0 for the starting model).
+    pub iteration: usize,
+    /// Log-likelihood of the current model (user units).
+    pub log_likelihood: f64,
+    /// Log-likelihood plus log prior (user units).
+    pub objective: f64,
+    /// Relative improvement of the objective EM tests against `tol` (computed in model
+    /// units, as the engine does); `None` at iteration 0.
+    pub relative_improvement: Option<f64>,
+}
+
+/// One restart of a fit.
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub struct RestartReport {
+    /// How it ended.
+    pub termination: Termination,
+    /// M-steps done.
+    pub iterations: usize,
+    /// Final objective (user units).
+    pub objective: f64,
+}
+
+/// The report of [`HmmLfm::fit`] (of the kept restart, except [`FitReport::restarts`]).
+/// Log-likelihoods are in the user's units.
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub struct FitReport {
+    /// How the fit ended.
+    pub termination: Termination,
+    /// M-steps done.
+    pub iterations: usize,
+    /// Log-likelihood of the returned model on the training data.
+    pub log_likelihood: f64,
+    /// Log prior of the returned model (0 without pseudo-count).
+    pub log_prior: f64,
+    /// Log-likelihood after each M-step (entry 0: the starting model).
+    pub history: Vec<f64>,
+    /// Objective (log-likelihood + log prior) after each M-step.
+    pub objective_history: Vec<f64>,
+    /// Warnings of the kept restart, in the order they arose.
+    pub warnings: Vec<FitWarning>,
+    /// Index of the kept restart.
+    pub restart: usize,
+    /// Every restart, in order.
+    pub restarts: Vec<RestartReport>,
+    /// Free parameters of the model.
+    pub n_free_params: usize,
+    /// Segments of the training data (the observations of AIC/BIC).
+    pub n_segments: usize,
+    /// Values the density covers.
+    pub n_values: usize,
+    /// Akaike information criterion, `2k − 2 log L`.
+    pub aic: f64,
+    /// Bayesian information criterion, `k ln(segments) − 2 log L`.
+    pub bic: f64,
+}
+
+/// The log-likelihood of one trajectory with what it covers.
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub struct ScoreDetails {
+    /// `log p(Y)` in the user's units.
+    pub log_likelihood: f64,
+    /// Segments scored.
+    pub n_segments: usize,
+    /// Frames scored: `N(S−1)` in condition mode, `N·S` in joint mode.
+    pub n_frames: usize,
+    /// Values the density covers: frames scored × outputs.
+    pub n_values: usize,
+    /// `log p(y_n | y_<n)` of every segment (user units); they sum to `log_likelihood`.
+    pub per_segment: Vec<f64>,
+}
+
+impl ScoreDetails {
+    /// `log_likelihood / n_frames`.
+    pub fn per_frame(&self) -> f64 {
+        self.log_likelihood / self.n_frames as f64
+    }
 }
 
 /// The Viterbi segmentation of one trajectory.
@@ -129,14 +205,23 @@ pub struct HmmLfm {
     fit: Option<FitInfo>,
 }
 
+/// Values one segment's density covers: `(S−1)·D` in condition mode, `S·D` in joint mode.
+fn values_per_segment(first_point: FirstPoint, s: usize, d: usize) -> usize {
+    match first_point {
+        FirstPoint::Condition => (s - 1) * d,
+        FirstPoint::Joint => s * d,
+    }
+}
+
 fn check_trajectories(trajs: &[Trajectory], d: usize, s: usize) -> Result<(), LfmError> {
     for (index, t) in trajs.iter().enumerate() {
         if t.n_outputs() != d {
-            return Err(LfmError::ShapeMismatch {
+            return Err(KernelError::ShapeMismatch {
                 name: "trajectory outputs",
                 expected: d,
                 found: t.n_outputs(),
-            });
+            }
+            .into());
         }
         if t.n_segments(s) == 0 {
             return Err(LfmError::TooShort {
@@ -151,56 +236,46 @@ fn check_trajectories(trajs: &[Trajectory], d: usize, s: usize) -> Result<(), Lf
 
 impl HmmLfm {
     /// Fits a model to trajectories given in the user's units, reporting every EM iteration to
-    /// `observer` (nothing is printed).
+    /// `observer` (nothing is printed). The observer returns `()` to go on, or a
+    /// [`FitControl`] value (`ControlFlow::Break(())`, `false`) to stop: the fit then ends
+    /// cleanly with [`Termination::Stopped`] and the best model evaluated so far.
     ///
     /// # Errors
-    /// [`LfmError::Empty`] without trajectories, [`LfmError::TooShort`] for a trajectory
-    /// shorter than one segment, [`LfmError::InvalidOption`] for bad options,
-    /// [`LfmError::ConstantData`], and engine errors ([`LfmError::Hmm`]). Reaching `max_iter`
-    /// is not an error.
-    pub fn fit(
+    /// [`LfmError::InvalidOption`] for options out of range ([`FitOptions::check`]),
+    /// [`KernelError::Empty`] without trajectories, [`LfmError::TooShort`] for a trajectory
+    /// shorter than one segment, [`LfmError::ConstantData`], and engine errors
+    /// ([`LfmError::Hmm`]). Reaching `max_iter` is not an error.
+    pub fn fit<F, C>(
         trajectories: &[Trajectory],
         options: &FitOptions,
-        observer: impl FnMut(&Progress),
-    ) -> Result<(Self, hmm::FitReport), LfmError> {
-        let first = trajectories.first().ok_or(LfmError::Empty {
+        mut observer: F,
+    ) -> Result<(Self, FitReport), LfmError>
+    where
+        F: FnMut(&FitProgress) -> C,
+        C: FitControl,
+    {
+        options.check()?;
+        let first = trajectories.first().ok_or(KernelError::Empty {
             name: "trajectories",
         })?;
         let d = first.n_outputs();
-        if options.segment_len < 2 {
-            return Err(LfmError::InvalidOption {
-                name: "segment_len",
-                reason: format!("{} < 2", options.segment_len),
-            });
-        }
-        let (t0, t1) = options.times;
-        if !(t0 >= 0.0 && t1 > t0 && t1.is_finite()) {
-            return Err(LfmError::InvalidOption {
-                name: "times",
-                reason: format!("{t0}:{t1}; expected 0 <= first < last"),
-            });
-        }
-        check_trajectories(trajectories, d, options.segment_len)?;
+        let s = options.segment_len;
+        check_trajectories(trajectories, d, s)?;
         let outputs = match &options.outputs {
             Some(o) if o.len() == d => o.clone(),
             Some(o) => {
-                return Err(LfmError::ShapeMismatch {
-                    name: "outputs",
-                    expected: d,
-                    found: o.len(),
-                });
+                return Err(OptionError::new(
+                    FitOption::Outputs,
+                    o.join(","),
+                    format!("{d} names, one per output of the data"),
+                )
+                .into());
             }
             None => (0..d).map(|i| format!("y{i}")).collect(),
         };
         let input_scale = match options.scale {
             Scale::None => 1.0,
-            Scale::Value(v) if v > 0.0 && v.is_finite() => v,
-            Scale::Value(v) => {
-                return Err(LfmError::InvalidOption {
-                    name: "scale",
-                    reason: format!("{v}; expected a positive number"),
-                });
-            }
+            Scale::Value(v) => v,
             Scale::MaxAbs => {
                 let m = trajectories
                     .iter()
@@ -219,7 +294,7 @@ impl HmmLfm {
             .collect();
         let init = LfmInit {
             n_forces: options.n_forces,
-            sample_locations: linspace(t0, t1, options.segment_len),
+            sample_locations: options.sample_locations(),
             first_point: options.first_point,
             strategy: options.init,
             m_step: options.m_step,
@@ -231,27 +306,75 @@ impl HmmLfm {
             .seed(options.seed)
             .pseudo_count(options.pseudo_count)
             .build()?;
-        let (hmm, report) = fitter.fit_from_data::<LfmEmission, _, _>(
+        let n_segments: usize = trajectories.iter().map(|t| t.n_segments(s)).sum();
+        let n_values = n_segments * values_per_segment(options.first_point, s, d);
+        let shift = -(n_values as f64) * input_scale.ln();
+        let (hmm, report) = fitter.fit_from_data::<LfmEmission, _, _, _>(
             &init,
             options.n_states,
             &scaled,
-            observer,
+            |p| {
+                let stop = observer(&FitProgress {
+                    restart: p.restart,
+                    iteration: p.iteration,
+                    log_likelihood: p.log_likelihood + shift,
+                    objective: p.objective + shift,
+                    relative_improvement: p.relative_improvement,
+                });
+                if stop.stop() {
+                    std::ops::ControlFlow::Break(())
+                } else {
+                    std::ops::ControlFlow::Continue(())
+                }
+            },
         )?;
-        let fit = FitInfo {
-            log_likelihood: report.log_likelihood,
+        let model = Self {
+            outputs,
+            input_scale,
+            hmm,
+            fit: None,
+        };
+        let log_likelihood = report.log_likelihood + shift;
+        let k = report.n_free_params as f64;
+        let report = FitReport {
+            termination: report.termination,
             iterations: report.iterations,
-            termination: termination_name(report.termination).to_string(),
+            log_likelihood,
+            log_prior: report.log_prior,
+            history: report.history.iter().map(|v| v + shift).collect(),
+            objective_history: report.objective_history.iter().map(|v| v + shift).collect(),
+            warnings: report.warnings,
+            restart: report.restart,
+            restarts: report
+                .restarts
+                .iter()
+                .map(|r| RestartReport {
+                    termination: r.termination,
+                    iterations: r.iterations,
+                    objective: r.objective + shift,
+                })
+                .collect(),
+            n_free_params: report.n_free_params,
+            n_segments,
+            n_values,
+            aic: 2.0 * k - 2.0 * log_likelihood,
+            bic: k * (n_segments as f64).ln() - 2.0 * log_likelihood,
+        };
+        let fit = FitInfo {
+            log_likelihood,
+            n_values: Some(n_values),
+            iterations: report.iterations,
+            termination: report.termination,
             history: report.history.clone(),
             seed: options.seed,
             aic: report.aic,
             bic: report.bic,
+            units: "data".into(),
         };
         Ok((
             Self {
-                outputs,
-                input_scale,
-                hmm,
                 fit: Some(fit),
+                ..model
             },
             report,
         ))
@@ -260,7 +383,7 @@ impl HmmLfm {
     /// Builds a model from its parts (values in model units).
     ///
     /// # Errors
-    /// Invalid probabilities or shapes ([`LfmError::Hmm`], [`LfmError::ShapeMismatch`]).
+    /// Invalid probabilities or shapes ([`LfmError::Hmm`], [`KernelError::ShapeMismatch`]).
     pub fn from_parts(
         outputs: Vec<String>,
         input_scale: f64,
@@ -269,11 +392,12 @@ impl HmmLfm {
         emission: LfmEmission,
     ) -> Result<Self, LfmError> {
         if outputs.len() != emission.n_outputs() {
-            return Err(LfmError::ShapeMismatch {
+            return Err(KernelError::ShapeMismatch {
                 name: "outputs",
                 expected: emission.n_outputs(),
                 found: outputs.len(),
-            });
+            }
+            .into());
         }
         if !(input_scale > 0.0 && input_scale.is_finite()) {
             return Err(LfmError::InvalidModel {
@@ -335,12 +459,27 @@ impl HmmLfm {
         Ok(t.scaled(1.0 / self.input_scale))
     }
 
-    /// The emission log-density of every segment under every state (`N × K`, model units).
+    /// Values one segment's density covers in this model's first-point mode.
+    fn values_per_segment(&self) -> usize {
+        let em = self.emission();
+        values_per_segment(em.first_point(), em.segment_len(), em.n_outputs())
+    }
+
+    /// `−ln c` per value: what turns a model-unit log density into the user's units.
+    fn log_jacobian_per_value(&self) -> f64 {
+        -self.input_scale.ln()
+    }
+
+    /// The emission log-density of every segment under every state (`N × K`, user units).
     ///
     /// # Errors
     /// A trajectory of the wrong width or shorter than one segment.
     pub fn emission_log_densities(&self, t: &Trajectory) -> Result<RowMatrix, LfmError> {
-        Ok(self.hmm.log_likelihoods(&self.to_model_units(t)?)?)
+        let shift = self.values_per_segment() as f64 * self.log_jacobian_per_value();
+        Ok(self
+            .hmm
+            .log_likelihoods(&self.to_model_units(t)?)?
+            .map(|v| v + shift))
     }
 
     /// The Viterbi path: one state per segment.
@@ -353,9 +492,10 @@ impl HmmLfm {
         let start_frames = (0..v.states.len())
             .map(|n| Trajectory::segment_start(n, s))
             .collect();
+        let n_values = v.states.len() * self.values_per_segment();
         Ok(Segmentation {
+            log_probability: v.log_probability + n_values as f64 * self.log_jacobian_per_value(),
             states: v.states,
-            log_probability: v.log_probability,
             start_frames,
         })
     }
@@ -383,12 +523,41 @@ impl HmmLfm {
         Ok(self.hmm.posteriors(&self.to_model_units(t)?, pairwise)?)
     }
 
-    /// `log p(Y)` in model units (no Jacobian term for the input scale).
+    /// `log p(Y)` in the user's units (the log density of the data as given).
     ///
     /// # Errors
     /// As [`HmmLfm::emission_log_densities`].
     pub fn score(&self, t: &Trajectory) -> Result<f64, LfmError> {
-        Ok(self.hmm.score(&self.to_model_units(t)?)?)
+        let model = self.to_model_units(t)?;
+        let n_values = model.n_segments(self.emission().segment_len()) * self.values_per_segment();
+        Ok(self.hmm.score(&model)? + n_values as f64 * self.log_jacobian_per_value())
+    }
+
+    /// [`HmmLfm::score`] with what it covers (segments, frames, values) and the log-likelihood
+    /// of every segment given the ones before it.
+    ///
+    /// # Errors
+    /// As [`HmmLfm::emission_log_densities`].
+    pub fn score_details(&self, t: &Trajectory) -> Result<ScoreDetails, LfmError> {
+        let model = self.to_model_units(t)?;
+        let em = self.emission();
+        let n_segments = model.n_segments(em.segment_len());
+        let per_value = self.log_jacobian_per_value();
+        let seg_values = self.values_per_segment();
+        let per_segment: Vec<f64> = self
+            .hmm
+            .step_scores(&model)?
+            .into_iter()
+            .map(|v| v + seg_values as f64 * per_value)
+            .collect();
+        let n_values = n_segments * seg_values;
+        Ok(ScoreDetails {
+            log_likelihood: self.hmm.score(&model)? + n_values as f64 * per_value,
+            n_segments,
+            n_frames: n_values / em.n_outputs(),
+            n_values,
+            per_segment,
+        })
     }
 
     /// Samples a trajectory of `n_segments` segments (`N(S−1)+1` frames, user units) starting
@@ -402,10 +571,7 @@ impl HmmLfm {
         seed: u64,
     ) -> Result<(Trajectory, Vec<usize>), LfmError> {
         if n_segments == 0 {
-            return Err(LfmError::InvalidOption {
-                name: "segments",
-                reason: "must be at least 1".into(),
-            });
+            return Err(OptionError::new(FitOption::Segments, 0, "a whole number >= 1").into());
         }
         let s = self.hmm.sample_seeded(n_segments, seed)?;
         Ok((s.sequence.scaled(self.input_scale), s.states))
@@ -428,26 +594,31 @@ impl HmmLfm {
         let em = self.emission();
         let d = em.n_outputs();
         if state >= self.n_states() {
-            return Err(LfmError::InvalidOption {
-                name: "state",
-                reason: format!("{state} >= {}", self.n_states()),
-            });
+            return Err(OptionError::new(
+                FitOption::State,
+                state,
+                format!("a state index below {}", self.n_states()),
+            )
+            .into());
         }
         if start.len() != d {
-            return Err(LfmError::ShapeMismatch {
+            return Err(KernelError::ShapeMismatch {
                 name: "start",
                 expected: d,
                 found: start.len(),
-            });
+            }
+            .into());
         }
         let chi = em.sample_locations();
         let (lo, hi) = (chi[0], chi[chi.len() - 1]);
         for (i, &t) in times.iter().enumerate() {
             if !(t >= lo && t <= hi) {
-                return Err(LfmError::InvalidOption {
-                    name: "times",
-                    reason: format!("times[{i}] = {t} is outside [{lo}, {hi}]"),
-                });
+                return Err(OptionError::new(
+                    FitOption::PredictTimes,
+                    format!("times[{i}] = {t}"),
+                    format!("a time in [{lo}, {hi}]"),
+                )
+                .into());
             }
         }
         let st = &em.states()[state];
@@ -457,12 +628,13 @@ impl HmmLfm {
         let mut oy: Vec<f64> = vec![0.0; d];
         for &(t, o, y) in observed {
             if o >= d {
-                return Err(LfmError::OutputOutOfRange {
+                return Err(KernelError::OutputOutOfRange {
                     name: "observed",
                     index: ot.len() - d,
                     output: o,
                     n_outputs: d,
-                });
+                }
+                .into());
             }
             if t == lo {
                 continue;
@@ -483,7 +655,7 @@ impl HmmLfm {
         Ok((m, var))
     }
 
-    /// The model as SPEC §7 JSON (pretty-printed).
+    /// The model as version-2 JSON (pretty-printed; `docs/format.md`).
     pub fn to_json(&self) -> String {
         let em = self.emission();
         let file = ModelFile {
@@ -511,36 +683,63 @@ impl HmmLfm {
                             .collect(),
                         lengthscale: p.lengthscale().to_vec(),
                         noise_var: s.noise.as_slice().to_vec(),
+                        duration: None,
                     }
                 })
                 .collect(),
+            start: None,
+            priors: None,
+            constraints: None,
             fit: self.fit.clone(),
         };
         serde_json::to_string_pretty(&file).expect("a model serialises")
     }
 
-    /// Reads SPEC §7 JSON, validating every field with messages that name it.
+    /// Reads model JSON of version 1 or 2 (`docs/format.md`), validating every field with
+    /// messages that name it.
     ///
     /// # Errors
     /// [`LfmError::InvalidModel`] naming the field (`version`, `states[1].spring[0]`,
     /// `transition_matrix[2]`, …) and what was expected.
     pub fn from_json(s: &str) -> Result<Self, LfmError> {
-        let file: ModelFile = serde_json::from_str(s).map_err(|e| LfmError::InvalidModel {
-            field: "(document)".into(),
-            reason: format!("not a valid model JSON: {e}"),
-        })?;
         let bad = |field: String, reason: String| LfmError::InvalidModel { field, reason };
+        let file: ModelFile = serde_json::from_str(s)
+            .map_err(|e| bad("(document)".into(), format!("not a valid model JSON: {e}")))?;
         if file.format != MODEL_FORMAT {
             return Err(bad(
                 "format".into(),
                 format!("{:?}; expected {MODEL_FORMAT:?}", file.format),
             ));
         }
-        if file.version != MODEL_VERSION {
+        if !(1..=MODEL_VERSION).contains(&file.version) {
             return Err(bad(
                 "version".into(),
-                format!("{}; this build reads version {MODEL_VERSION}", file.version),
+                format!(
+                    "{}; this build reads versions 1 to {MODEL_VERSION}",
+                    file.version
+                ),
             ));
+        }
+        // Reserved fields of version 2: read, but not yet used by this build.
+        let reserved = |field: &str, present: bool| {
+            if !present {
+                return Ok(());
+            }
+            if file.version < 2 {
+                return Err(bad(field.into(), "is not a field of version 1".into()));
+            }
+            Err(bad(
+                field.into(),
+                "is reserved for a newer hmmlfm (this build does not evaluate it and will not \
+                 guess); remove it or use a newer version"
+                    .into(),
+            ))
+        };
+        reserved("start", file.start.is_some())?;
+        reserved("priors", file.priors.is_some())?;
+        reserved("constraints", file.constraints.is_some())?;
+        for (i, st) in file.states.iter().enumerate() {
+            reserved(&format!("states[{i}].duration"), st.duration.is_some())?;
         }
         let k = file.states.len();
         if k == 0 {
@@ -554,59 +753,6 @@ impl HmmLfm {
             return Err(bad(
                 "outputs".into(),
                 "empty; expected at least one output name".into(),
-            ));
-        }
-        if file.initial_probs.len() != k {
-            return Err(bad(
-                "initial_probs".into(),
-                format!(
-                    "has {} entries, expected {k} (one per state)",
-                    file.initial_probs.len()
-                ),
-            ));
-        }
-        if file.transition_matrix.len() != k {
-            return Err(bad(
-                "transition_matrix".into(),
-                format!("has {} rows, expected {k}", file.transition_matrix.len()),
-            ));
-        }
-        for (i, row) in file.transition_matrix.iter().enumerate() {
-            if row.len() != k {
-                return Err(bad(
-                    format!("transition_matrix[{i}]"),
-                    format!("has {} entries, expected {k}", row.len()),
-                ));
-            }
-            for (j, &v) in row.iter().enumerate() {
-                if !(0.0..=1.0).contains(&v) {
-                    return Err(bad(
-                        format!("transition_matrix[{i}][{j}]"),
-                        format!("{v}; expected a probability in [0, 1]"),
-                    ));
-                }
-            }
-            let sum: f64 = row.iter().sum();
-            if (sum - 1.0).abs() > hmm::STOCHASTIC_TOLERANCE {
-                return Err(bad(
-                    format!("transition_matrix[{i}]"),
-                    format!("sums to {sum}, expected 1"),
-                ));
-            }
-        }
-        for (i, &v) in file.initial_probs.iter().enumerate() {
-            if !(0.0..=1.0).contains(&v) {
-                return Err(bad(
-                    format!("initial_probs[{i}]"),
-                    format!("{v}; expected a probability in [0, 1]"),
-                ));
-            }
-        }
-        let sum: f64 = file.initial_probs.iter().sum();
-        if (sum - 1.0).abs() > hmm::STOCHASTIC_TOLERANCE {
-            return Err(bad(
-                "initial_probs".into(),
-                format!("sums to {sum}, expected 1"),
             ));
         }
         if !(file.input_scale > 0.0 && file.input_scale.is_finite()) {
@@ -633,91 +779,150 @@ impl HmmLfm {
         let q = file.states[0].lengthscale.len();
         let mut states = Vec::with_capacity(k);
         for (si, st) in file.states.iter().enumerate() {
-            let f = |name: &str| format!("states[{si}].{name}");
-            let check_len = |name: &str, len: usize, want: usize| {
-                if len == want {
-                    Ok(())
-                } else {
-                    Err(bad(f(name), format!("has {len} entries, expected {want}")))
-                }
-            };
-            check_len("spring", st.spring.len(), d)?;
-            check_len("damper", st.damper.len(), d)?;
-            check_len("noise_var", st.noise_var.len(), d)?;
-            check_len("sensitivity", st.sensitivity.len(), d)?;
-            check_len("lengthscale", st.lengthscale.len(), q)?;
-            if q == 0 {
-                return Err(bad(
-                    f("lengthscale"),
-                    "empty; expected at least one latent force".into(),
-                ));
-            }
-            for (name, v) in [
-                ("spring", &st.spring),
-                ("damper", &st.damper),
-                ("lengthscale", &st.lengthscale),
-                ("noise_var", &st.noise_var),
-            ] {
-                for (i, &x) in v.iter().enumerate() {
-                    if !(x > 0.0 && x.is_finite()) {
-                        return Err(bad(
-                            format!("states[{si}].{name}[{i}]"),
-                            format!("{x}; expected a positive number"),
-                        ));
-                    }
-                }
-            }
-            let mut flat = Vec::with_capacity(d * q);
-            for (i, row) in st.sensitivity.iter().enumerate() {
-                if row.len() != q {
-                    return Err(bad(
-                        format!("states[{si}].sensitivity[{i}]"),
-                        format!("has {} entries, expected {q}", row.len()),
-                    ));
-                }
-                for (j, &x) in row.iter().enumerate() {
-                    if !x.is_finite() {
-                        return Err(bad(
-                            format!("states[{si}].sensitivity[{i}][{j}]"),
-                            format!("{x}; expected a finite number"),
-                        ));
-                    }
-                }
-                flat.extend_from_slice(row);
-            }
-            let params = LfmParams::from_flat(
-                st.spring.clone(),
-                st.damper.clone(),
-                flat,
-                st.lengthscale.clone(),
-            )
-            .map_err(|e| bad(f("params"), e.to_string()))?;
-            let noise = NoiseVar::new(st.noise_var.clone())
-                .map_err(|e| bad(f("noise_var"), e.to_string()))?;
-            states.push(LfmState { params, noise });
+            states.push(state_of_file(si, st, d, q)?);
         }
         let emission = LfmEmission::new(chi.clone(), file.first_point, states)
             .map_err(|e| bad("states".into(), format!("covariance cannot be used: {e}")))?;
-        let mut m = Self::from_parts(
-            file.outputs,
-            file.input_scale,
-            file.initial_probs,
-            &file.transition_matrix,
-            emission,
-        )
-        .map_err(|e| bad("initial_probs/transition_matrix".into(), e.to_string()))?;
-        m.fit = file.fit;
-        Ok(m)
+        // π and A: shapes here (to name the row), values by the engine's own validation
+        if file.transition_matrix.len() != k {
+            return Err(bad(
+                "transition_matrix".into(),
+                format!(
+                    "has {} rows, expected {k} (one per state)",
+                    file.transition_matrix.len()
+                ),
+            ));
+        }
+        for (i, row) in file.transition_matrix.iter().enumerate() {
+            if row.len() != k {
+                return Err(bad(
+                    format!("transition_matrix[{i}]"),
+                    format!("has {} entries, expected {k}", row.len()),
+                ));
+            }
+        }
+        if file.initial_probs.len() != k {
+            return Err(bad(
+                "initial_probs".into(),
+                format!(
+                    "has {} entries, expected {k} (one per state)",
+                    file.initial_probs.len()
+                ),
+            ));
+        }
+        let a = RowMatrix::from_rows(&file.transition_matrix)
+            .map_err(|e| bad("transition_matrix".into(), e.to_string()))?;
+        let hmm = Hmm::new(file.initial_probs, a, emission).map_err(|e| {
+            let (field, reason) = engine_field(&e);
+            bad(field, reason)
+        })?;
+        let mut fit = file.fit;
+        if file.version == 1
+            && let Some(f) = fit.as_mut()
+        {
+            f.units = "model".into();
+        }
+        Ok(Self {
+            outputs: file.outputs,
+            input_scale: file.input_scale,
+            hmm,
+            fit,
+        })
     }
 }
 
-fn termination_name(t: hmm::Termination) -> &'static str {
-    match t {
-        hmm::Termination::Converged => "converged",
-        _ => "max_iter",
+/// The model-file field an engine validation error is about, and the reason.
+fn engine_field(e: &hmm::HmmError) -> (String, String) {
+    use hmm::HmmError as H;
+    match e {
+        H::InvalidInitialProbability { state, value } => (
+            format!("initial_probs[{state}]"),
+            format!("{value}; expected a probability in [0, 1]"),
+        ),
+        H::InvalidTransitionProbability { row, column, value } => (
+            format!("transition_matrix[{row}][{column}]"),
+            format!("{value}; expected a probability in [0, 1]"),
+        ),
+        H::InitialNotStochastic { sum } => {
+            ("initial_probs".into(), format!("sums to {sum}, expected 1"))
+        }
+        H::TransitionRowNotStochastic { row, sum } => (
+            format!("transition_matrix[{row}]"),
+            format!("sums to {sum}, expected 1"),
+        ),
+        other => ("initial_probs/transition_matrix".into(), other.to_string()),
     }
 }
 
+/// One state of a model file, validated; `si` names it in messages.
+fn state_of_file(si: usize, st: &StateFile, d: usize, q: usize) -> Result<LfmState, LfmError> {
+    let bad = |field: String, reason: String| LfmError::InvalidModel { field, reason };
+    let f = |name: &str| format!("states[{si}].{name}");
+    let check_len = |name: &str, len: usize, want: usize| {
+        if len == want {
+            Ok(())
+        } else {
+            Err(bad(f(name), format!("has {len} entries, expected {want}")))
+        }
+    };
+    check_len("spring", st.spring.len(), d)?;
+    check_len("damper", st.damper.len(), d)?;
+    check_len("noise_var", st.noise_var.len(), d)?;
+    check_len("sensitivity", st.sensitivity.len(), d)?;
+    check_len("lengthscale", st.lengthscale.len(), q)?;
+    if q == 0 {
+        return Err(bad(
+            f("lengthscale"),
+            "empty; expected at least one latent force".into(),
+        ));
+    }
+    for (name, v) in [
+        ("spring", &st.spring),
+        ("damper", &st.damper),
+        ("lengthscale", &st.lengthscale),
+        ("noise_var", &st.noise_var),
+    ] {
+        for (i, &x) in v.iter().enumerate() {
+            if !(x > 0.0 && x.is_finite()) {
+                return Err(bad(
+                    format!("states[{si}].{name}[{i}]"),
+                    format!("{x}; expected a positive number"),
+                ));
+            }
+        }
+    }
+    let mut flat = Vec::with_capacity(d * q);
+    for (i, row) in st.sensitivity.iter().enumerate() {
+        if row.len() != q {
+            return Err(bad(
+                format!("states[{si}].sensitivity[{i}]"),
+                format!("has {} entries, expected {q}", row.len()),
+            ));
+        }
+        for (j, &x) in row.iter().enumerate() {
+            if !x.is_finite() {
+                return Err(bad(
+                    format!("states[{si}].sensitivity[{i}][{j}]"),
+                    format!("{x}; expected a finite number"),
+                ));
+            }
+        }
+        flat.extend_from_slice(row);
+    }
+    let params = LfmParams::from_flat(
+        st.spring.clone(),
+        st.damper.clone(),
+        flat,
+        st.lengthscale.clone(),
+    )
+    .map_err(|e| bad(f("params"), e.to_string()))?;
+    let noise =
+        NoiseVar::new(st.noise_var.clone()).map_err(|e| bad(f("noise_var"), e.to_string()))?;
+    Ok(LfmState { params, noise })
+}
+
+/// The model JSON, versions 1 and 2 (`docs/format.md`). The optional fields of version 2 are
+/// kept as raw JSON: this build rejects them with a message (see [`HmmLfm::from_json`]).
 #[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct ModelFile {
@@ -731,6 +936,12 @@ struct ModelFile {
     transition_matrix: Vec<Vec<f64>>,
     states: Vec<StateFile>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    start: Option<serde_json::Value>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    priors: Option<serde_json::Value>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    constraints: Option<serde_json::Value>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     fit: Option<FitInfo>,
 }
 
@@ -742,4 +953,6 @@ struct StateFile {
     sensitivity: Vec<Vec<f64>>,
     lengthscale: Vec<f64>,
     noise_var: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    duration: Option<serde_json::Value>,
 }

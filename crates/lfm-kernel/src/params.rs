@@ -1,6 +1,6 @@
 //! Validated LFM parameters.
 
-use crate::error::LfmError;
+use crate::error::KernelError;
 
 /// Parameters of one second-order latent force model with `D` outputs and `Q` latent forces.
 ///
@@ -23,22 +23,22 @@ pub struct LfmParams {
     lengthscale: Vec<f64>,
 }
 
-fn check_positive(name: &'static str, v: &[f64]) -> Result<(), LfmError> {
+fn check_positive(name: &'static str, v: &[f64]) -> Result<(), KernelError> {
     for (index, &value) in v.iter().enumerate() {
         if !value.is_finite() {
-            return Err(LfmError::NonFinite { name, index, value });
+            return Err(KernelError::NonFinite { name, index, value });
         }
         if value <= 0.0 {
-            return Err(LfmError::NonPositive { name, index, value });
+            return Err(KernelError::NonPositive { name, index, value });
         }
     }
     Ok(())
 }
 
-pub(crate) fn check_finite(name: &'static str, v: &[f64]) -> Result<(), LfmError> {
+pub(crate) fn check_finite(name: &'static str, v: &[f64]) -> Result<(), KernelError> {
     for (index, &value) in v.iter().enumerate() {
         if !value.is_finite() {
-            return Err(LfmError::NonFinite { name, index, value });
+            return Err(KernelError::NonFinite { name, index, value });
         }
     }
     Ok(())
@@ -50,8 +50,8 @@ impl LfmParams {
     /// `sensitivity` has one row per output and one column per latent force.
     ///
     /// # Errors
-    /// [`LfmError::Empty`] without outputs or forces, [`LfmError::ShapeMismatch`] when the
-    /// lengths disagree, [`LfmError::NonFinite`] / [`LfmError::NonPositive`] for bad values.
+    /// [`KernelError::Empty`] without outputs or forces, [`KernelError::ShapeMismatch`] when the
+    /// lengths disagree, [`KernelError::NonFinite`] / [`KernelError::NonPositive`] for bad values.
     ///
     /// # Examples
     /// ```
@@ -59,17 +59,17 @@ impl LfmParams {
     /// let p = LfmParams::new(vec![1.0, 4.0], vec![0.5, 5.0], vec![vec![1.0], vec![-0.3]], vec![1.2])?;
     /// assert_eq!((p.n_outputs(), p.n_forces(), p.n_params()), (2, 1, 7));
     /// assert!(LfmParams::new(vec![-1.0], vec![1.0], vec![vec![1.0]], vec![1.0]).is_err());
-    /// # Ok::<(), lfm_kernel::LfmError>(())
+    /// # Ok::<(), lfm_kernel::KernelError>(())
     /// ```
     pub fn new(
         spring: Vec<f64>,
         damper: Vec<f64>,
         sensitivity: Vec<Vec<f64>>,
         lengthscale: Vec<f64>,
-    ) -> Result<Self, LfmError> {
+    ) -> Result<Self, KernelError> {
         let d = spring.len();
         if sensitivity.len() != d {
-            return Err(LfmError::ShapeMismatch {
+            return Err(KernelError::ShapeMismatch {
                 name: "sensitivity",
                 expected: d,
                 found: sensitivity.len(),
@@ -79,7 +79,7 @@ impl LfmParams {
         let mut flat = Vec::with_capacity(d * q);
         for row in &sensitivity {
             if row.len() != q {
-                return Err(LfmError::ShapeMismatch {
+                return Err(KernelError::ShapeMismatch {
                     name: "sensitivity row",
                     expected: q,
                     found: row.len(),
@@ -99,26 +99,26 @@ impl LfmParams {
         damper: Vec<f64>,
         sensitivity: Vec<f64>,
         lengthscale: Vec<f64>,
-    ) -> Result<Self, LfmError> {
+    ) -> Result<Self, KernelError> {
         let d = spring.len();
         let q = lengthscale.len();
         if d == 0 {
-            return Err(LfmError::Empty { name: "spring" });
+            return Err(KernelError::Empty { name: "spring" });
         }
         if q == 0 {
-            return Err(LfmError::Empty {
+            return Err(KernelError::Empty {
                 name: "lengthscale",
             });
         }
         if damper.len() != d {
-            return Err(LfmError::ShapeMismatch {
+            return Err(KernelError::ShapeMismatch {
                 name: "damper",
                 expected: d,
                 found: damper.len(),
             });
         }
         if sensitivity.len() != d * q {
-            return Err(LfmError::ShapeMismatch {
+            return Err(KernelError::ShapeMismatch {
                 name: "sensitivity",
                 expected: d * q,
                 found: sensitivity.len(),
@@ -140,12 +140,12 @@ impl LfmParams {
     /// order (the inverse of [`LfmParams::to_vec`]).
     ///
     /// # Errors
-    /// [`LfmError::ShapeMismatch`] if `v.len() != 2d + dq + q`, plus the checks of
+    /// [`KernelError::ShapeMismatch`] if `v.len() != 2d + dq + q`, plus the checks of
     /// [`LfmParams::new`].
-    pub fn from_vec(d: usize, q: usize, v: &[f64]) -> Result<Self, LfmError> {
+    pub fn from_vec(d: usize, q: usize, v: &[f64]) -> Result<Self, KernelError> {
         let n = 2 * d + d * q + q;
         if v.len() != n {
-            return Err(LfmError::ShapeMismatch {
+            return Err(KernelError::ShapeMismatch {
                 name: "parameter vector",
                 expected: n,
                 found: v.len(),
@@ -253,10 +253,10 @@ impl NoiseVar {
     /// Validates the variances.
     ///
     /// # Errors
-    /// [`LfmError::Empty`], [`LfmError::NonFinite`] or [`LfmError::NonPositive`].
-    pub fn new(v: Vec<f64>) -> Result<Self, LfmError> {
+    /// [`KernelError::Empty`], [`KernelError::NonFinite`] or [`KernelError::NonPositive`].
+    pub fn new(v: Vec<f64>) -> Result<Self, KernelError> {
         if v.is_empty() {
-            return Err(LfmError::Empty { name: "noise_var" });
+            return Err(KernelError::Empty { name: "noise_var" });
         }
         check_positive("noise_var", &v)?;
         Ok(Self(v))

@@ -1,6 +1,7 @@
 //! Trajectories and their segmentation (SPEC §1).
 
-use crate::error::LfmError;
+use crate::error::KernelError;
+use crate::lfm_error::LfmError;
 
 /// A trajectory: `T` equally spaced frames of `D` outputs, stored row-major (frame `t`,
 /// output `d` at index `t·D + d`).
@@ -20,19 +21,20 @@ impl Trajectory {
     /// A trajectory of `data.len() / n_outputs` frames.
     ///
     /// # Errors
-    /// [`LfmError::Empty`] for zero outputs, [`LfmError::ShapeMismatch`] when the length is
-    /// not a multiple of `n_outputs`, [`LfmError::NonFinite`] for NaN or infinite values
+    /// [`KernelError::Empty`] for zero outputs, [`KernelError::ShapeMismatch`] when the length is
+    /// not a multiple of `n_outputs`, [`KernelError::NonFinite`] for NaN or infinite values
     /// (the index is the flat index `t·D + d`).
     pub fn new(n_outputs: usize, data: Vec<f64>) -> Result<Self, LfmError> {
         if n_outputs == 0 {
-            return Err(LfmError::Empty { name: "outputs" });
+            return Err(KernelError::Empty { name: "outputs" }.into());
         }
         if !data.len().is_multiple_of(n_outputs) {
-            return Err(LfmError::ShapeMismatch {
+            return Err(KernelError::ShapeMismatch {
                 name: "trajectory data",
                 expected: (data.len() / n_outputs + 1) * n_outputs,
                 found: data.len(),
-            });
+            }
+            .into());
         }
         crate::params::check_finite("trajectory", &data)?;
         Ok(Self { n_outputs, data })
@@ -41,18 +43,19 @@ impl Trajectory {
     /// A trajectory from one row of `D` values per frame.
     ///
     /// # Errors
-    /// As [`Trajectory::new`]; [`LfmError::ShapeMismatch`] for ragged rows.
+    /// As [`Trajectory::new`]; [`KernelError::ShapeMismatch`] for ragged rows.
     pub fn from_rows<R: AsRef<[f64]>>(rows: &[R]) -> Result<Self, LfmError> {
         let d = rows.first().map_or(0, |r| r.as_ref().len());
         let mut data = Vec::with_capacity(rows.len() * d);
         for r in rows {
             let r = r.as_ref();
             if r.len() != d {
-                return Err(LfmError::ShapeMismatch {
+                return Err(KernelError::ShapeMismatch {
                     name: "trajectory row",
                     expected: d,
                     found: r.len(),
-                });
+                }
+                .into());
             }
             data.extend_from_slice(r);
         }

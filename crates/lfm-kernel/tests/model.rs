@@ -19,10 +19,7 @@ fn recovers_the_thesis_primitives_from_scratch() {
     let truth = generating_model();
     let (train, _) = sample_set(&truth, 10, 20, 1001);
     let (test, test_states) = sample_set(&truth, 10, 20, 2001);
-    let opts = FitOptions {
-        seed: 1,
-        ..FitOptions::default()
-    };
+    let opts = FitOptions::new().seed(1);
     let (model, report) = HmmLfm::fit(&train, &opts, |_| {}).expect("fit");
     assert!(
         monotone(&report.history),
@@ -55,13 +52,11 @@ fn em_is_monotone_and_finite_in_both_modes_and_with_restarts() {
     let truth = generating_model();
     let (train, _) = sample_set(&truth, 3, 8, 77);
     for fp in [FirstPoint::Condition, FirstPoint::Joint] {
-        let opts = FitOptions {
-            first_point: fp,
-            n_init: 2,
-            max_iter: 15,
-            seed: 5,
-            ..FitOptions::default()
-        };
+        let opts = FitOptions::new()
+            .first_point(fp)
+            .n_init(2)
+            .max_iter(15)
+            .seed(5);
         let (model, report) = HmmLfm::fit(&train, &opts, |_| {}).expect("fit");
         assert!(monotone(&report.history), "{fp}: {:?}", report.history);
         assert_eq!(report.history.len(), report.iterations + 1);
@@ -75,12 +70,7 @@ fn em_is_monotone_and_finite_in_both_modes_and_with_restarts() {
 fn the_same_seed_gives_the_same_model_with_one_and_two_threads() {
     let truth = generating_model();
     let (train, _) = sample_set(&truth, 4, 6, 5);
-    let opts = FitOptions {
-        n_init: 2,
-        max_iter: 5,
-        seed: 9,
-        ..FitOptions::default()
-    };
+    let opts = FitOptions::new().n_init(2).max_iter(5).seed(9);
     let run = |threads: usize| {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -138,17 +128,18 @@ fn prediction_interpolates_observed_points_and_fills_a_missing_output() {
     assert!(truth.predict(7, &start, &obs, &chi).is_err());
 }
 
-/// A trajectory from a `thesis_07_segments_csv` file (one row per segment, 80 columns).
+/// A trajectory from a `thesis_07_segments_csv` file (one row per segment of 20 frames × 4
+/// outputs), read with the crate's CSV reader: each row after the first adds its last 19
+/// frames (the first frame is the previous segment's last).
 fn segments_csv(path: &std::path::Path) -> Trajectory {
-    let text = std::fs::read_to_string(path).expect("read");
+    let bytes = std::fs::read(path).expect("read");
+    let rows = lfm_kernel::io::csv::parse_csv(&path.display().to_string(), &bytes, None)
+        .expect("csv")
+        .remove(0);
+    assert_eq!(rows.outputs.len(), 80);
     let mut data: Vec<f64> = Vec::new();
-    for (n, line) in text.lines().skip(1).enumerate() {
-        let v: Vec<f64> = line
-            .split(',')
-            .map(|c| c.parse().expect("number"))
-            .collect();
-        assert_eq!(v.len(), 80);
-        data.extend_from_slice(if n == 0 { &v[..] } else { &v[4..] });
+    for (n, v) in rows.values.chunks(80).enumerate() {
+        data.extend_from_slice(if n == 0 { v } else { &v[4..] });
     }
     // the CSV holds model-unit values; the model's input_scale turns them back to degrees
     Trajectory::new(4, data.iter().map(|x| x * 102.121).collect()).expect("trajectory")
@@ -197,17 +188,7 @@ fn bad_inputs_give_typed_errors() {
         Err(lfm_kernel::LfmError::TooShort { .. })
     ));
     let flat = Trajectory::from_rows(&vec![vec![1.0; 4]; 40]).unwrap();
-    assert!(
-        HmmLfm::fit(
-            &[flat],
-            &FitOptions {
-                scale: Scale::None,
-                ..opts.clone()
-            },
-            |_| {}
-        )
-        .is_err()
-    );
+    assert!(HmmLfm::fit(&[flat], &opts.clone().scale(Scale::None), |_| {}).is_err());
     for bad in ["not json", r#"{"format": "hmmlfm-model", "version": 2}"#] {
         assert!(HmmLfm::from_json(bad).is_err());
     }
@@ -219,4 +200,211 @@ fn bad_inputs_give_typed_errors() {
     v["transition_matrix"][2] = serde_json::json!([0.5, 0.5, 0.5]);
     let e = HmmLfm::from_json(&v.to_string()).unwrap_err().to_string();
     assert!(e.contains("transition_matrix[2]"), "{e}");
+}
+
+/// The same model with its input scale multiplied by `c`.
+fn rescaled(model: &HmmLfm, c: f64) -> HmmLfm {
+    let mut v: serde_json::Value = serde_json::from_str(&model.to_json()).unwrap();
+    v["input_scale"] = serde_json::json!(model.input_scale() * c);
+    HmmLfm::from_json(&v.to_string()).unwrap()
+}
+
+fn close(a: f64, b: f64, what: &str) {
+    assert!(
+        (a - b).abs() <= 1e-9 * b.abs().max(1.0),
+        "{what}: {a} vs {b}"
+    );
+}
+
+#[test]
+fn log_likelihoods_are_in_the_users_units() {
+    // Multiplying the data by c and the input scale by c leaves the model-unit values alone,
+    // so every reported log-likelihood moves by exactly −n ln c, n = the values covered.
+    let truth = generating_model();
+    let (ys, _) = sample_set(&truth, 2, 7, 17);
+    for fp in [FirstPoint::Condition, FirstPoint::Joint] {
+        let base = truth.clone().with_first_point(fp);
+        let per_segment_values = match fp {
+            FirstPoint::Condition => 19 * 4,
+            FirstPoint::Joint => 20 * 4,
+        };
+        for c in [1e-3, 0.37, 4.0, 1e4] {
+            let model = rescaled(&base, c);
+            for y in &ys {
+                let yc = y.scaled(c);
+                let shift = |n: usize| -(n as f64) * c.ln();
+                let d0 = base.score_details(y).unwrap();
+                let d1 = model.score_details(&yc).unwrap();
+                assert_eq!(d0.n_values, 7 * per_segment_values);
+                assert_eq!(d1.n_values, d0.n_values);
+                assert_eq!(d0.n_frames * 4, d0.n_values);
+                close(
+                    d1.log_likelihood,
+                    d0.log_likelihood + shift(d0.n_values),
+                    "score",
+                );
+                close(
+                    model.score(&yc).unwrap(),
+                    d1.log_likelihood,
+                    "score vs details",
+                );
+                let summed: f64 = d1.per_segment.iter().sum();
+                close(summed, d1.log_likelihood, "per-segment sum");
+                for (a, b) in d1.per_segment.iter().zip(&d0.per_segment) {
+                    close(*a, b + shift(per_segment_values), "per segment");
+                }
+                let (v0, v1) = (base.segment(y).unwrap(), model.segment(&yc).unwrap());
+                assert_eq!(v0.states, v1.states);
+                close(
+                    v1.log_probability,
+                    v0.log_probability + shift(d0.n_values),
+                    "viterbi",
+                );
+                let (e0, e1) = (
+                    base.emission_log_densities(y).unwrap(),
+                    model.emission_log_densities(&yc).unwrap(),
+                );
+                for (a, b) in e1.as_slice().iter().zip(e0.as_slice()) {
+                    close(*a, b + shift(per_segment_values), "emission density");
+                }
+            }
+        }
+    }
+    // a fit at scale s on Y and at scale c·s on c·Y is the same fit in model units; its
+    // reported log-likelihoods move by −n ln c (c a power of two, so that the model-unit data
+    // are the same to the bit and so is the fit)
+    let c = 32.0;
+    let opts = FitOptions::new().n_init(1).max_iter(3).seed(2);
+    let scaled: Vec<Trajectory> = ys.iter().map(|y| y.scaled(c)).collect();
+    let (m0, r0) = HmmLfm::fit(&ys, &opts.clone().scale(Scale::Value(2.0)), |_| {}).unwrap();
+    let (m1, r1) = HmmLfm::fit(&scaled, &opts.scale(Scale::Value(2.0 * c)), |_| {}).unwrap();
+    let n = r0.n_values;
+    assert_eq!(n, 2 * 7 * 19 * 4);
+    let shift = -(n as f64) * c.ln();
+    close(
+        r1.log_likelihood,
+        r0.log_likelihood + shift,
+        "fit log-likelihood",
+    );
+    for (a, b) in r1.history.iter().zip(&r0.history) {
+        close(*a, b + shift, "history");
+    }
+    close(r1.bic, r0.bic - 2.0 * shift, "bic");
+    let info = m1.fit_info().unwrap();
+    assert_eq!(info.n_values, Some(n));
+    assert_eq!(info.units, "data");
+    close(info.log_likelihood, r1.log_likelihood, "fit info");
+    // and the fit's figure is the score of its training data
+    let total: f64 = scaled.iter().map(|y| m1.score(y).unwrap()).sum();
+    close(total, r1.log_likelihood, "fit vs score");
+    let total0: f64 = ys.iter().map(|y| m0.score(y).unwrap()).sum();
+    close(total0, r0.log_likelihood, "fit vs score at scale 2");
+}
+
+#[test]
+fn options_are_checked_once_with_their_names_and_ranges() {
+    use lfm_kernel::{FitOption, LfmError, MStepOptions};
+    let cases: Vec<(FitOptions, FitOption, &str)> = vec![
+        (
+            FitOptions::new().n_states(0),
+            FitOption::NStates,
+            "n_states = 0",
+        ),
+        (
+            FitOptions::new().n_forces(0),
+            FitOption::NForces,
+            "n_forces = 0",
+        ),
+        (
+            FitOptions::new().segment_len(1),
+            FitOption::SegmentLen,
+            ">= 2",
+        ),
+        (FitOptions::new().times((2.0, 1.0)), FitOption::Times, "2:1"),
+        (
+            FitOptions::new().scale(Scale::Value(-1.0)),
+            FitOption::Scale,
+            "-1",
+        ),
+        (FitOptions::new().n_init(0), FitOption::NInit, "n_init = 0"),
+        (FitOptions::new().tol(f64::NAN), FitOption::Tol, "NaN"),
+        (
+            FitOptions::new().pseudo_count(-1.0),
+            FitOption::PseudoCount,
+            ">= 0",
+        ),
+        (
+            FitOptions::new().m_step(MStepOptions {
+                max_iter: 25,
+                memory: 0,
+            }),
+            FitOption::MStepMemory,
+            "m_step.memory = 0",
+        ),
+    ];
+    let truth = generating_model();
+    let (ys, _) = sample_set(&truth, 1, 3, 5);
+    for (opts, option, text) in cases {
+        let Err(LfmError::InvalidOption(e)) = opts.check() else {
+            panic!("{option:?} accepted")
+        };
+        assert_eq!(e.option, option);
+        assert!(e.to_string().contains(text), "{e}");
+        assert!(e.to_string().contains("expected"), "{e}");
+        // the fit calls the same check before any work
+        let Err(LfmError::InvalidOption(f)) = HmmLfm::fit(&ys, &opts, |_| {}) else {
+            panic!("fit accepted {option:?}")
+        };
+        assert_eq!(f, e);
+    }
+    assert!(FitOptions::new().check().is_ok());
+}
+
+#[test]
+fn a_fit_stops_when_the_observer_says_so() {
+    use std::ops::ControlFlow;
+    let truth = generating_model();
+    let (ys, _) = sample_set(&truth, 2, 5, 8);
+    let mut seen = Vec::new();
+    let (model, report) = HmmLfm::fit(&ys, &FitOptions::new().n_init(3).tol(0.0), |p| {
+        seen.push((p.restart, p.iteration));
+        if p.restart == 1 && p.iteration == 2 {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    })
+    .unwrap();
+    assert_eq!(report.termination, lfm_kernel::Termination::Stopped);
+    assert_eq!(report.restarts.len(), 2);
+    assert_eq!(*seen.last().unwrap(), (1, 2));
+    let info = model.fit_info().unwrap();
+    assert_eq!(info.termination, lfm_kernel::Termination::Stopped);
+    let again = HmmLfm::from_json(&model.to_json()).unwrap();
+    assert_eq!(again.fit_info(), Some(info));
+    assert!(model.to_json().contains("\"termination\": \"stopped\""));
+}
+
+#[test]
+fn version_1_files_still_load() {
+    let truth = generating_model();
+    let mut v: serde_json::Value = serde_json::from_str(&truth.to_json()).unwrap();
+    assert_eq!(v["version"], 2);
+    v["version"] = 1.into();
+    v["fit"] = serde_json::json!({
+        "log_likelihood": -12.5, "iterations": 3, "termination": "max_iter",
+        "history": [-20.0, -15.0, -13.0, -12.5], "seed": 4, "aic": 1.0, "bic": 2.0
+    });
+    let m = HmmLfm::from_json(&v.to_string()).unwrap();
+    let info = m.fit_info().unwrap();
+    assert_eq!(info.termination, lfm_kernel::Termination::MaxIterations);
+    assert_eq!(info.units, "model");
+    assert_eq!(info.n_values, None);
+    let (y, _) = truth.sample(4, 3).unwrap();
+    assert_eq!(m.score(&y).unwrap(), truth.score(&y).unwrap());
+    // written back as version 2, keeping the note that the figures are in model units
+    let w: serde_json::Value = serde_json::from_str(&m.to_json()).unwrap();
+    assert_eq!(w["version"], 2);
+    assert_eq!(w["fit"]["units"], "model");
+    assert_eq!(w["fit"]["termination"], "max-iter");
 }

@@ -180,7 +180,7 @@ fn continuous_across_the_switch_between_rules() {
 
 #[test]
 fn bad_parameters_give_typed_errors() {
-    use lfm_kernel::LfmError;
+    use lfm_kernel::KernelError as LfmError;
     let ok = || (vec![1.0], vec![1.0], vec![vec![1.0]], vec![1.0]);
     let (b, c, s, l) = ok();
     assert!(matches!(

@@ -1,9 +1,9 @@
-//! The trajectory CSV reader (SPEC §7).
+//! The trajectory CSV reader (`docs/format.md`).
 //!
 //! A header row names the columns; then one row per frame. The reserved columns are
 //! `sequence` (splits the rows into sequences; the rows of one sequence must be contiguous),
 //! `frame` (optional integer frame numbers, increasing by one within a sequence), `time`
-//! (optional times, strictly increasing; see [`crate::input::check_uniform`]), `state` (ground
+//! (optional times, strictly increasing; see [`crate::io::check_uniform`]), `state` (ground
 //! truth written by `hmmlfm sample`, never an output) and `segment` (ignored). Every other
 //! column is an output unless a selection names the outputs. Cells are trimmed; empty cells,
 //! text, NaN and infinities are errors naming the line and the column.
@@ -11,12 +11,12 @@
 use std::collections::HashMap;
 
 use super::RawSequence;
-use crate::error::CliError;
+use super::ReadError;
 
 /// The reserved column names.
 pub const RESERVED: [&str; 5] = ["sequence", "frame", "time", "state", "segment"];
 
-fn csv_error(file: &str, e: &csv::Error) -> CliError {
+fn csv_error(file: &str, e: &csv::Error) -> ReadError {
     let line = e.position().map(csv::Position::line);
     let what = match e.kind() {
         csv::ErrorKind::Utf8 { err, .. } => {
@@ -26,28 +26,28 @@ fn csv_error(file: &str, e: &csv::Error) -> CliError {
         _ => format!("malformed CSV: {e}"),
     };
     match line {
-        Some(l) => CliError::at_line(file, l, what),
-        None => CliError::in_file(file, what),
+        Some(l) => ReadError::at_line(file, l, what),
+        None => ReadError::in_file(file, what),
     }
 }
 
-fn parse_number(file: &str, line: u64, column: &str, cell: &str) -> Result<f64, CliError> {
+fn parse_number(file: &str, line: u64, column: &str, cell: &str) -> Result<f64, ReadError> {
     if cell.is_empty() {
-        return Err(CliError::at_line(
+        return Err(ReadError::at_line(
             file,
             line,
             format!("column {column:?} is empty; expected a number"),
         ));
     }
     let v: f64 = cell.parse().map_err(|_| {
-        CliError::at_line(
+        ReadError::at_line(
             file,
             line,
             format!("column {column:?}: {cell:?} is not a number"),
         )
     })?;
     if !v.is_finite() {
-        return Err(CliError::at_line(
+        return Err(ReadError::at_line(
             file,
             line,
             format!("column {column:?}: {cell} is not a finite number"),
@@ -69,7 +69,7 @@ pub fn parse_csv(
     file: &str,
     bytes: &[u8],
     selection: Option<&[String]>,
-) -> Result<Vec<RawSequence>, CliError> {
+) -> Result<Vec<RawSequence>, ReadError> {
     let mut reader = csv::ReaderBuilder::new()
         .has_headers(true)
         .flexible(true)
@@ -82,7 +82,7 @@ pub fn parse_csv(
         .map(str::to_string)
         .collect();
     if header.is_empty() || (header.len() == 1 && header[0].is_empty()) {
-        return Err(CliError::in_file(
+        return Err(ReadError::in_file(
             file,
             "empty file; expected a header row naming the columns (e.g. `time,knee,elbow`)",
         ));
@@ -90,14 +90,14 @@ pub fn parse_csv(
     let mut index: HashMap<&str, usize> = HashMap::new();
     for (i, name) in header.iter().enumerate() {
         if name.is_empty() {
-            return Err(CliError::at_line(
+            return Err(ReadError::at_line(
                 file,
                 1,
                 format!("column {} of the header has no name", i + 1),
             ));
         }
         if index.insert(name.as_str(), i).is_some() {
-            return Err(CliError::at_line(
+            return Err(ReadError::at_line(
                 file,
                 1,
                 format!("column {name:?} appears twice in the header"),
@@ -109,7 +109,7 @@ pub fn parse_csv(
             let mut cols = Vec::with_capacity(sel.len());
             for name in sel {
                 if RESERVED.contains(&name.as_str()) {
-                    return Err(CliError::usage(format!(
+                    return Err(ReadError::usage(format!(
                         "{file}: column {name:?} is reserved ({}) and cannot be an output",
                         RESERVED.join(", ")
                     )));
@@ -122,7 +122,7 @@ pub fn parse_csv(
                             .map(String::as_str)
                             .filter(|h| !RESERVED.contains(h))
                             .collect();
-                        return Err(CliError::in_file(
+                        return Err(ReadError::in_file(
                             file,
                             format!(
                                 "no column {name:?} (output columns in the file: {})",
@@ -139,7 +139,7 @@ pub fn parse_csv(
             .collect(),
     };
     if output_cols.is_empty() {
-        return Err(CliError::in_file(
+        return Err(ReadError::in_file(
             file,
             format!(
                 "no output columns: the header has only reserved columns ({})",
@@ -164,7 +164,7 @@ pub fn parse_csv(
         }
         let line = record.position().map_or(0, csv::Position::line);
         if record.len() != header.len() {
-            return Err(CliError::at_line(
+            return Err(ReadError::at_line(
                 file,
                 line,
                 format!(
@@ -183,14 +183,14 @@ pub fn parse_csv(
         if start_new {
             if let Some(id) = &id {
                 if id.is_empty() {
-                    return Err(CliError::at_line(
+                    return Err(ReadError::at_line(
                         file,
                         line,
                         "column \"sequence\" is empty; expected a sequence name",
                     ));
                 }
                 if seen.contains_key(id) {
-                    return Err(CliError::at_line(
+                    return Err(ReadError::at_line(
                         file,
                         line,
                         format!(
@@ -214,7 +214,7 @@ pub fn parse_csv(
         if let Some(c) = frame_col {
             let cell = &record[c];
             let f: i64 = cell.parse().map_err(|_| {
-                CliError::at_line(
+                ReadError::at_line(
                     file,
                     line,
                     format!("column \"frame\": {cell:?} is not an integer frame number"),
@@ -223,7 +223,7 @@ pub fn parse_csv(
             if let Some(prev) = last_frame
                 && Some(f) != prev.checked_add(1)
             {
-                return Err(CliError::at_line(
+                return Err(ReadError::at_line(
                     file,
                     line,
                     format!(
@@ -239,7 +239,7 @@ pub fn parse_csv(
             if let Some(&prev) = times.last()
                 && t <= prev
             {
-                return Err(CliError::at_line(
+                return Err(ReadError::at_line(
                     file,
                     line,
                     format!("time {t} does not exceed the previous time {prev}"),
@@ -253,7 +253,7 @@ pub fn parse_csv(
         seq.frame_lines.push(line);
     }
     if sequences.is_empty() {
-        return Err(CliError::in_file(
+        return Err(ReadError::in_file(
             file,
             "no data rows after the header; expected one row per frame",
         ));

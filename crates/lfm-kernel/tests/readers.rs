@@ -7,9 +7,9 @@
 mod common;
 
 use common::shared_dir;
-use hmmlfm::input::acclaim::{Skeleton, parse_amc};
-use hmmlfm::input::csv::parse_csv;
-use hmmlfm::model_file::parse_model;
+use lfm_kernel::io::acclaim::{Skeleton, parse_amc};
+use lfm_kernel::io::csv::parse_csv;
+use lfm_kernel::io::parse_model;
 use proptest::prelude::*;
 
 fn skeleton(shared: &std::path::Path, subject: &str) -> Skeleton {
@@ -17,7 +17,7 @@ fn skeleton(shared: &std::path::Path, subject: &str) -> Skeleton {
     Skeleton::parse(&p.display().to_string(), &std::fs::read(&p).expect("read")).expect("asf")
 }
 
-fn motion(shared: &std::path::Path, rel: &str, skel: &Skeleton) -> hmmlfm::input::acclaim::Motion {
+fn motion(shared: &std::path::Path, rel: &str, skel: &Skeleton) -> lfm_kernel::io::acclaim::Motion {
     let p = shared.join("data/cmu").join(rel);
     parse_amc(rel, &std::fs::read(&p).expect("read"), skel).expect("amc")
 }

@@ -1,5 +1,5 @@
 //! Reading trajectories: CSV ([`csv`]) and CMU Acclaim AMC with its ASF skeleton
-//! ([`acclaim`]), then the steps every subcommand shares (SPEC §7–8): leading frames dropped
+//! ([`acclaim`]), then the steps every subcommand shares (`docs/format.md`): leading frames dropped
 //! per file (`--skip-frames`), a `time` column checked for uniform steps or resampled
 //! (`--resample HZ`), and every file checked to give the same outputs.
 //!
@@ -14,9 +14,13 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
-use lfm_kernel::Trajectory;
+use crate::{HmmLfm, Trajectory};
 
-use crate::error::CliError;
+mod error;
+mod write;
+
+pub use error::{ReadError, ReadErrorKind};
+pub use write::write_atomic;
 
 /// The largest relative spread `(max step − min step) / mean step` of a `time` column that
 /// counts as uniform.
@@ -61,12 +65,12 @@ impl SkipFrames {
     ///
     /// # Errors
     /// A per-file list whose length is not `n_files` (a usage error).
-    pub fn for_file(&self, index: usize, n_files: usize) -> Result<usize, CliError> {
+    pub fn for_file(&self, index: usize, n_files: usize) -> Result<usize, ReadError> {
         match self {
             Self::None => Ok(0),
             Self::All(n) => Ok(*n),
             Self::PerFile(v) if v.len() == n_files => Ok(v[index]),
-            Self::PerFile(v) => Err(CliError::usage(format!(
+            Self::PerFile(v) => Err(ReadError::usage(format!(
                 "--skip-frames lists {} numbers for {n_files} input files; give one number \
                  for every file or one per file",
                 v.len()
@@ -178,7 +182,7 @@ impl FileKind {
 /// # Errors
 /// Names the file, the line where the first irregular step ends and the spread, and suggests
 /// `--resample HZ`.
-pub fn check_uniform(file: &str, times: &[f64], lines: &[u64]) -> Result<(), CliError> {
+pub fn check_uniform(file: &str, times: &[f64], lines: &[u64]) -> Result<(), ReadError> {
     if times.len() < 3 {
         return Ok(());
     }
@@ -198,7 +202,7 @@ pub fn check_uniform(file: &str, times: &[f64], lines: &[u64]) -> Result<(), Cli
         .position(|s| ((s - steps[0]) / mean).abs() > UNIFORM_TOLERANCE)
         .unwrap_or(0)
         + 1;
-    Err(CliError::at_line(
+    Err(ReadError::at_line(
         file,
         lines.get(first).copied().unwrap_or(0),
         format!(
@@ -255,15 +259,15 @@ pub fn resample(values: &[f64], d: usize, times: &[f64], hz: f64) -> Result<Vec<
     Ok(out)
 }
 
-fn read_bytes(path: &Path) -> Result<Vec<u8>, CliError> {
-    std::fs::read(path).map_err(|e| CliError::io(path, "read it", &e))
+fn read_bytes(path: &Path) -> Result<Vec<u8>, ReadError> {
+    std::fs::read(path).map_err(|e| ReadError::io(path, "read it", &e))
 }
 
 /// The ASF of an AMC file: `explicit`, or the single `*.asf` in the AMC's folder.
 ///
 /// # Errors
 /// No or several `*.asf` files there (the message lists them and points at `--asf`).
-pub fn find_asf(amc: &Path, explicit: Option<&Path>) -> Result<PathBuf, CliError> {
+pub fn find_asf(amc: &Path, explicit: Option<&Path>) -> Result<PathBuf, ReadError> {
     if let Some(p) = explicit {
         return Ok(p.to_path_buf());
     }
@@ -271,7 +275,7 @@ pub fn find_asf(amc: &Path, explicit: Option<&Path>) -> Result<PathBuf, CliError
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    let entries = std::fs::read_dir(&dir).map_err(|e| CliError::io(&dir, "list it", &e))?;
+    let entries = std::fs::read_dir(&dir).map_err(|e| ReadError::io(&dir, "list it", &e))?;
     let mut found: Vec<PathBuf> = entries
         .filter_map(Result::ok)
         .map(|e| e.path())
@@ -285,14 +289,14 @@ pub fn find_asf(amc: &Path, explicit: Option<&Path>) -> Result<PathBuf, CliError
     found.sort();
     match found.len() {
         1 => Ok(found.remove(0)),
-        0 => Err(CliError::in_file(
+        0 => Err(ReadError::in_file(
             &amc.display().to_string(),
             format!(
                 "no ASF skeleton (*.asf) in {}; pass one with --asf FILE",
                 dir.display()
             ),
         )),
-        _ => Err(CliError::in_file(
+        _ => Err(ReadError::in_file(
             &amc.display().to_string(),
             format!(
                 "several ASF skeletons in {} ({}); choose one with --asf FILE",
@@ -318,7 +322,7 @@ pub fn amc_sequence(
     asf_name: &str,
     skeleton: &acclaim::Skeleton,
     selection: Option<&[String]>,
-) -> Result<(RawSequence, Vec<String>), CliError> {
+) -> Result<(RawSequence, Vec<String>), ReadError> {
     let motion = acclaim::parse_amc(amc_name, amc, skeleton)?;
     let (idx, outputs) = match selection {
         Some(sel) => skeleton.resolve(asf_name, sel)?,
@@ -342,19 +346,19 @@ pub fn amc_sequence(
     ))
 }
 
-/// Reads every input file with the shared steps (SPEC §7–8).
+/// Reads every input file with the shared steps (`docs/format.md`).
 ///
 /// # Errors
 /// Any reader error, a `--skip-frames` list of the wrong length or that drops every frame, a
 /// non-uniform `time` column without `--resample`, and files that give different outputs.
-pub fn read_inputs(paths: &[PathBuf], opts: &ReadOptions) -> Result<Inputs, CliError> {
+pub fn read_inputs(paths: &[PathBuf], opts: &ReadOptions) -> Result<Inputs, ReadError> {
     if paths.is_empty() {
-        return Err(CliError::usage("no input files"));
+        return Err(ReadError::usage("no input files"));
     }
     if let Some(hz) = opts.resample
         && !(hz > 0.0 && hz.is_finite())
     {
-        return Err(CliError::usage(format!(
+        return Err(ReadError::usage(format!(
             "--resample {hz}: expected a positive rate in Hz"
         )));
     }
@@ -376,7 +380,7 @@ pub fn read_inputs(paths: &[PathBuf], opts: &ReadOptions) -> Result<Inputs, CliE
                     .and_then(|e| e.to_str())
                     .is_some_and(|e| e.eq_ignore_ascii_case("asf"))
                 {
-                    return Err(CliError::usage(format!(
+                    return Err(ReadError::usage(format!(
                         "{name} is an ASF skeleton, not a trajectory; pass it with --asf and \
                          give the .amc files"
                     )));
@@ -421,7 +425,7 @@ pub fn read_inputs(paths: &[PathBuf], opts: &ReadOptions) -> Result<Inputs, CliE
                 inputs.outputs = r.outputs.clone();
                 first_file = name.clone();
             } else if r.outputs != inputs.outputs {
-                return Err(CliError::in_file(
+                return Err(ReadError::in_file(
                     &name,
                     format!(
                         "its outputs ({}) differ from those of {first_file} ({}); select the \
@@ -434,7 +438,7 @@ pub fn read_inputs(paths: &[PathBuf], opts: &ReadOptions) -> Result<Inputs, CliE
             let d = r.outputs.len();
             let file_frames = r.n_frames();
             if skip >= file_frames {
-                return Err(CliError::in_file(
+                return Err(ReadError::in_file(
                     &seq_name,
                     format!("--skip-frames {skip} drops all of its {file_frames} frames"),
                 ));
@@ -446,10 +450,10 @@ pub fn read_inputs(paths: &[PathBuf], opts: &ReadOptions) -> Result<Inputs, CliE
             }
             let values = match (&r.times, opts.resample) {
                 (Some(t), Some(hz)) => {
-                    resample(&r.values, d, t, hz).map_err(|e| CliError::in_file(&seq_name, e))?
+                    resample(&r.values, d, t, hz).map_err(|e| ReadError::in_file(&seq_name, e))?
                 }
                 (None, Some(_)) => {
-                    return Err(CliError::usage(format!(
+                    return Err(ReadError::usage(format!(
                         "{name}: --resample needs a `time` column (or AMC files, read at \
                          --amc-rate)"
                     )));
@@ -461,7 +465,7 @@ pub fn read_inputs(paths: &[PathBuf], opts: &ReadOptions) -> Result<Inputs, CliE
                 (None, None) => std::mem::take(&mut r.values),
             };
             let trajectory =
-                Trajectory::new(d, values).map_err(|e| CliError::from_lfm(&seq_name, &e))?;
+                Trajectory::new(d, values).map_err(|e| ReadError::from_lfm(&seq_name, &e))?;
             inputs.sequences.push(Sequence {
                 name: seq_name,
                 file: path.clone(),
@@ -473,6 +477,48 @@ pub fn read_inputs(paths: &[PathBuf], opts: &ReadOptions) -> Result<Inputs, CliE
         }
     }
     Ok(inputs)
+}
+
+/// Parses a model held in memory; `file` names it in messages.
+///
+/// # Errors
+/// Not UTF-8, not JSON, or invalid (`FILE: invalid model: states[1].spring[0]: …`).
+pub fn parse_model(file: &str, bytes: &[u8]) -> Result<HmmLfm, ReadError> {
+    let text = std::str::from_utf8(bytes)
+        .map_err(|_| ReadError::in_file(file, "not a model JSON: the file is not UTF-8 text"))?;
+    HmmLfm::from_json(text).map_err(|e| ReadError::from_lfm(file, &e))
+}
+
+/// Reads a model file.
+///
+/// # Errors
+/// An unreadable file, or as [`parse_model`].
+pub fn read_model(path: &Path) -> Result<HmmLfm, ReadError> {
+    parse_model(&path.display().to_string(), &read_bytes(path)?)
+}
+
+/// Writes a model's JSON (with a final newline) to `path` atomically ([`write_atomic`]).
+///
+/// # Errors
+/// As [`write_atomic`].
+pub fn save_model(model: &HmmLfm, path: &Path) -> Result<(), ReadError> {
+    write_atomic(path, model_json(model).as_bytes())
+}
+
+/// The model as JSON text with a final newline.
+pub fn model_json(model: &HmmLfm) -> String {
+    let mut s = model.to_json();
+    s.push('\n');
+    s
+}
+
+/// Reads one trajectory file (CSV, or AMC with its ASF found as [`ReadOptions::asf`] says)
+/// with the default steps: every sequence of the file, all outputs (or `selection`).
+///
+/// # Errors
+/// As [`read_inputs`].
+pub fn read_trajectories(path: &Path, opts: &ReadOptions) -> Result<Inputs, ReadError> {
+    read_inputs(std::slice::from_ref(&path.to_path_buf()), opts)
 }
 
 #[cfg(test)]

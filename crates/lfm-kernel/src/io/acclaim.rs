@@ -16,7 +16,7 @@
 
 use std::collections::HashMap;
 
-use crate::error::CliError;
+use super::ReadError;
 
 /// A bone of an ASF skeleton and its DOFs, in `dof`-line order (lowercase).
 #[derive(Debug, Clone, PartialEq)]
@@ -47,14 +47,14 @@ fn lines(text: &str) -> impl Iterator<Item = (u64, Vec<&str>)> {
     })
 }
 
-fn utf8<'a>(file: &str, bytes: &'a [u8]) -> Result<&'a str, CliError> {
+fn utf8<'a>(file: &str, bytes: &'a [u8]) -> Result<&'a str, ReadError> {
     std::str::from_utf8(bytes).map_err(|e| {
         let line = bytes[..e.valid_up_to()]
             .iter()
             .filter(|&&b| b == b'\n')
             .count()
             + 1;
-        CliError::at_line(file, line as u64, "not text (invalid UTF-8)")
+        ReadError::at_line(file, line as u64, "not text (invalid UTF-8)")
     })
 }
 
@@ -64,7 +64,7 @@ impl Skeleton {
     /// # Errors
     /// Not text, no `:root` section or no `order` line in it, a bone block without a name or
     /// outside `begin … end`, a bone defined twice, or a `dof` line with no DOF.
-    pub fn parse(file: &str, bytes: &[u8]) -> Result<Self, CliError> {
+    pub fn parse(file: &str, bytes: &[u8]) -> Result<Self, ReadError> {
         let text = utf8(file, bytes)?;
         let mut section = String::new();
         let mut root: Option<Vec<String>> = None;
@@ -73,7 +73,7 @@ impl Skeleton {
         for (line, tok) in lines(text) {
             if tok[0].starts_with(':') {
                 if let Some((start, ..)) = block {
-                    return Err(CliError::at_line(
+                    return Err(ReadError::at_line(
                         file,
                         start,
                         "bone block `begin` is not closed by `end`",
@@ -89,7 +89,7 @@ impl Skeleton {
                 ":bonedata" => match (tok[0], &mut block) {
                     ("begin", None) => block = Some((line, None, Vec::new())),
                     ("begin", Some(_)) => {
-                        return Err(CliError::at_line(
+                        return Err(ReadError::at_line(
                             file,
                             line,
                             "`begin` inside a bone block (missing `end`)",
@@ -98,10 +98,10 @@ impl Skeleton {
                     ("end", Some(_)) => {
                         let (start, name, dofs) = block.take().expect("in a block");
                         let name = name.ok_or_else(|| {
-                            CliError::at_line(file, start, "bone block has no `name` line")
+                            ReadError::at_line(file, start, "bone block has no `name` line")
                         })?;
                         if name == "root" || bones.iter().any(|b| b.name == name) {
-                            return Err(CliError::at_line(
+                            return Err(ReadError::at_line(
                                 file,
                                 start,
                                 format!("bone {name:?} is defined twice"),
@@ -110,22 +110,22 @@ impl Skeleton {
                         bones.push(Bone { name, dofs });
                     }
                     ("end", None) => {
-                        return Err(CliError::at_line(file, line, "`end` without `begin`"));
+                        return Err(ReadError::at_line(file, line, "`end` without `begin`"));
                     }
                     ("name", Some((_, name, _))) => {
                         let Some(n) = tok.get(1) else {
-                            return Err(CliError::at_line(file, line, "`name` without a name"));
+                            return Err(ReadError::at_line(file, line, "`name` without a name"));
                         };
                         *name = Some((*n).to_string());
                     }
                     ("dof", Some((_, _, dofs))) => {
                         if tok.len() < 2 {
-                            return Err(CliError::at_line(file, line, "`dof` line lists no DOF"));
+                            return Err(ReadError::at_line(file, line, "`dof` line lists no DOF"));
                         }
                         *dofs = tok[1..].iter().map(|t| t.to_ascii_lowercase()).collect();
                     }
                     (_, None) => {
-                        return Err(CliError::at_line(
+                        return Err(ReadError::at_line(
                             file,
                             line,
                             format!("{:?} outside a bone block (`begin … end`)", tok[0]),
@@ -137,14 +137,14 @@ impl Skeleton {
             }
         }
         if let Some((start, ..)) = block {
-            return Err(CliError::at_line(
+            return Err(ReadError::at_line(
                 file,
                 start,
                 "bone block `begin` is not closed by `end`",
             ));
         }
         let Some(root) = root else {
-            return Err(CliError::in_file(
+            return Err(ReadError::in_file(
                 file,
                 "not an ASF skeleton: no `order` line in a `:root` section",
             ));
@@ -200,7 +200,7 @@ impl Skeleton {
         &self,
         file: &str,
         selection: &[String],
-    ) -> Result<(Vec<usize>, Vec<String>), CliError> {
+    ) -> Result<(Vec<usize>, Vec<String>), ReadError> {
         let mut idx = Vec::new();
         let mut names = Vec::new();
         for s in selection {
@@ -209,7 +209,7 @@ impl Skeleton {
                 None => (s.as_str(), None),
             };
             let Some(&bi) = self.by_name.get(bone) else {
-                return Err(CliError::in_file(
+                return Err(ReadError::in_file(
                     file,
                     format!(
                         "unknown joint {s:?}: the skeleton has no bone {bone:?} (bones with \
@@ -228,7 +228,7 @@ impl Skeleton {
                 Some(d) => match b.dofs.iter().position(|x| x == d) {
                     Some(p) => vec![p],
                     None => {
-                        return Err(CliError::in_file(
+                        return Err(ReadError::in_file(
                             file,
                             format!(
                                 "bone {bone:?} has no DOF {d:?} (its DOFs: {})",
@@ -242,7 +242,7 @@ impl Skeleton {
                     }
                 },
                 None if b.dofs.is_empty() => {
-                    return Err(CliError::in_file(
+                    return Err(ReadError::in_file(
                         file,
                         format!("bone {bone:?} has no DOF (no `dof` line)"),
                     ));
@@ -252,7 +252,9 @@ impl Skeleton {
             for p in dofs {
                 let name = format!("{}.{}", b.name, b.dofs[p]);
                 if names.contains(&name) {
-                    return Err(CliError::usage(format!("joint {name:?} is selected twice")));
+                    return Err(ReadError::usage(format!(
+                        "joint {name:?} is selected twice"
+                    )));
                 }
                 idx.push(self.offsets[bi] + p);
                 names.push(name);
@@ -309,7 +311,7 @@ impl Frame {
 /// unknown bone, a bone twice in a frame, a wrong number of values, a value that is not a
 /// finite number, frame numbers that are not consecutive, a frame (not the last) missing a
 /// bone, and a file without a complete frame.
-pub fn parse_amc(file: &str, bytes: &[u8], skeleton: &Skeleton) -> Result<Motion, CliError> {
+pub fn parse_amc(file: &str, bytes: &[u8], skeleton: &Skeleton) -> Result<Motion, ReadError> {
     let text = utf8(file, bytes)?;
     let nc = skeleton.n_channels();
     let mut motion = Motion {
@@ -321,10 +323,10 @@ pub fn parse_amc(file: &str, bytes: &[u8], skeleton: &Skeleton) -> Result<Motion
     };
     let mut current: Option<Frame> = None;
     let mut previous: Option<i64> = None;
-    let finish = |frame: Frame, motion: &mut Motion| -> Result<(), CliError> {
+    let finish = |frame: Frame, motion: &mut Motion| -> Result<(), ReadError> {
         let missing = frame.missing(skeleton);
         if !missing.is_empty() {
-            return Err(CliError::at_line(
+            return Err(ReadError::at_line(
                 file,
                 frame.line,
                 format!(
@@ -345,7 +347,7 @@ pub fn parse_amc(file: &str, bytes: &[u8], skeleton: &Skeleton) -> Result<Motion
     for (line, tok) in lines(text) {
         if tok[0].starts_with(':') {
             if previous.is_some() {
-                return Err(CliError::at_line(
+                return Err(ReadError::at_line(
                     file,
                     line,
                     format!("keyword {} after the first frame", tok[0]),
@@ -359,7 +361,7 @@ pub fn parse_amc(file: &str, bytes: &[u8], skeleton: &Skeleton) -> Result<Motion
             if let Some(prev) = previous
                 && Some(number) != prev.checked_add(1)
             {
-                return Err(CliError::at_line(
+                return Err(ReadError::at_line(
                     file,
                     line,
                     format!(
@@ -381,7 +383,7 @@ pub fn parse_amc(file: &str, bytes: &[u8], skeleton: &Skeleton) -> Result<Motion
             continue;
         }
         let Some(frame) = current.as_mut() else {
-            return Err(CliError::at_line(
+            return Err(ReadError::at_line(
                 file,
                 line,
                 format!(
@@ -393,7 +395,7 @@ pub fn parse_amc(file: &str, bytes: &[u8], skeleton: &Skeleton) -> Result<Motion
         };
         let name = tok[0];
         let Some(&bi) = skeleton.by_name.get(name) else {
-            return Err(CliError::at_line(
+            return Err(ReadError::at_line(
                 file,
                 line,
                 format!("unknown bone {name:?} (not in the ASF skeleton)"),
@@ -401,7 +403,7 @@ pub fn parse_amc(file: &str, bytes: &[u8], skeleton: &Skeleton) -> Result<Motion
         };
         let bone = &skeleton.bones[bi];
         if frame.seen[bi] {
-            return Err(CliError::at_line(
+            return Err(ReadError::at_line(
                 file,
                 line,
                 format!("bone {name:?} appears twice in frame {}", frame.number),
@@ -409,7 +411,7 @@ pub fn parse_amc(file: &str, bytes: &[u8], skeleton: &Skeleton) -> Result<Motion
         }
         let values = &tok[1..];
         if values.len() != bone.dofs.len() {
-            return Err(CliError::at_line(
+            return Err(ReadError::at_line(
                 file,
                 line,
                 format!(
@@ -422,14 +424,14 @@ pub fn parse_amc(file: &str, bytes: &[u8], skeleton: &Skeleton) -> Result<Motion
         }
         for (i, v) in values.iter().enumerate() {
             let x: f64 = v.parse().map_err(|_| {
-                CliError::at_line(
+                ReadError::at_line(
                     file,
                     line,
                     format!("bone {name:?}, DOF {}: {v:?} is not a number", bone.dofs[i]),
                 )
             })?;
             if !x.is_finite() {
-                return Err(CliError::at_line(
+                return Err(ReadError::at_line(
                     file,
                     line,
                     format!("bone {name:?}, DOF {}: {v} is not finite", bone.dofs[i]),
@@ -453,7 +455,7 @@ pub fn parse_amc(file: &str, bytes: &[u8], skeleton: &Skeleton) -> Result<Motion
         }
     }
     if motion.frame_lines.is_empty() {
-        return Err(CliError::in_file(
+        return Err(ReadError::in_file(
             file,
             "no complete frame (expected a frame number line followed by one line per bone)",
         ));

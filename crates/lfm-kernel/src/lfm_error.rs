@@ -1,0 +1,80 @@
+//! The model layer's error type.
+
+use thiserror::Error;
+
+use crate::error::KernelError;
+use crate::io::ReadError;
+use crate::options::OptionError;
+
+/// Everything that can go wrong in the model layer: the numerics core's errors, bad options,
+/// bad data, bad model files, reader errors and errors of the HMM engine.
+///
+/// Messages are lowercase without a final period and name what is wrong.
+#[derive(Debug, Error)]
+#[non_exhaustive]
+pub enum LfmError {
+    /// An error of the numerics core (shapes, parameter values, factorisation).
+    #[error(transparent)]
+    Kernel(#[from] KernelError),
+    /// The data have no variation at all: nothing to learn.
+    #[error("the trajectories' segments have zero variance (constant data)")]
+    ConstantData,
+    /// A trajectory is shorter than one segment.
+    #[error("trajectory {index} has {frames} frames, fewer than one segment of {segment_len}")]
+    TooShort {
+        /// Index of the trajectory in the input list.
+        index: usize,
+        /// Its number of frames.
+        frames: usize,
+        /// The segment length.
+        segment_len: usize,
+    },
+    /// A model file or value is invalid; `field` names it (e.g. `states[1].spring[0]`).
+    #[error("invalid model: {field}: {reason}")]
+    InvalidModel {
+        /// The offending field, as a path into the model JSON.
+        field: String,
+        /// What is wrong and what was expected.
+        reason: String,
+    },
+    /// An option (of a fit, or of a call such as `state` or `segments`) is out of range.
+    #[error(transparent)]
+    InvalidOption(#[from] OptionError),
+    /// A reader failed (file, line or field named in the message).
+    #[error(transparent)]
+    Read(#[from] ReadError),
+    /// An error of the HMM engine (E-step, Viterbi, sampling, …).
+    #[error(transparent)]
+    Hmm(#[from] Box<hmm::HmmError>),
+}
+
+impl From<hmm::HmmError> for LfmError {
+    fn from(e: hmm::HmmError) -> Self {
+        Self::Hmm(Box::new(e))
+    }
+}
+
+impl LfmError {
+    /// Whether the error is the caller's (bad data, options, files), as opposed to a numerical
+    /// failure on valid input (a covariance that cannot be factorised, an engine failure).
+    pub fn is_input_error(&self) -> bool {
+        let mut current: &(dyn std::error::Error + 'static) = self;
+        let mut input = true;
+        loop {
+            if let Some(e) = current.downcast_ref::<LfmError>() {
+                input = !matches!(
+                    e,
+                    LfmError::Hmm(_) | LfmError::Kernel(KernelError::NotPositiveDefinite { .. })
+                );
+            } else if let Some(KernelError::NotPositiveDefinite { .. }) =
+                current.downcast_ref::<KernelError>()
+            {
+                input = false;
+            }
+            match current.source() {
+                Some(s) => current = s,
+                None => return input,
+            }
+        }
+    }
+}

@@ -1,0 +1,409 @@
+//! The options of a fit: every default written once ([`defaults`]), one validation
+//! ([`FitOptions::check`]) that the library, the command line and the Python wheel all call,
+//! and errors that name the option the way the caller wrote it ([`FitOption::flag`] for the
+//! command line, [`FitOption::name`] for Rust and Python).
+
+use std::fmt;
+
+use crate::emission::{FirstPoint, InitStrategy, MStepOptions};
+
+/// The default of every option. The command line's `--help` and the Python docstrings show
+/// these values; nothing else spells them.
+pub mod defaults {
+    use crate::emission::{FirstPoint, InitStrategy};
+    use crate::model::Scale;
+
+    /// Number of hidden states `K`.
+    pub const N_STATES: usize = 3;
+    /// Number of latent forces `Q`.
+    pub const N_FORCES: usize = 1;
+    /// Segment length `S` (frames, the boundary frame shared with the next segment).
+    pub const SEGMENT_LEN: usize = 20;
+    /// First and last sample location: `χ = linspace(first, last, S)`.
+    pub const TIMES: (f64, f64) = (0.1, 5.1);
+    /// First-point mode.
+    pub const FIRST_POINT: FirstPoint = FirstPoint::Condition;
+    /// Input scaling.
+    pub const SCALE: Scale = Scale::MaxAbs;
+    /// Restarts.
+    pub const N_INIT: usize = 4;
+    /// EM iteration limit.
+    pub const MAX_ITER: usize = 100;
+    /// Relative-improvement tolerance of EM.
+    pub const TOL: f64 = 1e-6;
+    /// Seed.
+    pub const SEED: u64 = 0;
+    /// Initialisation strategy.
+    pub const INIT: InitStrategy = InitStrategy::Cluster;
+    /// Dirichlet pseudo-count of π and A.
+    pub const PSEUDO_COUNT: f64 = 0.0;
+    /// L-BFGS iterations per state and EM iteration.
+    pub const M_STEP_MAX_ITER: u64 = 25;
+    /// L-BFGS memory.
+    pub const M_STEP_MEMORY: usize = 7;
+}
+
+/// An option of a fit or of a model call, for messages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum FitOption {
+    /// `n_states` / `--states`.
+    NStates,
+    /// `n_forces` / `--forces`.
+    NForces,
+    /// `segment_len` / `--segment-len`.
+    SegmentLen,
+    /// `times` / `--times`.
+    Times,
+    /// `scale` / `--scale`.
+    Scale,
+    /// `n_init` / `--n-init`.
+    NInit,
+    /// `max_iter` / `--max-iter`.
+    MaxIter,
+    /// `tol` / `--tol`.
+    Tol,
+    /// `pseudo_count` / `--pseudo-count`.
+    PseudoCount,
+    /// `m_step.max_iter` (library only).
+    MStepMaxIter,
+    /// `m_step.memory` (library only).
+    MStepMemory,
+    /// `outputs` (output names).
+    Outputs,
+    /// `state` (a state index).
+    State,
+    /// `segments` / `--segments` (how many segments to sample).
+    Segments,
+    /// `times` of a prediction.
+    PredictTimes,
+    /// `start` of a prediction.
+    Start,
+}
+
+impl FitOption {
+    /// The name in Rust and Python (`n_states`, `segment_len`, …).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::NStates => "n_states",
+            Self::NForces => "n_forces",
+            Self::SegmentLen => "segment_len",
+            Self::Times | Self::PredictTimes => "times",
+            Self::Scale => "scale",
+            Self::NInit => "n_init",
+            Self::MaxIter => "max_iter",
+            Self::Tol => "tol",
+            Self::PseudoCount => "pseudo_count",
+            Self::MStepMaxIter => "m_step.max_iter",
+            Self::MStepMemory => "m_step.memory",
+            Self::Outputs => "outputs",
+            Self::State => "state",
+            Self::Segments => "segments",
+            Self::Start => "start",
+        }
+    }
+
+    /// The command-line flag (`--states`, `--segment-len`, …); the library name where the
+    /// command line has no flag.
+    pub fn flag(self) -> &'static str {
+        match self {
+            Self::NStates => "--states",
+            Self::NForces => "--forces",
+            Self::SegmentLen => "--segment-len",
+            Self::Times => "--times",
+            Self::Scale => "--scale",
+            Self::NInit => "--n-init",
+            Self::MaxIter => "--max-iter",
+            Self::Tol => "--tol",
+            Self::PseudoCount => "--pseudo-count",
+            Self::Outputs => "--columns/--joints",
+            Self::Segments => "--segments",
+            other => other.name(),
+        }
+    }
+}
+
+impl fmt::Display for FitOption {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// An option out of range: which option, the value given, and what is allowed.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct OptionError {
+    /// The option.
+    pub option: FitOption,
+    /// The value given, as text.
+    pub value: String,
+    /// What is allowed (`a whole number >= 1`, `0 <= first < last`, …).
+    pub expected: String,
+}
+
+impl OptionError {
+    /// An error for `option` = `value`, expecting `expected`.
+    pub fn new(option: FitOption, value: impl fmt::Display, expected: impl Into<String>) -> Self {
+        Self {
+            option,
+            value: value.to_string(),
+            expected: expected.into(),
+        }
+    }
+
+    /// The message with the option spelled `name` (e.g. a command-line flag).
+    pub fn message_with(&self, name: &str) -> String {
+        format!("{name} {}: expected {}", self.value, self.expected)
+    }
+}
+
+impl fmt::Display for OptionError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "invalid option {} = {}: expected {}",
+            self.option, self.value, self.expected
+        )
+    }
+}
+
+impl std::error::Error for OptionError {}
+
+/// The options of [`HmmLfm::fit`](crate::HmmLfm::fit), built from [`FitOptions::new`] (the
+/// [`defaults`]) with one setter per option and validated by [`FitOptions::check`], which the
+/// fit calls too. Setters do not validate, so a caller can report every problem with its own
+/// spelling of the option ([`OptionError::option`]).
+///
+/// ```
+/// use lfm_kernel::{FitOption, FitOptions, LfmError};
+/// let options = FitOptions::new().n_states(4).n_forces(2).seed(7);
+/// assert!(options.check().is_ok());
+/// let Err(LfmError::InvalidOption(e)) = FitOptions::new().n_forces(0).check() else {
+///     panic!("zero forces accepted")
+/// };
+/// assert_eq!(e.option, FitOption::NForces);
+/// assert_eq!(e.to_string(), "invalid option n_forces = 0: expected a whole number >= 1");
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+pub struct FitOptions {
+    pub(crate) n_states: usize,
+    pub(crate) n_forces: usize,
+    pub(crate) segment_len: usize,
+    pub(crate) times: (f64, f64),
+    pub(crate) first_point: FirstPoint,
+    pub(crate) scale: crate::model::Scale,
+    pub(crate) n_init: usize,
+    pub(crate) max_iter: usize,
+    pub(crate) tol: f64,
+    pub(crate) seed: u64,
+    pub(crate) init: InitStrategy,
+    pub(crate) m_step: MStepOptions,
+    pub(crate) pseudo_count: f64,
+    pub(crate) outputs: Option<Vec<String>>,
+}
+
+impl Default for FitOptions {
+    fn default() -> Self {
+        Self {
+            n_states: defaults::N_STATES,
+            n_forces: defaults::N_FORCES,
+            segment_len: defaults::SEGMENT_LEN,
+            times: defaults::TIMES,
+            first_point: defaults::FIRST_POINT,
+            scale: defaults::SCALE,
+            n_init: defaults::N_INIT,
+            max_iter: defaults::MAX_ITER,
+            tol: defaults::TOL,
+            seed: defaults::SEED,
+            init: defaults::INIT,
+            m_step: MStepOptions::default(),
+            pseudo_count: defaults::PSEUDO_COUNT,
+            outputs: None,
+        }
+    }
+}
+
+macro_rules! option_accessors {
+    ($($(#[$doc:meta])* $name:ident : $ty:ty;)*) => {
+        $(
+            $(#[$doc])*
+            #[must_use]
+            pub fn $name(mut self, $name: $ty) -> Self {
+                self.$name = $name;
+                self
+            }
+        )*
+    };
+}
+
+impl FitOptions {
+    /// The defaults ([`defaults`]).
+    #[must_use]
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    option_accessors! {
+        /// Number of hidden states `K` (≥ 1; default [`defaults::N_STATES`]).
+        n_states: usize;
+        /// Number of latent forces `Q` (≥ 1; default [`defaults::N_FORCES`]).
+        n_forces: usize;
+        /// Segment length `S` in frames (≥ 2; default [`defaults::SEGMENT_LEN`]).
+        segment_len: usize;
+        /// First and last sample location, `0 ≤ first < last` (default [`defaults::TIMES`]).
+        times: (f64, f64);
+        /// First-point mode (default [`defaults::FIRST_POINT`]).
+        first_point: FirstPoint;
+        /// Input scaling (default [`defaults::SCALE`]).
+        scale: crate::model::Scale;
+        /// Restarts, the best final objective kept (≥ 1; default [`defaults::N_INIT`]).
+        n_init: usize;
+        /// EM iteration limit (≥ 0; reaching it is not an error; default
+        /// [`defaults::MAX_ITER`]).
+        max_iter: usize;
+        /// Relative-improvement tolerance of EM (finite, ≥ 0; default [`defaults::TOL`]).
+        tol: f64;
+        /// Seed of every random choice (default [`defaults::SEED`]).
+        seed: u64;
+        /// Initialisation strategy (default [`defaults::INIT`]).
+        init: InitStrategy;
+        /// M-step optimiser settings (default [`MStepOptions::default`]).
+        m_step: MStepOptions;
+        /// Dirichlet pseudo-count added to the counts of π and A (finite, ≥ 0; default
+        /// [`defaults::PSEUDO_COUNT`]).
+        pseudo_count: f64;
+    }
+
+    /// Output names (default `y0 … y{D−1}`); their number must be the data's.
+    #[must_use]
+    pub fn outputs(mut self, outputs: Option<Vec<String>>) -> Self {
+        self.outputs = outputs;
+        self
+    }
+
+    /// Number of states.
+    pub fn get_n_states(&self) -> usize {
+        self.n_states
+    }
+    /// Number of latent forces.
+    pub fn get_n_forces(&self) -> usize {
+        self.n_forces
+    }
+    /// Segment length.
+    pub fn get_segment_len(&self) -> usize {
+        self.segment_len
+    }
+    /// First and last sample location.
+    pub fn get_times(&self) -> (f64, f64) {
+        self.times
+    }
+    /// First-point mode.
+    pub fn get_first_point(&self) -> FirstPoint {
+        self.first_point
+    }
+    /// Input scaling.
+    pub fn get_scale(&self) -> crate::model::Scale {
+        self.scale
+    }
+    /// Restarts.
+    pub fn get_n_init(&self) -> usize {
+        self.n_init
+    }
+    /// EM iteration limit.
+    pub fn get_max_iter(&self) -> usize {
+        self.max_iter
+    }
+    /// Tolerance.
+    pub fn get_tol(&self) -> f64 {
+        self.tol
+    }
+    /// Seed.
+    pub fn get_seed(&self) -> u64 {
+        self.seed
+    }
+    /// Initialisation strategy.
+    pub fn get_init(&self) -> InitStrategy {
+        self.init
+    }
+    /// M-step settings.
+    pub fn get_m_step(&self) -> MStepOptions {
+        self.m_step
+    }
+    /// Pseudo-count.
+    pub fn get_pseudo_count(&self) -> f64 {
+        self.pseudo_count
+    }
+    /// Output names.
+    pub fn get_outputs(&self) -> Option<&[String]> {
+        self.outputs.as_deref()
+    }
+
+    /// The sample locations `χ = linspace(first, last, S)`.
+    pub fn sample_locations(&self) -> Vec<f64> {
+        crate::model::linspace(self.times.0, self.times.1, self.segment_len)
+    }
+
+    /// Validates every option; the first one out of range is named in the error.
+    ///
+    /// # Errors
+    /// [`LfmError::InvalidOption`](crate::LfmError::InvalidOption).
+    pub fn check(&self) -> Result<(), crate::LfmError> {
+        let at_least = |option, value: usize, min: usize| {
+            if value >= min {
+                Ok(())
+            } else {
+                Err(OptionError::new(
+                    option,
+                    value,
+                    format!("a whole number >= {min}"),
+                ))
+            }
+        };
+        let non_negative = |option, value: f64| {
+            if value.is_finite() && value >= 0.0 {
+                Ok(())
+            } else {
+                Err(OptionError::new(option, value, "a finite number >= 0"))
+            }
+        };
+        at_least(FitOption::NStates, self.n_states, 1)?;
+        at_least(FitOption::NForces, self.n_forces, 1)?;
+        at_least(FitOption::SegmentLen, self.segment_len, 2)?;
+        let (t0, t1) = self.times;
+        if !(t0 >= 0.0 && t1 > t0 && t1.is_finite()) {
+            return Err(OptionError::new(
+                FitOption::Times,
+                format!("{t0}:{t1}"),
+                "FIRST:LAST with 0 <= FIRST < LAST, both finite",
+            )
+            .into());
+        }
+        if let crate::model::Scale::Value(v) = self.scale
+            && !(v > 0.0 && v.is_finite())
+        {
+            return Err(OptionError::new(
+                FitOption::Scale,
+                v,
+                "max-abs, none or a positive number",
+            )
+            .into());
+        }
+        at_least(FitOption::NInit, self.n_init, 1)?;
+        non_negative(FitOption::Tol, self.tol)?;
+        non_negative(FitOption::PseudoCount, self.pseudo_count)?;
+        if self.m_step.max_iter == 0 {
+            return Err(OptionError::new(FitOption::MStepMaxIter, 0, "a whole number >= 1").into());
+        }
+        at_least(FitOption::MStepMemory, self.m_step.memory, 1)?;
+        if let Some(o) = &self.outputs {
+            if o.is_empty() || o.iter().any(|n| n.trim().is_empty()) {
+                return Err(OptionError::new(
+                    FitOption::Outputs,
+                    format!("{o:?}"),
+                    "one non-empty name per output",
+                )
+                .into());
+            }
+        }
+        Ok(())
+    }
+}
