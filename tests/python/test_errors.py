@@ -20,29 +20,29 @@ def test_the_error_is_a_value_error():
 @pytest.mark.parametrize(
     "kwargs, message",
     [
-        ({"n_states": 0}, "n_states must be an integer >= 1, got 0"),
-        ({"n_states": -2}, "n_states must be an integer >= 1, got -2"),
-        ({"n_states": "3"}, "n_states must be an integer >= 1, got '3' (str)"),
-        ({"n_states": 2.5}, "n_states must be an integer >= 1, got 2.5 (float)"),
-        ({"n_states": True}, "n_states must be an integer"),
-        ({"n_states": 3, "n_forces": 0}, "n_forces must be an integer >= 1"),
-        ({"n_states": 3, "segment_len": 1}, "segment_len must be an integer >= 2, got 1"),
-        ({"n_states": 3, "times": (5.1, 0.1)}, "times must satisfy 0 <= first < last"),
-        ({"n_states": 3, "times": (-1.0, 1.0)}, "times must satisfy 0 <= first < last"),
+        ({"n_states": 0}, "invalid option n_states = 0: expected a whole number >= 1"),
+        ({"n_states": -2}, "n_states must be a non-negative integer, got -2"),
+        ({"n_states": "3"}, "n_states must be a non-negative integer, got '3' (str)"),
+        ({"n_states": 2.5}, "n_states must be a non-negative integer, got 2.5 (float)"),
+        ({"n_states": True}, "n_states must be a non-negative integer"),
+        ({"n_states": 3, "n_forces": 0}, "invalid option n_forces = 0: expected a whole number >= 1"),
+        ({"n_states": 3, "segment_len": 1}, "invalid option segment_len = 1: expected a whole number >= 2"),
+        ({"n_states": 3, "times": (5.1, 0.1)}, "invalid option times = 5.1:0.1: expected FIRST:LAST with 0 <= FIRST < LAST"),
+        ({"n_states": 3, "times": (-1.0, 1.0)}, "invalid option times = -1:1"),
         ({"n_states": 3, "times": (0.1, 2.0, 3.0)}, "times must be a pair (first, last)"),
         ({"n_states": 3, "times": "0.1:5.1"}, "times must be a pair (first, last)"),
         ({"n_states": 3, "first_point": "first"}, 'first_point must be "condition" or "joint"'),
         ({"n_states": 3, "first_point": 1}, "first_point must be a str"),
         ({"n_states": 3, "scale": "max"}, 'scale must be "max-abs", "none" or a positive'),
-        ({"n_states": 3, "scale": 0.0}, 'scale must be "max-abs", "none" or a positive'),
-        ({"n_states": 3, "scale": -1}, 'scale must be "max-abs", "none" or a positive'),
+        ({"n_states": 3, "scale": 0.0}, "invalid option scale = 0: expected max-abs, none or a positive"),
+        ({"n_states": 3, "scale": -1}, "invalid option scale = -1: expected max-abs, none or a positive"),
         ({"n_states": 3, "scale": float("nan")}, "scale must be"),
-        ({"n_states": 3, "n_init": 0}, "n_init must be an integer >= 1, got 0"),
-        ({"n_states": 3, "max_iter": -1}, "max_iter must be an integer >= 0, got -1"),
-        ({"n_states": 3, "tol": -1e-3}, "tol must be >= 0"),
+        ({"n_states": 3, "n_init": 0}, "invalid option n_init = 0: expected a whole number >= 1"),
+        ({"n_states": 3, "max_iter": -1}, "max_iter must be a non-negative integer, got -1"),
+        ({"n_states": 3, "tol": -1e-3}, "invalid option tol = -0.001: expected a finite number >= 0"),
         ({"n_states": 3, "tol": "small"}, "tol must be a finite real number"),
-        ({"n_states": 3, "seed": -1}, "seed must be an integer >= 0, got -1"),
-        ({"n_states": 3, "seed": 2**64}, "seed must be an integer >= 0"),
+        ({"n_states": 3, "seed": -1}, "seed must be a non-negative integer, got -1"),
+        ({"n_states": 3, "seed": 2**64}, "seed must be a non-negative integer"),
         ({"n_states": 3, "outputs": "y0"}, "outputs must be a list of str"),
         ({"n_states": 3, "outputs": ["a", 1]}, "outputs[1] must be a str, got int"),
         ({"n_states": 3, "outputs": []}, "outputs must not be empty"),
@@ -143,7 +143,7 @@ def test_bad_sample_arguments(thesis_model):
         with pytest.raises(Error) as e:
             thesis_model.sample(n)
         assert message in str(e.value)
-    with pytest.raises(Error, match="seed must be an integer >= 0"):
+    with pytest.raises(Error, match="seed must be a non-negative integer"):
         thesis_model.sample(2, seed=-5)
 
 

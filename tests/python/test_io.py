@@ -1,4 +1,4 @@
-"""The model JSON (SPEC §7): Python round trips (to_json/from_json, save/load, pickle) and
+"""The model JSON (docs/format.md): Python round trips (to_json/from_json, save/load, pickle) and
 the round trip with the command line (a model saved from Python is segmented by
 ``hmmlfm segment`` with the same states, and a model fitted by ``hmmlfm fit`` loads in
 Python)."""
@@ -22,8 +22,9 @@ def test_json_round_trip_is_identical(fitted):
     model, test = fitted
     text = model.to_json()
     doc = json.loads(text)
-    assert doc["format"] == "hmmlfm-model" and doc["version"] == 1
-    assert doc["fit"]["termination"] in ("converged", "max_iter")
+    assert doc["format"] == "hmmlfm-model"
+    assert doc["fit"]["termination"] in ("converged", "max-iter")
+    assert doc["version"] == 2 and doc["fit"]["units"] == "data"
     again = hmmlfm.HmmLfm.from_json(text)
     assert again.to_json() == text
     for y in test:

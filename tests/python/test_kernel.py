@@ -1,4 +1,4 @@
-"""hmmlfm.lfm_covariance against the shared reference matrices (SPEC §10): the
+"""hmmlfm.lfm_covariance against the shared reference matrices (the shared reference data): the
 high-precision quadrature cases and the original code's matrices (their quadrature truth)."""
 
 import json

@@ -21,7 +21,7 @@ def test_fit_then_segment_recovers_the_sampled_states(thesis_model):
     test, truth = sample_set(thesis_model, 5, 20, seed=201)
     model = hmmlfm.HmmLfm(n_states=3, seed=0)  # library defaults otherwise
     report = model.fit(train)
-    assert report["termination"] in ("converged", "max_iter")
+    assert report["termination"] in ("converged", "max-iter")
     assert len(report["history"]) == report["iterations"] + 1
     assert all(b >= a - 1e-9 * abs(a) for a, b in zip(report["history"], report["history"][1:]))
     assert np.isfinite(report["aic"]) and np.isfinite(report["bic"])
@@ -59,7 +59,31 @@ class Stop(Exception):
     pass
 
 
-def test_an_exception_in_the_callback_stops_the_fit_and_propagates(thesis_model):
+def test_a_callback_returning_false_stops_the_fit(thesis_model, capfd):
+    train, _ = sample_set(thesis_model, 2, 8, seed=5)
+    seen = []
+
+    def callback(p):
+        seen.append((p["restart"], p["iteration"]))
+        return p["iteration"] < 2  # False at iteration 2
+
+    model = hmmlfm.HmmLfm(3, n_init=3, max_iter=50, tol=0.0, seed=1)
+    report = model.fit(train, callback=callback)
+    assert seen == [(0, 0), (0, 1), (0, 2)]  # stopped at once, not after 3 × 50 iterations
+    assert report["termination"] == "stopped"
+    assert report["iterations"] == 2 and len(report["restarts"]) == 1
+    assert model.is_fitted and model.fit_info["termination"] == "stopped"
+    # the kept model is the last one evaluated: its score is the report's
+    assert sum(model.score(y) for y in train) == pytest.approx(report["log_likelihood"], rel=1e-12)
+    out, err = capfd.readouterr()
+    assert out == "" and err == "", "no panic text, nothing printed"
+    # None (a callback without a return) and other values go on
+    report = hmmlfm.HmmLfm(3, n_init=1, max_iter=2, tol=0.0, seed=1).fit(
+        train, callback=lambda p: None)
+    assert report["termination"] == "max-iter"
+
+
+def test_an_exception_in_the_callback_stops_the_fit_and_propagates(thesis_model, capfd):
     train, _ = sample_set(thesis_model, 2, 8, seed=5)
     seen = []
 
@@ -72,23 +96,26 @@ def test_an_exception_in_the_callback_stops_the_fit_and_propagates(thesis_model)
     with pytest.raises(Stop, match="enough"):
         model.fit(train, callback=callback)
     assert seen == [0, 1, 2]  # stopped at once, not after 3 restarts × 50 iterations
-    assert not model.is_fitted
-    with pytest.raises(hmmlfm.HmmLfmError, match="model is not fitted"):
-        model.score(train[0])
+    # the fit ended like a stop: the stopped model is kept, then the exception propagated
+    assert model.is_fitted and model.fit_info["termination"] == "stopped"
+    assert np.isfinite(model.score(train[0]))
+    out, err = capfd.readouterr()
+    assert "panic" not in err and out == "" and err == ""
 
 
-def test_a_failed_fit_keeps_the_previous_model(thesis_model):
+def test_an_exception_replaces_the_previous_model_by_the_stopped_one(thesis_model):
     train, _ = sample_set(thesis_model, 2, 8, seed=5)
     model = hmmlfm.HmmLfm(3, n_init=1, max_iter=2, seed=1)
     model.fit(train)
-    before = model.to_json()
+    assert model.fit_info["termination"] in ("converged", "max-iter")
 
     def boom(p):
         raise RuntimeError("callback failed")
 
     with pytest.raises(RuntimeError, match="callback failed"):
         model.fit(train, callback=boom)
-    assert model.to_json() == before
+    assert model.fit_info["termination"] == "stopped"
+    assert model.fit_info["iterations"] == 0
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="needs POSIX signals")
@@ -105,7 +132,8 @@ t0 = time.perf_counter()
 try:
     m.fit(train)
 except KeyboardInterrupt:
-    print(f"interrupted after {time.perf_counter() - t0:.2f} s, fitted: {m.is_fitted}")
+    print(f"interrupted after {time.perf_counter() - t0:.2f} s, fitted: {m.is_fitted}, "
+          f"termination: {m.fit_info['termination']}")
 """
     p = subprocess.Popen([sys.executable, "-c", code, str(Path(__file__).parent)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -116,7 +144,8 @@ except KeyboardInterrupt:
         out, err = p.communicate(timeout=60)
     finally:
         p.kill()
-    assert "interrupted after" in out and "fitted: False" in out, (out, err)
+    assert "interrupted after" in out and "fitted: True, termination: stopped" in out, (out, err)
+    assert "panic" not in err, err
     print(out.strip())
 
 
@@ -253,3 +282,38 @@ def test_any_real_array_like_gives_the_same_answers(thesis_model):
     # trailing frames that do not fill a segment are dropped
     assert thesis_model.segment(y[:-1]).shape == (5,)
     assert thesis_model.segment(np.vstack([y, y[-1:] + 0.01])).shape == (6,)
+
+
+def test_scores_are_in_the_users_units(thesis_model):
+    """Scaling the data by c and the input scale by c moves every log-likelihood by -n ln c."""
+    y, _ = thesis_model.sample(6, seed=3)
+    doc = json.loads(thesis_model.to_json())
+    for c in (1e-3, 7.5, 1e3):
+        doc_c = dict(doc, input_scale=doc["input_scale"] * c)
+        model_c = hmmlfm.HmmLfm.from_json(json.dumps(doc_c))
+        d0 = thesis_model.score_details(y)
+        d1 = model_c.score_details(y * c)
+        assert d0["n_values"] == d1["n_values"] == 6 * 19 * 4
+        assert d0["n_frames"] == 6 * 19
+        shift = -d0["n_values"] * np.log(c)
+        assert d1["log_likelihood"] == pytest.approx(d0["log_likelihood"] + shift, rel=1e-9)
+        assert model_c.score(y * c) == pytest.approx(d1["log_likelihood"], rel=1e-12)
+        assert d1["per_segment"].sum() == pytest.approx(d1["log_likelihood"], rel=1e-9)
+        assert d1["per_frame"] == pytest.approx(d1["log_likelihood"] / 114, rel=1e-12)
+
+
+def test_the_defaults_are_the_librarys(thesis_model):
+    """The signature's defaults are hmmlfm.DEFAULTS (the library's, written once)."""
+    import inspect
+    params = inspect.signature(hmmlfm.HmmLfm).parameters
+    for name, value in hmmlfm.DEFAULTS.items():
+        shown = params[name].default
+        if name in ("n_init", "seed"):
+            assert shown is None  # None means the library default
+            continue
+        assert shown == (tuple(value) if isinstance(value, (list, tuple)) else value), name
+        assert f"{name}=" in hmmlfm.HmmLfm.__doc__, name
+    m = hmmlfm.HmmLfm(2)
+    assert (m.n_forces, m.segment_len, m.first_point) == (
+        hmmlfm.DEFAULTS["n_forces"], hmmlfm.DEFAULTS["segment_len"],
+        hmmlfm.DEFAULTS["first_point"])

@@ -1,5 +1,5 @@
 """The shipped type stubs (hmmlfm/__init__.pyi, py.typed) agree with the runtime module
-(mypy's stubtest) and the documented signatures (SPEC §9)."""
+(mypy's stubtest) and the documented signatures (crates/py/README.md)."""
 
 import importlib.util
 import inspect

@@ -1,5 +1,5 @@
-//! The autoregressive LFM emission (SPEC §3) for the `hmm` engine, with its
-//! sufficient-statistics M-step (SPEC §5).
+//! The autoregressive LFM emission (`docs/model.md`) for the `hmm` engine, with its
+//! sufficient-statistics M-step (`docs/model.md`, "Learning").
 
 use std::sync::Mutex;
 
@@ -32,7 +32,7 @@ pub const PARAM_MIN: f64 = 1e-4;
 /// See [`PARAM_MIN`].
 pub const PARAM_MAX: f64 = 1e4;
 
-/// How the first sample of a segment enters its density (SPEC §3).
+/// How the first sample of a segment enters its density (`docs/model.md`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum FirstPoint {

@@ -394,15 +394,15 @@ impl FitOptions {
             return Err(OptionError::new(FitOption::MStepMaxIter, 0, "a whole number >= 1").into());
         }
         at_least(FitOption::MStepMemory, self.m_step.memory, 1)?;
-        if let Some(o) = &self.outputs {
-            if o.is_empty() || o.iter().any(|n| n.trim().is_empty()) {
-                return Err(OptionError::new(
-                    FitOption::Outputs,
-                    format!("{o:?}"),
-                    "one non-empty name per output",
-                )
-                .into());
-            }
+        if let Some(o) = &self.outputs
+            && (o.is_empty() || o.iter().any(|n| n.trim().is_empty()))
+        {
+            return Err(OptionError::new(
+                FitOption::Outputs,
+                format!("{o:?}"),
+                "one non-empty name per output",
+            )
+            .into());
         }
         Ok(())
     }

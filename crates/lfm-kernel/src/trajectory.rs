@@ -1,4 +1,4 @@
-//! Trajectories and their segmentation (SPEC §1).
+//! Trajectories and their segmentation (`docs/model.md`).
 
 use crate::error::KernelError;
 use crate::lfm_error::LfmError;

@@ -164,9 +164,14 @@ pub fn trajectory(
 /// # Errors
 /// [`Error::Invalid`] naming `name` for a non-integer or a value below `min`.
 pub fn integer(obj: &Bound<'_, PyAny>, name: &str, min: u64) -> Result<u64> {
+    let kind = if min == 0 {
+        "a non-negative integer".to_string()
+    } else {
+        format!("an integer >= {min}")
+    };
     let not_int = || {
         Error::invalid(format!(
-            "{name} must be an integer >= {min}, got {} ({})",
+            "{name} must be {kind}, got {} ({})",
             repr(obj),
             type_name(obj)
         ))
@@ -180,9 +185,7 @@ pub fn integer(obj: &Bound<'_, PyAny>, name: &str, min: u64) -> Result<u64> {
         .map_err(|_| not_int())?;
     let v: i128 = index.extract().map_err(|_| not_int())?;
     if v < i128::from(min) || v > i128::from(u64::MAX) {
-        return Err(Error::invalid(format!(
-            "{name} must be an integer >= {min}, got {v}"
-        )));
+        return Err(Error::invalid(format!("{name} must be {kind}, got {v}")));
     }
     Ok(v as u64)
 }

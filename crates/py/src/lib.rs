@@ -1,10 +1,10 @@
 //! # hmmlfm (Python)
 //!
-//! The Python package `hmmlfm`: a thin [pyo3] layer over [`lfm_kernel`] (SPEC §9). It holds no
+//! The Python package `hmmlfm`: a thin [pyo3] layer over [`lfm_kernel`] (`docs/`). It holds no
 //! mathematics of its own:
 //!
 //! - [`model::PyHmmLfm`] (`hmmlfm.HmmLfm`) wraps [`lfm_kernel::HmmLfm`]: fit, segment,
-//!   posteriors, score, sample, the model JSON of SPEC §7 (`to_json`, `from_json`, `load`,
+//!   posteriors, score, sample, the model JSON (`docs/format.md`) (`to_json`, `from_json`, `load`,
 //!   `save`, pickling) and the parameters as NumPy arrays;
 //! - [`kernel::lfm_covariance`] (`hmmlfm.lfm_covariance`) evaluates the noise-free `K_ff` on
 //!   the time-major interleaved grid ([`lfm_kernel::Layout::grid`]);
@@ -75,6 +75,12 @@ impl From<lfm_kernel::LfmError> for Error {
     }
 }
 
+impl From<lfm_kernel::KernelError> for Error {
+    fn from(e: lfm_kernel::KernelError) -> Self {
+        Self::Lfm(e.into())
+    }
+}
+
 impl From<PyErr> for Error {
     fn from(e: PyErr) -> Self {
         Self::Python(e)
@@ -106,6 +112,7 @@ fn hmmlfm_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("HmmLfmError", m.py().get_type::<HmmLfmError>())?;
     m.add_class::<model::PyHmmLfm>()?;
+    m.add("DEFAULTS", model::defaults_dict(m.py())?)?;
     m.add_function(wrap_pyfunction!(kernel::lfm_covariance, m)?)?;
     Ok(())
 }

@@ -1,12 +1,12 @@
 //! `hmmlfm.HmmLfm`: the wrapper of [`lfm_kernel::HmmLfm`].
 
-use std::panic::{self, AssertUnwindSafe};
+use std::ops::ControlFlow;
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 
-use hmm::Progress;
-use lfm_kernel::{FirstPoint, FitOptions, HmmLfm, Scale, Trajectory, linspace};
+use lfm_kernel::{
+    FirstPoint, FitOptions, FitProgress, FitReport, FitWarning, HmmLfm, Scale, Trajectory, linspace,
+};
 use numpy::ndarray::{Array2, Array3};
 use numpy::{PyArray1, PyArray2, PyArray3};
 use pyo3::exceptions::PyOSError;
@@ -38,28 +38,26 @@ struct Settings {
 
 impl Settings {
     fn fit_options(&self) -> FitOptions {
-        let default = FitOptions::default();
-        FitOptions {
-            n_states: self.n_states,
-            n_forces: self.n_forces,
-            segment_len: self.segment_len,
-            times: self.times,
-            first_point: self.first_point,
-            scale: self.scale,
-            n_init: self.n_init.unwrap_or(default.n_init),
-            max_iter: self.max_iter,
-            tol: self.tol,
-            seed: self.seed,
-            outputs: self.outputs.clone(),
-            ..default
-        }
+        let default = FitOptions::new();
+        FitOptions::new()
+            .n_states(self.n_states)
+            .n_forces(self.n_forces)
+            .segment_len(self.segment_len)
+            .times(self.times)
+            .first_point(self.first_point)
+            .scale(self.scale)
+            .n_init(self.n_init.unwrap_or(default.get_n_init()))
+            .max_iter(self.max_iter)
+            .tol(self.tol)
+            .seed(self.seed)
+            .outputs(self.outputs.clone())
     }
 
     /// The settings that describe a loaded model (fit settings at their defaults).
     fn of_model(model: &HmmLfm) -> Self {
         let em = model.emission();
         let chi = em.sample_locations();
-        let default = FitOptions::default();
+        let default = FitOptions::new();
         Self {
             n_states: model.n_states(),
             n_forces: em.n_forces(),
@@ -68,9 +66,9 @@ impl Settings {
             first_point: em.first_point(),
             scale: Scale::MaxAbs,
             n_init: None,
-            max_iter: default.max_iter,
-            tol: default.tol,
-            seed: model.fit_info().map_or(default.seed, |f| f.seed),
+            max_iter: default.get_max_iter(),
+            tol: default.get_tol(),
+            seed: model.fit_info().map_or(default.get_seed(), |f| f.seed),
             outputs: Some(model.outputs().to_vec()),
         }
     }
@@ -103,13 +101,8 @@ fn scale_of(obj: &Bound<'_, PyAny>) -> Result<Scale> {
             type_name(obj)
         ))
     })?;
-    if v > 0.0 {
-        Ok(Scale::Value(v))
-    } else {
-        Err(Error::invalid(format!(
-            "scale must be \"max-abs\", \"none\" or a positive number, got {v}"
-        )))
-    }
+    // the range is checked with every other option (FitOptions::check)
+    Ok(Scale::Value(v))
 }
 
 fn times_of(obj: &Bound<'_, PyAny>) -> Result<(f64, f64)> {
@@ -125,11 +118,6 @@ fn times_of(obj: &Bound<'_, PyAny>) -> Result<(f64, f64)> {
             a.data.len()
         )));
     };
-    if !(t0 >= 0.0 && t1 > t0) {
-        return Err(Error::invalid(format!(
-            "times must satisfy 0 <= first < last, got ({t0}, {t1})"
-        )));
-    }
     Ok((t0, t1))
 }
 
@@ -162,23 +150,15 @@ fn first_point_name(fp: FirstPoint) -> &'static str {
     }
 }
 
-fn termination_name(t: hmm::Termination) -> &'static str {
-    match t {
-        hmm::Termination::Converged => "converged",
-        _ => "max_iter",
-    }
-}
-
-/// The marker payload that unwinds out of [`HmmLfm::fit`] when the progress callback raised
-/// (or Ctrl-C was pressed): the library's observer cannot stop a fit, so the bindings unwind
-/// through it with [`panic::resume_unwind`] (which does not run the panic hook, so nothing is
-/// printed) and catch the unwind right around the call. The observer is only called between
-/// EM iterations, on the calling thread, outside any parallel section.
-struct FitAborted;
-
 /// Calls the progress callback (if any) with one iteration's progress, then checks for
-/// pending signals (Ctrl-C raises `KeyboardInterrupt` out of `fit`).
-fn report_progress(py: Python<'_>, callback: Option<&Py<PyAny>>, p: &Progress) -> PyResult<()> {
+/// pending signals. `Ok(false)`: the callback returned `False` (stop the fit); `Err`: it raised,
+/// or Ctrl-C was pressed (stop the fit, then raise).
+fn report_progress(
+    py: Python<'_>,
+    callback: Option<&Py<PyAny>>,
+    p: &FitProgress,
+) -> PyResult<bool> {
+    let mut go_on = true;
     if let Some(cb) = callback {
         let d = PyDict::new(py);
         d.set_item("restart", p.restart)?;
@@ -186,15 +166,18 @@ fn report_progress(py: Python<'_>, callback: Option<&Py<PyAny>>, p: &Progress) -
         d.set_item("log_likelihood", p.log_likelihood)?;
         d.set_item("objective", p.objective)?;
         d.set_item("relative_improvement", p.relative_improvement)?;
-        cb.call1(py, (d,))?;
+        let r = cb.call1(py, (d,))?;
+        // exactly `False` stops; None (no return) and anything else go on
+        go_on = !r.bind(py).is(pyo3::types::PyBool::new(py, false));
     }
-    py.check_signals()
+    py.check_signals()?;
+    Ok(go_on)
 }
 
-fn warning_dict<'py>(py: Python<'py>, w: &hmm::FitWarning) -> PyResult<Bound<'py, PyDict>> {
+fn warning_dict<'py>(py: Python<'py>, w: &FitWarning) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     match w {
-        hmm::FitWarning::DeadState {
+        FitWarning::DeadState {
             iteration,
             state,
             responsibility,
@@ -204,7 +187,7 @@ fn warning_dict<'py>(py: Python<'py>, w: &hmm::FitWarning) -> PyResult<Bound<'py
             d.set_item("state", state)?;
             d.set_item("responsibility", responsibility)?;
         }
-        hmm::FitWarning::DeadTransitionRow {
+        FitWarning::DeadTransitionRow {
             iteration,
             row,
             responsibility,
@@ -214,7 +197,7 @@ fn warning_dict<'py>(py: Python<'py>, w: &hmm::FitWarning) -> PyResult<Bound<'py
             d.set_item("row", row)?;
             d.set_item("responsibility", responsibility)?;
         }
-        hmm::FitWarning::ObjectiveDecreased {
+        FitWarning::ObjectiveDecreased {
             iteration,
             previous,
             current,
@@ -223,6 +206,18 @@ fn warning_dict<'py>(py: Python<'py>, w: &hmm::FitWarning) -> PyResult<Bound<'py
             d.set_item("iteration", iteration)?;
             d.set_item("previous", previous)?;
             d.set_item("current", current)?;
+        }
+        FitWarning::MStepSolverFailed {
+            iteration,
+            state,
+            moved,
+            reason,
+        } => {
+            d.set_item("kind", "m_step_solver_failed")?;
+            d.set_item("iteration", iteration)?;
+            d.set_item("state", state)?;
+            d.set_item("moved", moved)?;
+            d.set_item("reason", reason)?;
         }
         other => {
             d.set_item("kind", "other")?;
@@ -235,24 +230,26 @@ fn warning_dict<'py>(py: Python<'py>, w: &hmm::FitWarning) -> PyResult<Bound<'py
 fn report_dict<'py>(
     py: Python<'py>,
     model: &HmmLfm,
-    report: &hmm::FitReport,
+    report: &FitReport,
 ) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("log_likelihood", report.log_likelihood)?;
     d.set_item("log_prior", report.log_prior)?;
     d.set_item("iterations", report.iterations)?;
-    d.set_item("termination", termination_name(report.termination))?;
+    d.set_item("termination", report.termination.name())?;
     d.set_item("history", report.history.clone())?;
     d.set_item("objective_history", report.objective_history.clone())?;
     d.set_item("aic", report.aic)?;
     d.set_item("bic", report.bic)?;
     d.set_item("n_free_params", report.n_free_params)?;
-    d.set_item("n_observations", report.n_observations)?;
+    d.set_item("n_segments", report.n_segments)?;
+    d.set_item("n_observations", report.n_segments)?;
+    d.set_item("n_values", report.n_values)?;
     d.set_item("restart", report.restart)?;
     let restarts = PyList::empty(py);
     for r in &report.restarts {
         let rd = PyDict::new(py);
-        rd.set_item("termination", termination_name(r.termination))?;
+        rd.set_item("termination", r.termination.name())?;
         rd.set_item("iterations", r.iterations)?;
         rd.set_item("objective", r.objective)?;
         restarts.append(rd)?;
@@ -271,23 +268,14 @@ fn fit_info_dict<'py>(py: Python<'py>, f: &lfm_kernel::FitInfo) -> PyResult<Boun
     let d = PyDict::new(py);
     d.set_item("log_likelihood", f.log_likelihood)?;
     d.set_item("iterations", f.iterations)?;
-    d.set_item("termination", &f.termination)?;
+    d.set_item("termination", f.termination.name())?;
+    d.set_item("n_values", f.n_values)?;
+    d.set_item("units", &f.units)?;
     d.set_item("history", f.history.clone())?;
     d.set_item("seed", f.seed)?;
     d.set_item("aic", f.aic)?;
     d.set_item("bic", f.bic)?;
     Ok(d)
-}
-
-/// A distinct temporary name beside `path` for an atomic write.
-fn temp_path(path: &Path) -> Result<std::path::PathBuf> {
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let name = path
-        .file_name()
-        .ok_or_else(|| Error::invalid(format!("path {} has no file name", path.display())))?;
-    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    let tmp = format!(".{}.{}.{n}.tmp", name.to_string_lossy(), std::process::id());
-    Ok(path.with_file_name(tmp))
 }
 
 /// An `OSError` of the right subclass (`FileNotFoundError`, `PermissionError`, …) naming
@@ -300,25 +288,38 @@ fn os_error(e: &std::io::Error, path: &Path) -> Error {
     })
 }
 
-/// Writes `text` to `path` atomically: a temporary file in the same directory, flushed to
-/// disk, then renamed over `path` (readers see the old file or the new one, never a part).
+/// `hmmlfm.DEFAULTS`: the library's default of every constructor argument (the one place
+/// they are written is `lfm_kernel::defaults`; the command line's `--help` shows the same).
+pub fn defaults_dict(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    use lfm_kernel::defaults as d;
+    let out = PyDict::new(py);
+    out.set_item("n_forces", d::N_FORCES)?;
+    out.set_item("segment_len", d::SEGMENT_LEN)?;
+    out.set_item("times", d::TIMES)?;
+    out.set_item("first_point", d::FIRST_POINT.to_string())?;
+    out.set_item("scale", d::SCALE.to_string())?;
+    out.set_item("n_init", d::N_INIT)?;
+    out.set_item("max_iter", d::MAX_ITER)?;
+    out.set_item("tol", d::TOL)?;
+    out.set_item("seed", d::SEED)?;
+    Ok(out)
+}
+
+/// Writes `text` to `path` with the library's atomic writer; an I/O failure becomes the
+/// `OSError` subclass of its error code, naming `path`.
 fn write_atomic(path: &Path, text: &str) -> Result<()> {
-    use std::io::Write;
-    let tmp = temp_path(path)?;
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(text.as_bytes())?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    result.map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        os_error(&e, path)
+    lfm_kernel::io::write_atomic(path, text.as_bytes()).map_err(|e| match e.raw_os_error() {
+        Some(code) => Error::Python(PyOSError::new_err((
+            code,
+            e.message().to_string(),
+            path.display().to_string(),
+        ))),
+        None => Error::Python(PyOSError::new_err(e.message().to_string())),
     })
 }
 
 /// A hidden Markov model whose states are second-order latent force models (HMM-LFM), for
-/// segmenting movement data into motor primitives (SPEC §9).
+/// segmenting movement data into motor primitives.
 ///
 /// ``HmmLfm(n_states, n_forces=1, segment_len=20, times=(0.1, 5.1), first_point="condition",
 /// scale="max-abs", n_init=None, max_iter=100, tol=1e-6, seed=None, outputs=None)``
@@ -428,33 +429,32 @@ impl PyHmmLfm {
         seed: Option<&Bound<'py, PyAny>>,
         outputs: Option<&Bound<'py, PyAny>>,
     ) -> Result<Self> {
-        let default = FitOptions::default();
+        let default = FitOptions::new();
         let given = |o: Option<&Bound<'py, PyAny>>| o.filter(|x| !x.is_none()).cloned();
         let tol = match given(tol) {
-            Some(t) => {
-                let v = real(&t, "tol")?;
-                if v < 0.0 {
-                    return Err(Error::invalid(format!("tol must be >= 0, got {v}")));
-                }
-                v
-            }
-            None => default.tol,
+            Some(t) => real(&t, "tol")?,
+            None => default.get_tol(),
         };
         let settings = Settings {
-            n_states: count(n_states, "n_states", 1)?,
-            n_forces: given(n_forces).map_or(Ok(default.n_forces), |x| count(&x, "n_forces", 1))?,
-            segment_len: given(segment_len)
-                .map_or(Ok(default.segment_len), |x| count(&x, "segment_len", 2))?,
-            times: given(times).map_or(Ok(default.times), |x| times_of(&x))?,
+            // types here; ranges in FitOptions::check, below, with every other option
+            n_states: count(n_states, "n_states", 0)?,
+            n_forces: given(n_forces)
+                .map_or(Ok(default.get_n_forces()), |x| count(&x, "n_forces", 0))?,
+            segment_len: given(segment_len).map_or(Ok(default.get_segment_len()), |x| {
+                count(&x, "segment_len", 0)
+            })?,
+            times: given(times).map_or(Ok(default.get_times()), |x| times_of(&x))?,
             first_point: given(first_point)
-                .map_or(Ok(default.first_point), |x| first_point_of(&x))?,
-            scale: given(scale).map_or(Ok(default.scale), |x| scale_of(&x))?,
-            n_init: given(n_init).map(|x| count(&x, "n_init", 1)).transpose()?,
-            max_iter: given(max_iter).map_or(Ok(default.max_iter), |x| count(&x, "max_iter", 0))?,
+                .map_or(Ok(default.get_first_point()), |x| first_point_of(&x))?,
+            scale: given(scale).map_or(Ok(default.get_scale()), |x| scale_of(&x))?,
+            n_init: given(n_init).map(|x| count(&x, "n_init", 0)).transpose()?,
+            max_iter: given(max_iter)
+                .map_or(Ok(default.get_max_iter()), |x| count(&x, "max_iter", 0))?,
             tol,
-            seed: given(seed).map_or(Ok(default.seed), |x| integer(&x, "seed", 0))?,
+            seed: given(seed).map_or(Ok(default.get_seed()), |x| integer(&x, "seed", 0))?,
             outputs: given(outputs).map(|x| outputs_of(&x)).transpose()?,
         };
+        settings.fit_options().check()?;
         Ok(Self {
             settings,
             model: Mutex::new(None),
@@ -466,14 +466,19 @@ impl PyHmmLfm {
     ///
     /// ``callback``, if given, is called after every EM iteration of every restart with a dict
     /// ``{"restart", "iteration", "log_likelihood", "objective", "relative_improvement"}``
-    /// (``relative_improvement`` is None at iteration 0). An exception raised by the callback
-    /// (or Ctrl-C) stops the fit and propagates; the model is then left as it was.
+    /// (``relative_improvement`` is None at iteration 0). If it returns ``False`` the fit stops
+    /// cleanly: the best model so far is kept and the report's ``termination`` is
+    /// ``"stopped"``. If it raises (or Ctrl-C is pressed) the fit stops the same way, the
+    /// stopped model is kept (``fit_info["termination"] == "stopped"``) and the exception then
+    /// propagates.
     ///
-    /// Returns the fit report: a dict with ``log_likelihood``, ``iterations``,
-    /// ``termination`` (``"converged"`` or ``"max_iter"``), ``history`` (log-likelihood after
-    /// every iteration, the first entry being the starting model), ``aic``, ``bic``,
-    /// ``n_free_params``, ``n_observations``, ``log_prior``, ``objective_history``,
-    /// ``restart`` (the kept one), ``restarts``, ``warnings`` and ``seed``.
+    /// Returns the fit report: a dict with ``log_likelihood`` (of the data in their units),
+    /// ``n_values`` (values the density covers), ``iterations``, ``termination``
+    /// (``"converged"``, ``"max-iter"``, ``"stopped"``, ``"objective-decreased"`` or
+    /// ``"m-step-failed"``), ``history`` (log-likelihood after every iteration, the first entry
+    /// being the starting model), ``aic``, ``bic``, ``n_free_params``, ``n_segments``,
+    /// ``log_prior``, ``objective_history``, ``restart`` (the kept one), ``restarts``,
+    /// ``warnings`` and ``seed``.
     #[pyo3(signature = (list_of_arrays, callback = None))]
     fn fit<'py>(
         &self,
@@ -532,27 +537,28 @@ impl PyHmmLfm {
             None => None,
         };
         let options = self.settings.fit_options();
+        // The callback runs between EM iterations on this thread. A callback that returns
+        // False stops the fit cleanly (termination "stopped"); one that raises (or Ctrl-C)
+        // stops it the same way, and the exception is raised once the stopped model is kept.
+        let mut failure: Option<PyErr> = None;
         let fitted = py.detach(|| {
-            let mut failure: Option<PyErr> = None;
-            let caught = panic::catch_unwind(AssertUnwindSafe(|| {
-                HmmLfm::fit(&trajs, &options, |p: &Progress| {
-                    if let Err(e) = Python::attach(|py| report_progress(py, callback.as_ref(), p)) {
+            HmmLfm::fit(&trajs, &options, |p: &FitProgress| {
+                match Python::attach(|py| report_progress(py, callback.as_ref(), p)) {
+                    Ok(true) => ControlFlow::Continue(()),
+                    Ok(false) => ControlFlow::Break(()),
+                    Err(e) => {
                         failure = Some(e);
-                        panic::resume_unwind(Box::new(FitAborted));
+                        ControlFlow::Break(())
                     }
-                })
-            }));
-            match caught {
-                Ok(r) => r.map_err(Error::from),
-                Err(payload) if payload.is::<FitAborted>() => Err(Error::Python(
-                    failure
-                        .take()
-                        .expect("the error is stored before unwinding"),
-                )),
-                Err(payload) => panic::resume_unwind(payload),
-            }
+                }
+            })
         });
         let (model, report) = fitted?;
+        if let Some(e) = failure {
+            self.set(model);
+            return Err(Error::Python(e));
+        }
+
         let d = report_dict(py, &model, &report)?;
         self.set(model);
         Ok(d)
@@ -591,14 +597,39 @@ impl PyHmmLfm {
         Ok(PyArray2::from_owned_array(py, a))
     }
 
-    /// ``log p(Y)`` of one (T, D) trajectory, in model units (data divided by
-    /// ``input_scale``, no Jacobian term), in the model's ``first_point`` mode.
+    /// ``log p(Y)`` of one (T, D) trajectory: the log density of the data in their own units
+    /// (the model's ``input_scale`` accounted for), in the model's ``first_point`` mode.
     #[pyo3(signature = (Y))]
     #[allow(non_snake_case)]
     fn score(&self, py: Python<'_>, Y: &Bound<'_, PyAny>) -> Result<f64> {
         let m = self.fitted()?;
         let t = Self::trajectory_for(&m, Y, "Y")?;
         Ok(py.detach(|| m.score(&t))?)
+    }
+
+    /// ``score`` with what it covers: a dict with ``log_likelihood`` (the data's units),
+    /// ``n_segments``, ``n_frames`` (frames scored: N·(S−1) in condition mode, N·S in joint
+    /// mode), ``n_values`` (frames scored × outputs), ``per_frame`` (log_likelihood /
+    /// n_frames) and ``per_segment`` (float64 array: log p(segment n | segments before it),
+    /// summing to log_likelihood).
+    #[pyo3(signature = (Y))]
+    #[allow(non_snake_case)]
+    fn score_details<'py>(
+        &self,
+        py: Python<'py>,
+        Y: &Bound<'py, PyAny>,
+    ) -> Result<Bound<'py, PyDict>> {
+        let m = self.fitted()?;
+        let t = Self::trajectory_for(&m, Y, "Y")?;
+        let s = py.detach(|| m.score_details(&t))?;
+        let d = PyDict::new(py);
+        d.set_item("log_likelihood", s.log_likelihood)?;
+        d.set_item("n_segments", s.n_segments)?;
+        d.set_item("n_frames", s.n_frames)?;
+        d.set_item("n_values", s.n_values)?;
+        d.set_item("per_frame", s.per_frame())?;
+        d.set_item("per_segment", PyArray1::from_vec(py, s.per_segment))?;
+        Ok(d)
     }
 
     /// Samples one trajectory of ``n_segments`` segments from the model, starting at 0.
@@ -630,12 +661,13 @@ impl PyHmmLfm {
         ))
     }
 
-    /// The model as its JSON document (SPEC §7; the same files as the command line's).
+    /// The model as its JSON document (version 2, ``docs/format.md``; the same files as the
+    /// command line's).
     fn to_json(&self) -> Result<String> {
         Ok(self.fitted()?.to_json())
     }
 
-    /// A model from its JSON document (SPEC §7), e.g. written by ``to_json``, ``save`` or
+    /// A model from its JSON document (version 1 or 2), e.g. written by ``to_json``, ``save`` or
     /// ``hmmlfm fit``. Invalid documents raise HmmLfmError naming the field.
     #[classmethod]
     #[pyo3(signature = (s))]

@@ -22,6 +22,7 @@ pub enum ReadErrorKind {
 pub struct ReadError {
     kind: ReadErrorKind,
     message: String,
+    os_error: Option<i32>,
 }
 
 impl ReadError {
@@ -30,6 +31,7 @@ impl ReadError {
         Self {
             kind: ReadErrorKind::Request,
             message: message.into(),
+            os_error: None,
         }
     }
 
@@ -38,6 +40,7 @@ impl ReadError {
         Self {
             kind: ReadErrorKind::Data,
             message: message.into(),
+            os_error: None,
         }
     }
 
@@ -56,6 +59,7 @@ impl ReadError {
         Self {
             kind: ReadErrorKind::Io,
             message: format!("{}: cannot {action}: {e}", path.display()),
+            os_error: e.raw_os_error().or_else(|| errno_of(e.kind())),
         }
     }
 
@@ -69,9 +73,28 @@ impl ReadError {
         self.kind
     }
 
+    /// The operating system's error code of an I/O error, if any.
+    pub fn raw_os_error(&self) -> Option<i32> {
+        self.os_error
+    }
+
     /// The message (one line).
     pub fn message(&self) -> &str {
         &self.message
+    }
+}
+
+/// The POSIX error code of the common kinds, for I/O errors that lost theirs (e.g. wrapped
+/// with the path by the temporary-file crate).
+fn errno_of(kind: std::io::ErrorKind) -> Option<i32> {
+    use std::io::ErrorKind as K;
+    match kind {
+        K::NotFound => Some(2),
+        K::PermissionDenied => Some(13),
+        K::AlreadyExists => Some(17),
+        K::NotADirectory => Some(20),
+        K::IsADirectory => Some(21),
+        _ => None,
     }
 }
 

@@ -15,6 +15,6 @@ Segment movement data (joint angles, robot joints) into motor primitives:
 The mathematics is the Rust crate ``lfm-kernel``; this package is a thin layer over it.
 """
 
-from ._hmmlfm import HmmLfm, HmmLfmError, __version__, lfm_covariance
+from ._hmmlfm import DEFAULTS, HmmLfm, HmmLfmError, __version__, lfm_covariance
 
-__all__ = ["HmmLfm", "HmmLfmError", "lfm_covariance", "__version__"]
+__all__ = ["DEFAULTS", "HmmLfm", "HmmLfmError", "lfm_covariance", "__version__"]

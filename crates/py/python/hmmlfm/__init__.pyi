@@ -7,7 +7,12 @@ import numpy as np
 import numpy.typing as npt
 
 __version__: str
-__all__ = ["HmmLfm", "HmmLfmError", "lfm_covariance", "__version__"]
+__all__ = ["DEFAULTS", "HmmLfm", "HmmLfmError", "lfm_covariance", "__version__"]
+
+DEFAULTS: dict[str, Any]
+"""The library's default of every constructor argument."""
+
+_Termination = Literal["converged", "max-iter", "stopped", "objective-decreased", "m-step-failed"]
 
 _ArrayLike = npt.ArrayLike
 _Path = Union[str, "os.PathLike[str]"]
@@ -25,7 +30,7 @@ class _Progress(TypedDict):
     relative_improvement: Optional[float]
 
 class _RestartSummary(TypedDict):
-    termination: Literal["converged", "max_iter"]
+    termination: _Termination
     iterations: int
     objective: float
 
@@ -35,13 +40,15 @@ class _FitReport(TypedDict):
     log_likelihood: float
     log_prior: float
     iterations: int
-    termination: Literal["converged", "max_iter"]
+    termination: _Termination
     history: list[float]
     objective_history: list[float]
     aic: float
     bic: float
     n_free_params: int
+    n_segments: int
     n_observations: int
+    n_values: int
     restart: int
     restarts: list[_RestartSummary]
     warnings: list[dict[str, Any]]
@@ -51,12 +58,24 @@ class _FitInfo(TypedDict):
     """The fit summary stored in the model JSON (``fit`` field)."""
 
     log_likelihood: float
+    n_values: Optional[int]
     iterations: int
-    termination: str
+    termination: _Termination
     history: list[float]
     seed: int
     aic: float
     bic: float
+    units: Literal["data", "model"]
+
+class _ScoreDetails(TypedDict):
+    """What ``HmmLfm.score_details`` returns (a plain dict at run time)."""
+
+    log_likelihood: float
+    n_segments: int
+    n_frames: int
+    n_values: int
+    per_frame: float
+    per_segment: npt.NDArray[np.float64]
 
 @final
 class HmmLfm:
@@ -92,7 +111,9 @@ class HmmLfm:
     def posteriors(self, Y: _ArrayLike) -> npt.NDArray[np.float64]:
         """Posterior state probabilities of every segment, shape (N, K)."""
     def score(self, Y: _ArrayLike) -> float:
-        """log p(Y) in model units, in the model's first_point mode."""
+        """log p(Y) of the data in their units, in the model's first_point mode."""
+    def score_details(self, Y: _ArrayLike) -> _ScoreDetails:
+        """score with the segments, frames and values it covers and per-segment figures."""
     def sample(
         self, n_segments: int, seed: Optional[int] = None
     ) -> Tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]:
