@@ -3,7 +3,7 @@
 
 #![no_main]
 
-use hmmlfm::input::acclaim::{Skeleton, parse_amc};
+use lfm_kernel::io::acclaim::{Skeleton, parse_amc};
 use libfuzzer_sys::fuzz_target;
 
 const ASF: &[u8] = b":root\n order TX TY TZ RX RY RZ\n:bonedata\n begin\n name knee\n dof rx\n end\n begin\n name hip\n dof ry rz\n end\n";

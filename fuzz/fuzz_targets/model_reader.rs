@@ -6,9 +6,9 @@
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    if let Ok(model) = hmmlfm::model_file::parse_model("fuzz.json", data) {
-        let again = hmmlfm::model_file::model_json(&model);
-        hmmlfm::model_file::parse_model("again.json", again.as_bytes())
+    if let Ok(model) = lfm_kernel::io::parse_model("fuzz.json", data) {
+        let again = lfm_kernel::io::model_json(&model);
+        lfm_kernel::io::parse_model("again.json", again.as_bytes())
             .expect("a model that was read writes JSON that reads again");
     }
 });

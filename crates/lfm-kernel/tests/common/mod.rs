@@ -2,6 +2,7 @@
 
 #![allow(dead_code, clippy::print_stderr)]
 
+#[cfg(feature = "model")]
 pub mod thesis;
 
 use std::path::PathBuf;
