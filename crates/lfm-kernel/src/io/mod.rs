@@ -351,7 +351,7 @@ pub fn amc_sequence(
 /// # Errors
 /// Any reader error, a `--skip-frames` list of the wrong length or that drops every frame, a
 /// non-uniform `time` column without `--resample`, and files that give different outputs.
-pub fn read_inputs(paths: &[PathBuf], opts: &ReadOptions) -> Result<Inputs, ReadError> {
+pub fn read_inputs<P: AsRef<Path>>(paths: &[P], opts: &ReadOptions) -> Result<Inputs, ReadError> {
     if paths.is_empty() {
         return Err(ReadError::usage("no input files"));
     }
@@ -371,6 +371,7 @@ pub fn read_inputs(paths: &[PathBuf], opts: &ReadOptions) -> Result<Inputs, Read
     let mut skeletons: HashMap<PathBuf, acclaim::Skeleton> = HashMap::new();
     let mut first_file = String::new();
     for (fi, path) in paths.iter().enumerate() {
+        let path = path.as_ref();
         let skip = opts.skip_frames.for_file(fi, paths.len())?;
         let name = path.display().to_string();
         let raw = match FileKind::of(path) {
@@ -415,7 +416,7 @@ pub fn read_inputs(paths: &[PathBuf], opts: &ReadOptions) -> Result<Inputs, Read
                 vec![raw]
             }
         };
-        inputs.files_read.push(path.clone());
+        inputs.files_read.push(path.to_path_buf());
         for mut r in raw {
             let seq_name = match &r.id {
                 Some(id) => format!("{name}#{id}"),
@@ -468,7 +469,7 @@ pub fn read_inputs(paths: &[PathBuf], opts: &ReadOptions) -> Result<Inputs, Read
                 Trajectory::new(d, values).map_err(|e| ReadError::from_lfm(&seq_name, &e))?;
             inputs.sequences.push(Sequence {
                 name: seq_name,
-                file: path.clone(),
+                file: path.to_path_buf(),
                 trajectory,
                 skipped: skip,
                 file_frames,
@@ -518,7 +519,7 @@ pub fn model_json(model: &HmmLfm) -> String {
 /// # Errors
 /// As [`read_inputs`].
 pub fn read_trajectories(path: &Path, opts: &ReadOptions) -> Result<Inputs, ReadError> {
-    read_inputs(std::slice::from_ref(&path.to_path_buf()), opts)
+    read_inputs(&[path], opts)
 }
 
 #[cfg(test)]
