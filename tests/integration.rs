@@ -872,3 +872,61 @@ fn bad_input_fails_cleanly_with_one_line_naming_the_place() {
     );
     assert_eq!(std::fs::read_to_string(&asf).expect("read"), ASF);
 }
+
+#[test]
+fn scores_are_in_the_units_of_the_files() {
+    // The data ×c and the model's input_scale ×c: every score moves by exactly −n ln c, with
+    // n the values `score` reports.
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let model = example("thesis_synthetic_model.json");
+    let data = example("synthetic.csv");
+    let c = 1000.0_f64;
+    let mut doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&model).expect("read")).expect("json");
+    doc["input_scale"] = serde_json::json!(doc["input_scale"].as_f64().expect("scale") * c);
+    let scaled_model = write(tmp.path(), "scaled.json", doc.to_string());
+    let text = std::fs::read_to_string(&data).expect("read");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let mut scaled = header.join(",") + "\n";
+    for line in lines {
+        let cells: Vec<String> = line
+            .split(',')
+            .zip(&header)
+            .map(|(v, h)| {
+                if ["sequence", "frame", "state"].contains(h) {
+                    v.to_string()
+                } else {
+                    format!("{:e}", v.parse::<f64>().expect("number") * c)
+                }
+            })
+            .collect();
+        scaled += &(cells.join(",") + "\n");
+    }
+    let scaled_data = write(tmp.path(), "scaled.csv", scaled);
+    let score = |m: &Path, d: &Path| {
+        let v: serde_json::Value = serde_json::from_str(&run_ok([
+            "score".as_ref(),
+            m.as_os_str(),
+            d.as_os_str(),
+            "--format".as_ref(),
+            "json".as_ref(),
+        ]))
+        .expect("json");
+        v
+    };
+    let (a, b) = (score(&model, &data), score(&scaled_model, &scaled_data));
+    let seqs = a["sequences"].as_array().expect("sequences");
+    for (i, s) in seqs.iter().enumerate() {
+        let n = s["values"].as_u64().expect("values") as f64;
+        let (la, lb) = (
+            s["log_likelihood"].as_f64().expect("ll"),
+            b["sequences"][i]["log_likelihood"].as_f64().expect("ll"),
+        );
+        let want = la - n * c.ln();
+        assert!(
+            (lb - want).abs() <= 1e-9 * want.abs(),
+            "{i}: {lb} vs {want}"
+        );
+    }
+}

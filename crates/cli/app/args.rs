@@ -96,7 +96,8 @@ Segment trajectories: the most likely state of every segment (Viterbi).
 Writes CSV `sequence,segment,start_frame,end_frame,state` (frames 0-based and inclusive, counted
 after --skip-frames), with --posteriors also `p_0 … p_{K-1}`; or, with --format json,
 {\"sequences\": [{\"sequence\", \"states\", \"log_probability\", \"start_frames\",
-\"posteriors\"}]}. Outputs default to the model's outputs.";
+\"posteriors\"}]}, where log_probability is log p(Y, z*) of the Viterbi path in the data's units
+(docs/model.md). Outputs default to the model's outputs.";
 
 const SEGMENT_EXAMPLES: &str = "\
 Examples:
