@@ -106,6 +106,55 @@ fn bench(c: &mut Criterion) {
     c.bench_function("layout_grid_80", |b| {
         b.iter(|| Layout::grid(4, black_box(&times)))
     });
+    mocap_sized(c);
+}
+
+/// The mocap-sized M-step: D = 12 outputs, Q = 3 forces, S = 10 sample locations (a 120×120
+/// matrix), every output under-damped and away from critical damping.
+fn mocap_sized(c: &mut Criterion) {
+    let d = 12;
+    let times: Vec<f64> = (0..10).map(|i| 0.1 + 5.0 * i as f64 / 9.0).collect();
+    let layout = Layout::grid(d, &times).expect("layout");
+    let p = LfmParams::new(
+        (0..d).map(|k| 2.0 + k as f64).collect(),
+        (0..d).map(|k| 0.5 + 0.25 * k as f64).collect(),
+        (0..d)
+            .map(|k| (0..3).map(|q| ((k * 3 + q) as f64 * 0.7).sin()).collect())
+            .collect(),
+        vec![1.0, 2.0, 0.5],
+    )
+    .expect("valid");
+    let noise = NoiseVar::new(vec![1e-3; d]).expect("noise");
+    let sc = scatter(layout.n_rows(), d);
+    let ev = KernelEval::new(&p, &layout, true).expect("eval");
+    let w = Mat::<f64>::from_fn(layout.n_rows(), layout.n_rows(), |i, j| {
+        1.0 / (1.0 + (i + j) as f64)
+    });
+    c.bench_function("d12_q3_s10/kyy", |b| {
+        b.iter(|| kyy(black_box(&p), &noise, &layout).expect("kyy"))
+    });
+    c.bench_function("d12_q3_s10/tables_with_gradients", |b| {
+        b.iter(|| KernelEval::new(black_box(&p), &layout, true).expect("eval"))
+    });
+    c.bench_function("d12_q3_s10/matrix_only", |b| {
+        b.iter(|| black_box(&ev).matrix())
+    });
+    c.bench_function("d12_q3_s10/contract_only", |b| {
+        b.iter(|| ev.contract(black_box(w.as_ref())))
+    });
+    let kmat = kyy(&p, &noise, &layout).expect("kyy");
+    c.bench_function("d12_q3_s10/linalg_only", |b| {
+        b.iter(|| {
+            let ch = lfm_kernel::Cholesky::new(black_box(kmat.as_ref())).expect("chol");
+            lfm_kernel::gp::log_density_stats(&ch, 200.0, sc.as_ref()).expect("stats")
+        })
+    });
+    c.bench_function("d12_q3_s10/objective_and_gradient", |b| {
+        b.iter(|| {
+            stats_objective(black_box(&p), &noise, &layout, 200.0, sc.as_ref(), d, 0.0)
+                .expect("objective")
+        })
+    });
 }
 
 criterion_group!(benches, bench);

@@ -543,6 +543,84 @@ fn fold_ranges(r1: &Rule, r2: &Rule) -> (std::ops::Range<usize>, std::ops::Range
     }
 }
 
+/// The weighted sums of one column node's tables against a block's weights Ω (see
+/// [`KernelEval::contract`]): `⟨Ω, A⟩`, `⟨Ω, ∂_l A⟩`, `⟨Ω, ∂_g A⟩`, and the vectors over the
+/// row times `Ω b`, `Ω ∂_l b`, `Ω ∂_g b`, `Ω e`, `Ω (u∘e)` (`e = e^{−z u}`).
+struct ColSums {
+    a: C64,
+    al: C64,
+    ag: C64,
+    b: Vec<C64>,
+    bl: Vec<C64>,
+    bg: Vec<C64>,
+    e: Vec<C64>,
+    ue: Vec<C64>,
+}
+
+impl ColSums {
+    fn conj(&self) -> Self {
+        let c = |v: &[C64]| v.iter().map(|x| x.conj()).collect::<Vec<_>>();
+        Self {
+            a: self.a.conj(),
+            al: self.al.conj(),
+            ag: self.ag.conj(),
+            b: c(&self.b),
+            bl: c(&self.bl),
+            bg: c(&self.bg),
+            e: c(&self.e),
+            ue: c(&self.ue),
+        }
+    }
+
+    fn new(omega: &[f64], t: &Table, u: &[f64], moving: bool) -> Self {
+        let nu = u.len();
+        let zero = C64::new(0.0, 0.0);
+        let mut s = Self {
+            a: zero,
+            al: zero,
+            ag: zero,
+            b: vec![zero; nu],
+            bl: vec![zero; nu],
+            bg: vec![zero; if moving { nu } else { 0 }],
+            e: vec![zero; nu],
+            ue: vec![zero; if moving { nu } else { 0 }],
+        };
+        for x in 0..nu {
+            let orow = &omega[x * nu..(x + 1) * nu];
+            let arow = &t.a[x * nu..(x + 1) * nu];
+            let alrow = &t.al[x * nu..(x + 1) * nu];
+            let (mut a, mut al, mut b, mut bl, mut e) = (zero, zero, zero, zero, zero);
+            for y in 0..nu {
+                let o = orow[y];
+                a += o * arow[y];
+                al += o * alrow[y];
+                b += o * t.b[y];
+                bl += o * t.bl[y];
+                e += o * t.eg[y];
+            }
+            s.a += a;
+            s.al += al;
+            s.b[x] = b;
+            s.bl[x] = bl;
+            s.e[x] = e;
+            if moving {
+                let agrow = &t.ag[x * nu..(x + 1) * nu];
+                let (mut ag, mut bg, mut ue) = (zero, zero, zero);
+                for y in 0..nu {
+                    let o = orow[y];
+                    ag += o * agrow[y];
+                    bg += o * t.bg[y];
+                    ue += (o * u[y]) * t.eg[y];
+                }
+                s.ag += ag;
+                s.bg[x] = bg;
+                s.ue[x] = ue;
+            }
+        }
+        s
+    }
+}
+
 /// Receives the computed entries (and their partial derivatives) of the kernel matrix.
 trait Sink {
     /// Entry `(i, j)` has value `v` and `∂K_ij/∂θ_p = g` for each `(p, g)` in `grads`
@@ -624,15 +702,15 @@ impl<'a> KernelEval<'a> {
         let nq = p.n_forces();
         let nu = lay.u.len();
         let mut k = Mat::<f64>::zeros(lay.n_rows(), lay.n_cols());
-        // One term of an entry: tables (d, q, m) and (d2, q, n) with their coefficient.
-        struct Term {
-            t1: usize,
-            m: usize,
-            t2: usize,
-            n: usize,
-            coef: C64,
+        // Within a block of outputs (d, d2) and a force q, with c_mn = fold S S' c w_m w_n /
+        // (z_m + z_n), an entry is Re of
+        //   Σ_n γ_n A_n[x][y] + Σ_m δ_m A_m[y][x] − Σ_m e_m[x] P_m[y] − Σ_n e_n[y] R_n[x]
+        // with γ_n = Σ_m c_mn, δ_m = Σ_n c_mn, P_m = Σ_n c_mn b_n, R_n = Σ_m c_mn b_m: per
+        // entry one term per node instead of one per node pair.
+        struct Force<'t> {
+            col: Vec<(&'t Table, C64, Vec<C64>)>, // (A_n, γ_n, R_n)
+            row: Vec<(&'t Table, C64, Vec<C64>)>, // (A_m, δ_m, P_m)
         }
-        let mut terms: Vec<Term> = Vec::new();
         for d in 0..lay.n_outputs {
             if lay.rows_of[d].is_empty() {
                 continue;
@@ -643,24 +721,51 @@ impl<'a> KernelEval<'a> {
                 }
                 let (r1, r2) = (&self.rules[d], &self.rules[d2]);
                 let (m_range, n_range, fold) = fold_ranges(r1, r2);
-                // K_ij = Σ_q Σ_pairs Re(coef · Φ_ij), coef = fold S S' w w' c/(z + z')
-                terms.clear();
-                for q in 0..nq {
-                    let ss = p.sensitivity(d, q) * p.sensitivity(d2, q);
-                    let c = 0.5 * SQRT_PI * p.lengthscale()[q];
-                    for m in m_range.clone() {
-                        for n in n_range.clone() {
-                            let coef = (fold * ss * c) * r1.w[m] * r2.w[n] / (r1.z[m] + r2.z[n]);
-                            terms.push(Term {
-                                t1: d * nq + q,
-                                m,
-                                t2: d2 * nq + q,
-                                n,
-                                coef,
-                            });
-                        }
-                    }
-                }
+                let forces: Vec<Force<'_>> = (0..nq)
+                    .map(|q| {
+                        let ss = p.sensitivity(d, q) * p.sensitivity(d2, q);
+                        let c = 0.5 * SQRT_PI * p.lengthscale()[q];
+                        let t1 = &self.tables[d * nq + q];
+                        let t2 = &self.tables[d2 * nq + q];
+                        let coef = |m: usize, n: usize| {
+                            (fold * ss * c) * r1.w[m] * r2.w[n] / (r1.z[m] + r2.z[n])
+                        };
+                        let zero = C64::new(0.0, 0.0);
+                        let col = n_range
+                            .clone()
+                            .map(|n| {
+                                let mut gamma = zero;
+                                let mut r = vec![zero; nu];
+                                for m in m_range.clone() {
+                                    let cmn = coef(m, n);
+                                    gamma += cmn;
+                                    for (rx, &bx) in r.iter_mut().zip(&t1[m].b) {
+                                        *rx += cmn * bx;
+                                    }
+                                }
+                                (&t2[n], gamma, r)
+                            })
+                            .collect();
+                        let row = m_range
+                            .clone()
+                            .map(|m| {
+                                let mut delta = zero;
+                                let mut pm = vec![zero; nu];
+                                for n in n_range.clone() {
+                                    let cmn = coef(m, n);
+                                    delta += cmn;
+                                    for (py, &by) in pm.iter_mut().zip(&t2[n].b) {
+                                        *py += cmn * by;
+                                    }
+                                }
+                                (&t1[m], delta, pm)
+                            })
+                            .collect();
+                        Force { col, row }
+                    })
+                    .collect();
+                // Re(a·b) without forming the imaginary part
+                let re = |a: C64, b: C64| a.re * b.re - a.im * b.im;
                 for &i in &lay.rows_of[d] {
                     let ti = lay.row_time(i);
                     let x = lay.row_u[i];
@@ -673,12 +778,13 @@ impl<'a> KernelEval<'a> {
                         if ti != 0.0 && tj != 0.0 {
                             let y = lay.col_u[j];
                             let (kxy, kyx) = (x * nu + y, y * nu + x);
-                            for t in &terms {
-                                let tm = &self.tables[t.t1][t.m];
-                                let tn = &self.tables[t.t2][t.n];
-                                let phi =
-                                    tn.a[kxy] + tm.a[kyx] - tm.eg[x] * tn.b[y] - tn.eg[y] * tm.b[x];
-                                v += t.coef.re * phi.re - t.coef.im * phi.im;
+                            for f in &forces {
+                                for (tn, gamma, r) in &f.col {
+                                    v += re(*gamma, tn.a[kxy]) - re(tn.eg[y], r[x]);
+                                }
+                                for (tm, delta, pm) in &f.row {
+                                    v += re(*delta, tm.a[kyx]) - re(tm.eg[x], pm[y]);
+                                }
                             }
                         }
                         k[(i, j)] = v;
@@ -705,34 +811,39 @@ impl<'a> KernelEval<'a> {
         let nq = p.n_forces();
         let nu = lay.u.len();
         let mut g = vec![0.0; p.n_params()];
-        // The contraction is linear in the entries, so within a block of outputs (d, d2) and a
-        // force q, Σ_ij W_ij ∂K_ij/∂θ is formed from four weighted sums per node pair
-        // (Φ, ∂Φ/∂l and the two ∂Φ/∂g parts) instead of per-entry derivatives.
+        // The contraction is linear in the entries. Within a block of outputs (d, d2) gather
+        // the weights on the distinct times, Ω[x][y] = Σ W_ij over the block's entries at
+        // (u[x], u[y]) (all of W, both triangles). Every weighted sum the gradient needs is then
+        // an inner product of Ω with a table (`⟨Ω, A_n⟩`, per node) or a bilinear form
+        // `fᵀ Ω h` of two per-time tables: per node, the products `Ω h` cost one pass over Ω,
+        // and per node pair only dot products over the times remain.
         let zero = C64::new(0.0, 0.0);
-        let mut entries: Vec<(usize, usize, f64, f64, f64)> = Vec::new();
+        let mut omega = vec![0.0; nu * nu];
+        let u = &lay.u;
         for d in 0..lay.n_outputs {
+            if lay.rows_of[d].is_empty() {
+                continue;
+            }
             for d2 in 0..lay.n_outputs {
-                // the weighted entries of this block: (x, y, t_i, t_j, ω)
-                entries.clear();
+                if lay.cols_of[d2].is_empty() {
+                    continue;
+                }
+                omega.iter_mut().for_each(|v| *v = 0.0);
+                let mut any = false;
                 for &i in &lay.rows_of[d] {
-                    let ti = lay.row_time(i);
+                    if lay.row_time(i) == 0.0 {
+                        continue;
+                    }
+                    let x = lay.row_u[i];
                     for &j in &lay.cols_of[d2] {
-                        if lay.symmetric && j < i {
+                        if lay.col_time(j) == 0.0 {
                             continue;
                         }
-                        let tj = lay.col_time(j);
-                        if ti == 0.0 || tj == 0.0 {
-                            continue;
-                        }
-                        let om = if lay.symmetric && i != j {
-                            w[(i, j)] + w[(j, i)]
-                        } else {
-                            w[(i, j)]
-                        };
-                        entries.push((lay.row_u[i], lay.col_u[j], ti, tj, om));
+                        omega[x * nu + lay.col_u[j]] += w[(i, j)];
+                        any = true;
                     }
                 }
-                if entries.is_empty() {
+                if !any {
                     continue;
                 }
                 let (r1, r2) = (&self.rules[d], &self.rules[d2]);
@@ -742,27 +853,60 @@ impl<'a> KernelEval<'a> {
                     let c = 0.5 * SQRT_PI * l;
                     let t1 = &self.tables[d * nq + q];
                     let t2 = &self.tables[d2 * nq + q];
+                    // per column node n: ⟨Ω, A_n⟩, ⟨Ω, ∂_l A_n⟩, ⟨Ω, ∂_g A_n⟩ and the products
+                    // Ω b_n, Ω ∂_l b_n, Ω ∂_g b_n, Ω e_n, Ω (u∘e_n)
+                    // (Ω is real, so a node that is the conjugate of another gets the conjugate
+                    // sums)
+                    let mut cols: Vec<ColSums> = Vec::with_capacity(n_range.len());
+                    for n in n_range.clone() {
+                        let sums = match r2.conj_of[n] {
+                            Some(src) if n_range.contains(&src) => cols[src - n_range.start].conj(),
+                            _ => ColSums::new(&omega, &t2[n], u, r2.moving),
+                        };
+                        cols.push(sums);
+                    }
                     let (mut sk, mut sl, mut sb1, mut sc1, mut sb2, mut sc2) =
                         (zero, zero, zero, zero, zero, zero);
                     for m in m_range.clone() {
-                        for n in n_range.clone() {
-                            let (tm, tn) = (&t1[m], &t2[n]);
-                            let (mut s_phi, mut s_phil, mut s_psi1, mut s_psi2) =
-                                (zero, zero, zero, zero);
-                            for &(x, y, ti, tj, om) in &entries {
-                                let kxy = x * nu + y;
-                                let kyx = y * nu + x;
-                                let (egx, egy, bx, by) = (tm.eg[x], tn.eg[y], tm.b[x], tn.b[y]);
-                                s_phi += om * (tn.a[kxy] + tm.a[kyx] - egx * by - egy * bx);
-                                s_phil += om
-                                    * (tn.al[kxy] + tm.al[kyx] - egx * tn.bl[y] - egy * tm.bl[x]);
-                                if r1.moving {
-                                    s_psi1 += om * (tm.ag[kyx] + ti * egx * by - egy * tm.bg[x]);
+                        let tm = &t1[m];
+                        // ⟨Ωᵀ, A_m⟩, ⟨Ωᵀ, ∂_l A_m⟩, ⟨Ωᵀ, ∂_g A_m⟩ (A_m[y][x] against Ω[x][y])
+                        let (mut beta, mut beta_l, mut beta_g) = (zero, zero, zero);
+                        for x in 0..nu {
+                            let orow = &omega[x * nu..(x + 1) * nu];
+                            for (y, &o) in orow.iter().enumerate() {
+                                if o == 0.0 {
+                                    continue;
                                 }
-                                if r2.moving {
-                                    s_psi2 += om * (tn.ag[kxy] + tj * egy * bx - egx * tn.bg[y]);
+                                let k = y * nu + x;
+                                beta += o * tm.a[k];
+                                beta_l += o * tm.al[k];
+                                if r1.moving {
+                                    beta_g += o * tm.ag[k];
                                 }
                             }
+                        }
+                        for (cs_n, n) in cols.iter().zip(n_range.clone()) {
+                            let dot = |f: &[C64], h: &[C64]| -> C64 {
+                                f.iter().zip(h).fold(zero, |acc, (a, b)| acc + a * b)
+                            };
+                            let s_phi = cs_n.a + beta - dot(&tm.eg, &cs_n.b) - dot(&tm.b, &cs_n.e);
+                            let s_phil =
+                                cs_n.al + beta_l - dot(&tm.eg, &cs_n.bl) - dot(&tm.bl, &cs_n.e);
+                            let s_psi1 = if r1.moving {
+                                let ue = u
+                                    .iter()
+                                    .zip(&tm.eg)
+                                    .zip(&cs_n.b)
+                                    .fold(zero, |acc, ((&ux, &e), &b)| acc + ux * e * b);
+                                beta_g + ue - dot(&tm.bg, &cs_n.e)
+                            } else {
+                                zero
+                            };
+                            let s_psi2 = if r2.moving {
+                                cs_n.ag + dot(&tm.b, &cs_n.ue) - dot(&tm.eg, &cs_n.bg)
+                            } else {
+                                zero
+                            };
                             let inv_s = 1.0 / (r1.z[m] + r2.z[n]);
                             let cs = c * inv_s;
                             let h = cs * s_phi; // Σ ω H
@@ -1084,5 +1228,63 @@ mod tests {
         };
         let (de, dk) = (dsum(&ex), dsum(&co));
         assert!((de - dk).norm() < 1e-12 * de.norm(), "{de} vs {dk}");
+    }
+
+    /// The entries as the per-node-pair sum of [`KernelEval::jacobian`]'s path computes them.
+    fn per_pair_values(ev: &KernelEval<'_>) -> Mat<f64> {
+        struct V(Mat<f64>, bool);
+        impl Sink for V {
+            fn entry(&mut self, i: usize, j: usize, v: f64, _: &[(usize, f64)]) {
+                self.0[(i, j)] = v;
+                if self.1 {
+                    self.0[(j, i)] = v;
+                }
+            }
+        }
+        let lay = ev.layout;
+        let mut s = V(Mat::zeros(lay.n_rows(), lay.n_cols()), lay.symmetric);
+        ev.assemble(&mut s, false);
+        s.0
+    }
+
+    #[test]
+    fn the_factored_matrix_equals_the_per_pair_sum_in_every_regime() {
+        // under-damped, over-damped, near-critical (contour rule) and critical outputs, on a
+        // grid and on a cross layout
+        let b = vec![2.0, 4.5, 8.0, 1.0, 3.0];
+        let c = vec![
+            1.0,
+            2.0 * (4.5f64 * (1.0 + 1e-9)).sqrt(),
+            9.0,
+            2.0,
+            2.0 * (3.0f64 * (1.0 - 1e-3)).sqrt(),
+        ];
+        let sens: Vec<Vec<f64>> = (0..5)
+            .map(|k| {
+                vec![
+                    ((k * 2) as f64 * 0.9).sin(),
+                    ((k * 2 + 1) as f64 * 0.9).cos(),
+                ]
+            })
+            .collect();
+        let p = LfmParams::new(b, c, sens, vec![0.8, 2.5]).unwrap();
+        let times: Vec<f64> = (0..9).map(|i| 0.25 * i as f64).collect();
+        let other: Vec<f64> = (0..6).map(|i| 0.1 + 0.37 * i as f64).collect();
+        for layout in [
+            Layout::grid(5, &times).unwrap(),
+            Layout::grid_cross(5, &times, &other).unwrap(),
+        ] {
+            let ev = KernelEval::new(&p, &layout, false).unwrap();
+            let (fast, pairs) = (ev.matrix(), per_pair_values(&ev));
+            let scale = (0..fast.nrows())
+                .flat_map(|i| (0..fast.ncols()).map(move |j| (i, j)))
+                .fold(0.0_f64, |m, (i, j)| m.max(pairs[(i, j)].abs()));
+            for i in 0..fast.nrows() {
+                for j in 0..fast.ncols() {
+                    let diff = (fast[(i, j)] - pairs[(i, j)]).abs();
+                    assert!(diff <= 1e-14 * scale, "({i}, {j}): {diff:e} of {scale:e}");
+                }
+            }
+        }
     }
 }
