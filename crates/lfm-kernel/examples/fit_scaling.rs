@@ -1,0 +1,135 @@
+//! Fit time at a given problem size, on synthetic data of that shape drawn from a random model
+//! (springs 3…8, dampers 1…2.6, lengthscales 1…2, sensitivities in [−1, 1], noise 1e-3).
+//! Without arguments: the mocap-sized problem of the speed issue with the default settings
+//! (2,262 frames asked, 2,244 drawn in three trajectories of whole segments, 12 outputs, 12 states, 3 forces, 10-frame segments, 4 restarts).
+//!
+//! ```text
+//! cargo run --release -p hmmlfm-lfm-kernel --example fit_scaling -- \
+//!     [--frames N] [--outputs D] [--states K] [--forces Q] [--segment-len S] \
+//!     [--n-init R] [--max-iter I] [--threads T] [--seed SEED]
+//! ```
+//! Prints one line: the shape, the wall time, the iterations and how the fit ended, and the
+//! time per EM iteration.
+
+#![allow(clippy::print_stdout, clippy::print_stderr)]
+
+use std::time::Instant;
+
+use lfm_kernel::{
+    FirstPoint, FitOptions, HmmLfm, LfmEmission, LfmError, LfmParams, LfmState, NoiseVar,
+    Trajectory, linspace,
+};
+
+fn main() -> Result<(), LfmError> {
+    let mut cfg = [
+        ("--frames", 2262usize),
+        ("--outputs", 12),
+        ("--states", 12),
+        ("--forces", 3),
+        ("--segment-len", 10),
+        ("--n-init", 4),
+        ("--max-iter", 100),
+        ("--threads", 0),
+        ("--seed", 0),
+    ];
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    for pair in args.chunks(2) {
+        let slot = cfg.iter_mut().find(|(name, _)| *name == pair[0]);
+        match (slot, pair.get(1).and_then(|v| v.parse().ok())) {
+            (Some(slot), Some(v)) => slot.1 = v,
+            _ => {
+                eprintln!(
+                    "fit_scaling: bad argument {:?} (see the example's header)",
+                    pair
+                );
+                std::process::exit(2);
+            }
+        }
+    }
+    let get = |name: &str| cfg.iter().find(|(n, _)| *n == name).map_or(0, |(_, v)| *v);
+    let (frames, d, k, q, s) = (
+        get("--frames"),
+        get("--outputs"),
+        get("--states"),
+        get("--forces"),
+        get("--segment-len"),
+    );
+    let states = (0..k)
+        .map(|i| {
+            let f = |j: usize| ((i * 31 + j * 7) as f64 * 0.37).sin();
+            let params = LfmParams::new(
+                (0..d).map(|j| 3.0 + 2.5 * (1.0 + f(j))).collect(),
+                (0..d).map(|j| 1.0 + 0.8 * (1.0 + f(j + 50))).collect(),
+                (0..d)
+                    .map(|j| (0..q).map(|r| f(j * q + r + 100)).collect())
+                    .collect(),
+                (0..q).map(|r| 1.0 + 0.5 * (1.0 + f(r + 200))).collect(),
+            )?;
+            Ok(LfmState {
+                params,
+                noise: NoiseVar::new(vec![1e-3; d])?,
+            })
+        })
+        .collect::<Result<Vec<_>, LfmError>>()?;
+    let emission = LfmEmission::new(linspace(0.1, 5.1, s), FirstPoint::Condition, states)?;
+    let stay = 0.8;
+    let a: Vec<Vec<f64>> = (0..k)
+        .map(|i| {
+            (0..k)
+                .map(|j| {
+                    if i == j {
+                        stay
+                    } else {
+                        (1.0 - stay) / (k - 1).max(1) as f64
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    let outputs: Vec<String> = (0..d).map(|j| format!("y{j}")).collect();
+    let truth = HmmLfm::from_parts(outputs, 1.0, vec![1.0 / k as f64; k], &a, emission)?;
+    // three trajectories (one for small sizes) sharing the frames
+    let n_traj = if frames >= 3 * (2 * s) { 3 } else { 1 };
+    let segments = ((frames / n_traj).saturating_sub(1) / (s - 1)).max(1);
+    let data: Vec<Trajectory> = (0..n_traj)
+        .map(|i| truth.sample(segments, 1000 + i as u64).map(|(y, _)| y))
+        .collect::<Result<_, _>>()?;
+    let total: usize = data.iter().map(Trajectory::n_frames).sum();
+    let options = FitOptions::new()
+        .n_states(k)
+        .n_forces(q)
+        .segment_len(s)
+        .n_init(get("--n-init"))
+        .max_iter(get("--max-iter"))
+        .seed(get("--seed") as u64);
+    let threads = get("--threads");
+    let start = Instant::now();
+    let fit = || HmmLfm::fit(&data, &options, |_| {});
+    let (_, report) = if threads > 0 {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("thread pool")
+            .install(fit)?
+    } else {
+        fit()?
+    };
+    let secs = start.elapsed().as_secs_f64();
+    let iterations: usize = report.restarts.iter().map(|r| r.iterations + 1).sum();
+    println!(
+        "frames {total} D {d} K {k} Q {q} S {s} threads {}: {secs:.2} s, {} iterations of \
+         restart {} ({}), {} restarts, {:.3} s per EM iteration, log-likelihood {:.2}",
+        if threads > 0 {
+            threads.to_string()
+        } else {
+            "all".into()
+        },
+        report.iterations,
+        report.restart,
+        report.termination,
+        report.restarts.len(),
+        secs / iterations as f64,
+        report.log_likelihood
+    );
+    Ok(())
+}
