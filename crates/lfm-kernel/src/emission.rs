@@ -11,6 +11,7 @@ use hmm::{Emission, LearnEmission, MStep, RowMatrix};
 use nalgebra::DVector;
 use rand::Rng;
 use rand_distr::StandardNormal;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::error::KernelError;
@@ -723,22 +724,37 @@ impl LearnEmission for LfmEmission {
                     c0 += c.ncols();
                 }
                 let assign = kmeans(&x, n_states, rng);
-                for k in 0..n_states {
-                    let members: Vec<usize> = (0..total).filter(|&a| assign[a] == k).collect();
-                    if members.is_empty() {
-                        continue;
-                    }
-                    let xm = Mat::<f64>::from_fn(s * d, members.len(), |i, j| x[(i, members[j])]);
-                    let scatter = &xm * xm.transpose();
-                    let start = em.states[k].clone();
-                    match em.optimise(&start, members.len() as f64, &scatter)? {
+                // one M-step per cluster, the clusters in parallel (each is independent of the
+                // others, so the result does not depend on the number of threads), installed
+                // in state order
+                let steps: Vec<Option<Result<MStep<LfmState>, LfmError>>> = {
+                    let em = &em;
+                    let x = &x;
+                    (0..n_states)
+                        .into_par_iter()
+                        .map(|k| {
+                            let members: Vec<usize> =
+                                (0..total).filter(|&a| assign[a] == k).collect();
+                            if members.is_empty() {
+                                return None;
+                            }
+                            let xm = Mat::<f64>::from_fn(s * d, members.len(), |i, j| {
+                                x[(i, members[j])]
+                            });
+                            let scatter = &xm * xm.transpose();
+                            Some(em.optimise(&em.states[k], members.len() as f64, &scatter))
+                        })
+                        .collect()
+                };
+                for (k, step) in steps.into_iter().enumerate() {
+                    if let Some(
                         MStep::Update(st)
                         | MStep::SolverFailed {
                             params: Some(st), ..
-                        } => {
-                            em.set_state(k, st)?;
-                        }
-                        _ => {}
+                        },
+                    ) = step.transpose()?
+                    {
+                        em.set_state(k, st)?;
                     }
                 }
             }
