@@ -10,64 +10,13 @@ use std::hint::black_box;
 use criterion::{Criterion, criterion_group, criterion_main};
 use faer::Mat;
 use lfm_kernel::gp::stats_objective;
-use lfm_kernel::{KernelEval, Layout, LfmParams, NoiseVar, kyy};
+use lfm_kernel::{KernelEval, Layout, NoiseVar, kyy};
 
-fn chi() -> Vec<f64> {
-    (0..20).map(|i| 0.1 + 5.0 * i as f64 / 19.0).collect()
-}
-
-/// D=4, Q=3, every output under-damped and away from critical damping.
-fn params_away() -> LfmParams {
-    LfmParams::new(
-        vec![2.0, 4.5, 8.0, 12.0],
-        vec![1.0, 2.5, 1.5, 3.0],
-        vec![
-            vec![1.0, -0.5, 0.3],
-            vec![0.2, 0.8, -0.4],
-            vec![-0.7, 0.1, 0.9],
-            vec![0.5, 0.5, 0.5],
-        ],
-        vec![1.0, 2.0, 0.5],
-    )
-    .expect("valid")
-}
-
-/// The same with two outputs near critical damping (gap 1e-9) and one over-damped.
-fn params_mixed() -> LfmParams {
-    let b = [2.0, 4.5, 8.0, 12.0];
-    let c = vec![
-        1.0,
-        2.0 * (4.5f64 * (1.0 + 1e-9)).sqrt(),
-        2.0 * (8.0f64 * (1.0 - 1e-9)).sqrt(),
-        9.0,
-    ];
-    LfmParams::new(
-        b.to_vec(),
-        c,
-        vec![
-            vec![1.0, -0.5, 0.3],
-            vec![0.2, 0.8, -0.4],
-            vec![-0.7, 0.1, 0.9],
-            vec![0.5, 0.5, 0.5],
-        ],
-        vec![1.0, 2.0, 0.5],
-    )
-    .expect("valid")
-}
-
-fn scatter(n: usize, d: usize) -> Mat<f64> {
-    let r = Mat::<f64>::from_fn(n, 200, |i, j| {
-        if i < d {
-            0.0
-        } else {
-            (((i * 7919 + j * 104_729) % 1000) as f64 / 1000.0 - 0.5) * 0.2
-        }
-    });
-    &r * r.transpose()
-}
+mod common;
+use common::{chi, params_away, params_mixed, params_mocap, scatter};
 
 fn bench(c: &mut Criterion) {
-    let times = chi();
+    let times = chi(20);
     let layout = Layout::grid(4, &times).expect("layout");
     let noise = NoiseVar::new(vec![5e-4, 5e-3, 2.5e-3, 8e-4]).expect("noise");
     let sc = scatter(layout.n_rows(), 4);
@@ -113,17 +62,8 @@ fn bench(c: &mut Criterion) {
 /// matrix), every output under-damped and away from critical damping.
 fn mocap_sized(c: &mut Criterion) {
     let d = 12;
-    let times: Vec<f64> = (0..10).map(|i| 0.1 + 5.0 * i as f64 / 9.0).collect();
-    let layout = Layout::grid(d, &times).expect("layout");
-    let p = LfmParams::new(
-        (0..d).map(|k| 2.0 + k as f64).collect(),
-        (0..d).map(|k| 0.5 + 0.25 * k as f64).collect(),
-        (0..d)
-            .map(|k| (0..3).map(|q| ((k * 3 + q) as f64 * 0.7).sin()).collect())
-            .collect(),
-        vec![1.0, 2.0, 0.5],
-    )
-    .expect("valid");
+    let layout = Layout::grid(d, &chi(10)).expect("layout");
+    let p = params_mocap();
     let noise = NoiseVar::new(vec![1e-3; d]).expect("noise");
     let sc = scatter(layout.n_rows(), d);
     let ev = KernelEval::new(&p, &layout, true).expect("eval");

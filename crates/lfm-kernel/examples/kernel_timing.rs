@@ -12,41 +12,17 @@ use faer::Mat;
 use lfm_kernel::gp::stats_objective;
 use lfm_kernel::{KernelEval, Layout, LfmParams, NoiseVar};
 use std::time::Instant;
+#[path = "../benches/common/mod.rs"]
+mod cases;
+
 fn params(d: usize, near: bool) -> LfmParams {
-    if d == 4 {
-        let c = if near {
-            vec![
-                1.0,
-                2.0 * (4.5f64 * (1.0 + 1e-9)).sqrt(),
-                2.0 * (8.0f64 * (1.0 - 1e-9)).sqrt(),
-                9.0,
-            ]
-        } else {
-            vec![1.0, 2.5, 1.5, 3.0]
-        };
-        return LfmParams::new(
-            vec![2.0, 4.5, 8.0, 12.0],
-            c,
-            vec![
-                vec![1.0, -0.5, 0.3],
-                vec![0.2, 0.8, -0.4],
-                vec![-0.7, 0.1, 0.9],
-                vec![0.5, 0.5, 0.5],
-            ],
-            vec![1.0, 2.0, 0.5],
-        )
-        .unwrap();
+    match (d, near) {
+        (4, false) => cases::params_away(),
+        (4, true) => cases::params_mixed(),
+        _ => cases::params_mocap(),
     }
-    LfmParams::new(
-        (0..d).map(|k| 2.0 + k as f64).collect(),
-        (0..d).map(|k| 0.5 + 0.25 * k as f64).collect(),
-        (0..d)
-            .map(|k| (0..3).map(|q| ((k * 3 + q) as f64 * 0.7).sin()).collect())
-            .collect(),
-        vec![1.0, 2.0, 0.5],
-    )
-    .unwrap()
 }
+
 fn main() {
     let usage = "usage: kernel_timing tables|matrix|contract|objective 4|12 [near]";
     let mode = std::env::args().nth(1).expect(usage);
@@ -56,23 +32,11 @@ fn main() {
         .expect(usage);
     let near = std::env::args().nth(3).is_some();
     let s = if d == 4 { 20 } else { 10 };
-    let times: Vec<f64> = (0..s)
-        .map(|i| 0.1 + 5.0 * i as f64 / (s - 1) as f64)
-        .collect();
-    let layout = Layout::grid(d, &times).unwrap();
+    let layout = Layout::grid(d, &cases::chi(s)).unwrap();
     let p = params(d, near);
     let noise = NoiseVar::new(vec![1e-3; d]).unwrap();
     let n = layout.n_rows();
-    let mut sc = Mat::<f64>::zeros(n, n);
-    for k in 0..200 {
-        for i in d..n {
-            for j in d..n {
-                let a = (((i * 7919 + k * 104_729) % 1000) as f64 / 1000.0 - 0.5) * 0.2;
-                let b = (((j * 7919 + k * 104_729) % 1000) as f64 / 1000.0 - 0.5) * 0.2;
-                sc[(i, j)] += a * b;
-            }
-        }
-    }
+    let sc = cases::scatter(n, d);
     let w = Mat::<f64>::from_fn(n, n, |i, j| 1.0 / (1.0 + (i + j) as f64));
     let ev = KernelEval::new(&p, &layout, true).unwrap();
     let reps = if near { 50 } else { 1000 };
