@@ -543,6 +543,33 @@ fn fold_ranges(r1: &Rule, r2: &Rule) -> (std::ops::Range<usize>, std::ops::Range
     }
 }
 
+/// For each node `a` of one rule (`own`, with tables `own_t`), its factored coefficient
+/// `Σ_b c(a, b)` and the vector `Σ_b c(a, b) b_b` over the times, summed over the nodes `b` of
+/// the other rule (see [`KernelEval::matrix`]).
+fn node_sums<'t>(
+    own: std::ops::Range<usize>,
+    other: std::ops::Range<usize>,
+    own_t: &'t [Table],
+    other_t: &[Table],
+    nu: usize,
+    coef: impl Fn(usize, usize) -> C64,
+) -> Vec<(&'t Table, C64, Vec<C64>)> {
+    let zero = C64::new(0.0, 0.0);
+    own.map(|a| {
+        let mut total = zero;
+        let mut v = vec![zero; nu];
+        for b in other.clone() {
+            let c = coef(a, b);
+            total += c;
+            for (vi, &bi) in v.iter_mut().zip(&other_t[b].b) {
+                *vi += c * bi;
+            }
+        }
+        (&own_t[a], total, v)
+    })
+    .collect()
+}
+
 /// The weighted sums of one column node's tables against a block's weights Ω (see
 /// [`KernelEval::contract`]): `⟨Ω, A⟩`, `⟨Ω, ∂_l A⟩`, `⟨Ω, ∂_g A⟩`, and the vectors over the
 /// row times `Ω b`, `Ω ∂_l b`, `Ω ∂_g b`, `Ω e`, `Ω (u∘e)` (`e = e^{−z u}`).
@@ -730,38 +757,12 @@ impl<'a> KernelEval<'a> {
                         let coef = |m: usize, n: usize| {
                             (fold * ss * c) * r1.w[m] * r2.w[n] / (r1.z[m] + r2.z[n])
                         };
-                        let zero = C64::new(0.0, 0.0);
-                        let col = n_range
-                            .clone()
-                            .map(|n| {
-                                let mut gamma = zero;
-                                let mut r = vec![zero; nu];
-                                for m in m_range.clone() {
-                                    let cmn = coef(m, n);
-                                    gamma += cmn;
-                                    for (rx, &bx) in r.iter_mut().zip(&t1[m].b) {
-                                        *rx += cmn * bx;
-                                    }
-                                }
-                                (&t2[n], gamma, r)
-                            })
-                            .collect();
-                        let row = m_range
-                            .clone()
-                            .map(|m| {
-                                let mut delta = zero;
-                                let mut pm = vec![zero; nu];
-                                for n in n_range.clone() {
-                                    let cmn = coef(m, n);
-                                    delta += cmn;
-                                    for (py, &by) in pm.iter_mut().zip(&t2[n].b) {
-                                        *py += cmn * by;
-                                    }
-                                }
-                                (&t1[m], delta, pm)
-                            })
-                            .collect();
-                        Force { col, row }
+                        Force {
+                            col: node_sums(n_range.clone(), m_range.clone(), t2, t1, nu, |n, m| {
+                                coef(m, n)
+                            }),
+                            row: node_sums(m_range.clone(), n_range.clone(), t1, t2, nu, coef),
+                        }
                     })
                     .collect();
                 // Re(a·b) without forming the imaginary part
