@@ -5,7 +5,7 @@
 //! ```text
 //! cargo run --release -p hmmlfm-lfm-kernel --example kernel_timing -- objective 12
 //! ```
-//! Arguments: `tables|matrix|contract|objective`, `4` (D = 4, S = 20) or `12` (D = 12,
+//! Arguments: `tables|matrix|contract|contract-blockwise|objective`, `4` (D = 4, S = 20) or `12` (D = 12,
 //! S = 10; both Q = 3), and optionally `near` (two outputs 1e-9 from critical damping, D = 4).
 #![allow(clippy::print_stdout)]
 use faer::Mat;
@@ -24,7 +24,8 @@ fn params(d: usize, near: bool) -> LfmParams {
 }
 
 fn main() {
-    let usage = "usage: kernel_timing tables|matrix|contract|objective 4|12 [near]";
+    let usage =
+        "usage: kernel_timing tables|matrix|contract|contract-blockwise|objective 4|12 [near]";
     let mode = std::env::args().nth(1).expect(usage);
     let d: usize = std::env::args()
         .nth(2)
@@ -51,6 +52,9 @@ fn main() {
             }
             "contract" => {
                 std::hint::black_box(ev.contract(w.as_ref()));
+            }
+            "contract-blockwise" => {
+                std::hint::black_box(ev.contract_blockwise(w.as_ref()));
             }
             _ => {
                 std::hint::black_box(

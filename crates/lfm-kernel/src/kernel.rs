@@ -301,6 +301,121 @@ pub fn grid_points(n_outputs: usize, times: &[f64]) -> (Vec<f64>, Vec<usize>) {
     (t, o)
 }
 
+/// Which product of Ω with a node's per-time table a [`ZCols`] column holds.
+const KB: usize = 0;
+const KBL: usize = 1;
+const KE: usize = 2;
+const KBG: usize = 3;
+const KUE: usize = 4;
+
+/// The products `Ω[:, block d'] · h` of the symmetric point-wise weights with every per-time
+/// table `h` of output d' (`b`, `∂_l b`, `e`, and for moving nodes `∂_g b`, `u∘e`), for each
+/// force and each node that is not the conjugate of another (a conjugate node's products are
+/// the conjugates: Ω is real). Column-major, real and imaginary parts in separate columns.
+struct ZCols {
+    data: Vec<f64>,
+    np: usize,
+    nu: usize,
+    nk: usize,
+    moving: bool,
+    /// `slot[q * n_nodes + n] = (column group, conjugated)`
+    slot: Vec<(usize, bool)>,
+    n_nodes: usize,
+}
+
+/// One block (`nu` entries) of a complex product column, possibly conjugated.
+struct ZView<'z> {
+    re: &'z [f64],
+    im: &'z [f64],
+    sign: f64,
+}
+
+impl ZView<'_> {
+    /// `Σ_x f[x] z[x]`
+    fn dot(&self, f: &[C64]) -> C64 {
+        let (mut re, mut im) = (0.0, 0.0);
+        for ((&fx, &zr), &zi) in f.iter().zip(self.re).zip(self.im) {
+            re += fx.re * zr - fx.im * zi * self.sign;
+            im += fx.re * zi * self.sign + fx.im * zr;
+        }
+        C64::new(re, im)
+    }
+}
+
+impl ZCols {
+    fn new(
+        om: &[f64],
+        np: usize,
+        nu: usize,
+        d2: usize,
+        rule: &Rule,
+        tables: &[Vec<Table>],
+        u: &[f64],
+    ) -> Self {
+        let nk = if rule.moving { 5 } else { 3 };
+        let n_nodes = rule.len();
+        let mut slot = vec![(0, false); tables.len() * n_nodes];
+        let mut own = Vec::new();
+        for (q, ts) in tables.iter().enumerate() {
+            if ts.is_empty() {
+                continue;
+            }
+            for n in 0..n_nodes {
+                slot[q * n_nodes + n] = match rule.conj_of[n] {
+                    Some(src) => (slot[q * n_nodes + src].0, true),
+                    None => {
+                        own.push(&ts[n]);
+                        (own.len() - 1, false)
+                    }
+                };
+            }
+        }
+        let ncr = 2 * nk * own.len();
+        let mut h = vec![0.0; nu * ncr];
+        for (o, t) in own.iter().enumerate() {
+            for y in 0..nu {
+                let vals = [t.b[y], t.bl[y], t.eg[y]];
+                let moving = [t.bg.get(y).copied().unwrap_or_default(), t.eg[y] * u[y]];
+                for (k, v) in vals.iter().chain(&moving).take(nk).enumerate() {
+                    let c = 2 * (o * nk + k);
+                    h[y * ncr + c] = v.re;
+                    h[y * ncr + c + 1] = v.im;
+                }
+            }
+        }
+        let mut data = vec![0.0; np * ncr];
+        if ncr > 0 {
+            // Ω is symmetric: its columns of block d' are its rows of block d'
+            let lhs =
+                MatRef::from_column_major_slice(&om[d2 * nu * np..(d2 + 1) * nu * np], np, nu);
+            let rhs = MatRef::from_row_major_slice(&h, nu, ncr);
+            let dst = faer::MatMut::from_column_major_slice_mut(&mut data, np, ncr);
+            faer::linalg::matmul::matmul(dst, faer::Accum::Replace, lhs, rhs, 1.0, faer::Par::Seq);
+        }
+        Self {
+            data,
+            np,
+            nu,
+            nk,
+            moving: rule.moving,
+            slot,
+            n_nodes,
+        }
+    }
+
+    /// Block `r` of the product of kind `k` for node `n` at force `q`.
+    fn col(&self, q: usize, n: usize, k: usize, r: usize) -> ZView<'_> {
+        let (o, conj) = self.slot[q * self.n_nodes + n];
+        let c = 2 * (o * self.nk + k);
+        let at = |c: usize| &self.data[c * self.np + r * self.nu..c * self.np + (r + 1) * self.nu];
+        ZView {
+            re: at(c),
+            im: at(c + 1),
+            sign: if conj { -1.0 } else { 1.0 },
+        }
+    }
+}
+
 /// A quadrature rule for the divided difference `F[g₁, g₂] = Σ_m w_m F(z_m)` of one output,
 /// with the derivatives of weights and nodes with respect to that output's `B` and `C`.
 #[derive(Debug, Clone)]
@@ -428,6 +543,19 @@ struct Table {
     al: Vec<C64>,
     bg: Vec<C64>,
     bl: Vec<C64>,
+    /// `A = T(Δ) − eb[x]·eg[y]`: a function of the time difference minus a rank-one term.
+    /// These are its parts: `eb` on the times and, per distinct difference, `T` of `A`, `∂_g A`
+    /// and `∂_l A` (the rank-one parts of the derivatives follow from `eb`, `eg` and `gx`).
+    eb: Vec<C64>,
+    td: Vec<C64>,
+    tdg: Vec<C64>,
+    tdl: Vec<C64>,
+    /// The rank-one parts' row vectors of `∂_l A` (`+ ebl[x]·eg[y]`) and `∂_g A`
+    /// (`+ eb[x]·(u∘eg)[y] − ebg[x]·eg[y]`).
+    ebl: Vec<C64>,
+    ebg: Vec<C64>,
+    /// `u∘eg`
+    ueg: Vec<C64>,
 }
 
 impl Table {
@@ -480,9 +608,11 @@ impl Table {
             a,
             b,
             eg,
+            eb,
             ..Self::default()
         };
         if !grads {
+            t.td = e1;
             return t;
         }
         let nul = nu_ * l; // ∂(ν²)/∂z = ν l
@@ -503,6 +633,22 @@ impl Table {
                     - two_over * (xav * (0.5 * z + dv * inv_l2) - xbv * (0.5 * z - u[x] * inv_l2));
             }
         }
+        t.tdg = (e1.iter().zip(&xa).zip(&layout.diffs))
+            .map(|((&e, &x), &dv)| e * (nul - dv) - (l * INV_SQRT_PI) * x)
+            .collect();
+        t.tdl = (e1.iter().zip(&xa).zip(&layout.diffs))
+            .map(|((&e, &x), &dv)| e * nuz - two_over * x * (0.5 * z + dv * inv_l2))
+            .collect();
+        t.td = e1;
+        t.ueg = t.eg.iter().zip(u).map(|(&e, &y)| e * y).collect();
+        // al = av·νz − (2/√π)(xa (z/2 + Δ/l²) − eg[y] gx[x] (z/2 − u[x]/l²)),
+        // ag = av·(νl − Δ) − (l/√π)(xa − eg[y] gx[x]), with Δ = u[y] − u[x]
+        t.ebl = (0..nu)
+            .map(|x| two_over * gx[x] * (0.5 * z - u[x] * inv_l2) - nuz * t.eb[x])
+            .collect();
+        t.ebg = (0..nu)
+            .map(|x| t.eb[x] * (nul + u[x]) - (l * INV_SQRT_PI) * gx[x])
+            .collect();
         let mut bg = Vec::with_capacity(nu);
         let mut bl = Vec::with_capacity(nu);
         for (yi, &y) in u.iter().enumerate() {
@@ -529,6 +675,13 @@ impl Table {
             al: c(&self.al),
             bg: c(&self.bg),
             bl: c(&self.bl),
+            eb: c(&self.eb),
+            td: c(&self.td),
+            tdg: c(&self.tdg),
+            tdl: c(&self.tdl),
+            ebl: c(&self.ebl),
+            ebg: c(&self.ebg),
+            ueg: c(&self.ueg),
         }
     }
 }
@@ -805,6 +958,202 @@ impl<'a> KernelEval<'a> {
     /// # Panics
     /// If the evaluation was built with `grads = false` or `w` has the wrong shape.
     pub fn contract(&self, w: MatRef<'_, f64>) -> Vec<f64> {
+        assert!(self.grads, "KernelEval::contract needs grads = true");
+        let lay = self.layout;
+        assert!(w.nrows() == lay.n_rows() && w.ncols() == lay.n_cols());
+        let p = self.params;
+        let nq = p.n_forces();
+        let nd = lay.n_outputs;
+        let nu = lay.u.len();
+        let np = nd * nu;
+        let u = &lay.u;
+        let zero = C64::new(0.0, 0.0);
+        let mut g = vec![0.0; p.n_params()];
+        // The contraction is linear in the entries, and the kernel is a symmetric function of
+        // its two points. So gather W on the points (output, distinct time) and symmetrise:
+        // Ω[(d,x)][(d',y)] = ½ Σ (W_ij + W_ji) over the entries at those points (entries at
+        // time zero, where K is identically zero, left out). Then the block (d', d) contributes
+        // what the block (d, d') does, and only d ≤ d' is summed.
+        let point = |u_idx: usize, d: usize| (u[u_idx] != 0.0).then_some(d * nu + u_idx);
+        let rows: Vec<Option<usize>> = lay
+            .row_u
+            .iter()
+            .zip(&lay.row_out)
+            .map(|(&x, &d)| point(x, d))
+            .collect();
+        let mut om = vec![0.0; np * np]; // column-major gather of W, then symmetrised
+        for (j, (&uj, &dj)) in lay.col_u.iter().zip(&lay.col_out).enumerate() {
+            let Some(c) = point(uj, dj) else { continue };
+            let dst = &mut om[c * np..(c + 1) * np];
+            for (&r, &v) in rows.iter().zip(w.col(j).iter()) {
+                if let Some(r) = r {
+                    dst[r] += v;
+                }
+            }
+        }
+        for r in 0..np {
+            for c in 0..r {
+                let v = 0.5 * (om[r * np + c] + om[c * np + r]);
+                om[r * np + c] = v;
+                om[c * np + r] = v;
+            }
+        }
+        // Ω per block on the distinct differences: od[(d·D + d')·n∆ + k] = Σ Ω_dd'[x][y] over
+        // u[y] − u[x] = diffs[k]. The difference part of every A table is summed against it.
+        let ndf = lay.diffs.len();
+        let mut od = vec![0.0; nd * nd * ndf];
+        let mut used = vec![false; nd * nd];
+        for d in 0..nd {
+            for d2 in 0..nd {
+                let dst = &mut od[(d * nd + d2) * ndf..(d * nd + d2 + 1) * ndf];
+                for x in 0..nu {
+                    let row = &om[(d * nu + x) * np + d2 * nu..(d * nu + x) * np + (d2 + 1) * nu];
+                    for (y, &o) in row.iter().enumerate() {
+                        if o != 0.0 {
+                            dst[lay.diff_idx[x * nu + y] as usize] += o;
+                            used[d * nd + d2] = true;
+                        }
+                    }
+                }
+            }
+        }
+        // Per node (output d', force q, root n) the products of Ω with its per-time tables,
+        // over every point: Ω b, Ω ∂_l b, Ω e, and when the node moves Ω ∂_g b, Ω (u∘e).
+        // One matrix product per output d' serves every node of d' at once.
+        let zs: Vec<ZCols> = (0..nd)
+            .map(|d2| {
+                ZCols::new(
+                    &om,
+                    np,
+                    nu,
+                    d2,
+                    &self.rules[d2],
+                    &self.tables[d2 * nq..(d2 + 1) * nq],
+                    u,
+                )
+            })
+            .collect();
+        // ⟨Ω_rc, A⟩, ⟨Ω_rc, ∂_l A⟩, ⟨Ω_rc, ∂_g A⟩ for node n of output c at force q: the
+        // difference part of A against the block's difference sums, the rank-one parts
+        // through Ω e and Ω (u∘e) on block r.
+        let a_sums = |r: usize, c: usize, q: usize, n: usize| {
+            let t = &self.tables[c * nq + q][n];
+            let z = &zs[c];
+            let odb = &od[(r * nd + c) * ndf..(r * nd + c + 1) * ndf];
+            let ze = z.col(q, n, KE, r);
+            let (mut a, mut al, mut ag) = (zero, zero, zero);
+            for (k, &o) in odb.iter().enumerate() {
+                a += o * t.td[k];
+                al += o * t.tdl[k];
+            }
+            a -= ze.dot(&t.eb);
+            al += ze.dot(&t.ebl);
+            if z.moving {
+                for (k, &o) in odb.iter().enumerate() {
+                    ag += o * t.tdg[k];
+                }
+                ag += z.col(q, n, KUE, r).dot(&t.eb) - ze.dot(&t.ebg);
+            }
+            (a, al, ag)
+        };
+        for d in 0..nd {
+            if self.tables[d * nq].is_empty() {
+                continue;
+            }
+            for d2 in d..nd {
+                if self.tables[d2 * nq].is_empty() || !(used[d * nd + d2] || used[d2 * nd + d]) {
+                    continue;
+                }
+                let mult = if d == d2 { 1.0 } else { 2.0 };
+                let (r1, r2) = (&self.rules[d], &self.rules[d2]);
+                let (m_range, n_range, fold) = fold_ranges(r1, r2);
+                for q in 0..nq {
+                    let l = p.lengthscale()[q];
+                    let c = 0.5 * SQRT_PI * l;
+                    let t1 = &self.tables[d * nq + q];
+                    let mut cols: Vec<(C64, C64, C64)> = Vec::with_capacity(n_range.len());
+                    for n in n_range.clone() {
+                        let v = match r2.conj_of[n] {
+                            Some(src) if n_range.contains(&src) => {
+                                let (a, al, ag) = cols[src - n_range.start];
+                                (a.conj(), al.conj(), ag.conj())
+                            }
+                            _ => a_sums(d, d2, q, n),
+                        };
+                        cols.push(v);
+                    }
+                    let (mut sk, mut sl, mut sb1, mut sc1, mut sb2, mut sc2) =
+                        (zero, zero, zero, zero, zero, zero);
+                    for m in m_range.clone() {
+                        let tm = &t1[m];
+                        // ⟨Ωᵀ, A_m⟩ = ⟨Ω_{d'd}, A_m⟩ (Ω is symmetric)
+                        let (beta, beta_l, beta_g) = a_sums(d2, d, q, m);
+                        for (&(ca, cal, cag), n) in cols.iter().zip(n_range.clone()) {
+                            let z2 = &zs[d2];
+                            let (zb, zbl, ze) = (
+                                z2.col(q, n, KB, d),
+                                z2.col(q, n, KBL, d),
+                                z2.col(q, n, KE, d),
+                            );
+                            let s_phi = ca + beta - zb.dot(&tm.eg) - ze.dot(&tm.b);
+                            let s_phil = cal + beta_l - zbl.dot(&tm.eg) - ze.dot(&tm.bl);
+                            let s_psi1 = if r1.moving {
+                                beta_g + zb.dot(&tm.ueg) - ze.dot(&tm.bg)
+                            } else {
+                                zero
+                            };
+                            let s_psi2 = if r2.moving {
+                                cag + z2.col(q, n, KUE, d).dot(&tm.b)
+                                    - z2.col(q, n, KBG, d).dot(&tm.eg)
+                            } else {
+                                zero
+                            };
+                            let inv_s = 1.0 / (r1.z[m] + r2.z[n]);
+                            let cs = c * inv_s;
+                            let h = cs * s_phi; // Σ ω H
+                            let (w1, w2) = (r1.w[m], r2.w[n]);
+                            let ww = w1 * w2;
+                            sk += ww * h;
+                            sl += ww * (h / l + cs * s_phil);
+                            if r1.moving {
+                                let hz = -h * inv_s + cs * s_psi1;
+                                sb1 += (r1.wb[m] * h + w1 * r1.zb[m] * hz) * w2;
+                                sc1 += (r1.wc[m] * h + w1 * r1.zc[m] * hz) * w2;
+                            } else {
+                                sb1 += r1.wb[m] * w2 * h;
+                                sc1 += r1.wc[m] * w2 * h;
+                            }
+                            if r2.moving {
+                                let hz2 = -h * inv_s + cs * s_psi2;
+                                sb2 += w1 * (r2.wb[n] * h + w2 * r2.zb[n] * hz2);
+                                sc2 += w1 * (r2.wc[n] * h + w2 * r2.zc[n] * hz2);
+                            } else {
+                                sb2 += w1 * r2.wb[n] * h;
+                                sc2 += w1 * r2.wc[n] * h;
+                            }
+                        }
+                    }
+                    let (s1, s2) = (p.sensitivity(d, q), p.sensitivity(d2, q));
+                    let ss = s1 * s2;
+                    let f = fold * mult;
+                    let k0 = f * sk.re;
+                    g[p.index_sensitivity(d, q)] += s2 * k0;
+                    g[p.index_sensitivity(d2, q)] += s1 * k0;
+                    g[p.index_lengthscale(q)] += ss * f * sl.re;
+                    g[p.index_spring(d)] += ss * f * sb1.re;
+                    g[p.index_damper(d)] += ss * f * sc1.re;
+                    g[p.index_spring(d2)] += ss * f * sb2.re;
+                    g[p.index_damper(d2)] += ss * f * sc2.re;
+                }
+            }
+        }
+        g
+    }
+
+    /// [`KernelEval::contract`] block by block on the full tables (the previous
+    /// implementation, kept as an independent check and for benchmarks).
+    #[doc(hidden)]
+    pub fn contract_blockwise(&self, w: MatRef<'_, f64>) -> Vec<f64> {
         assert!(self.grads, "KernelEval::contract needs grads = true");
         let lay = self.layout;
         assert!(w.nrows() == lay.n_rows() && w.ncols() == lay.n_cols());
@@ -1285,6 +1634,57 @@ mod tests {
                     let diff = (fast[(i, j)] - pairs[(i, j)]).abs();
                     assert!(diff <= 1e-14 * scale, "({i}, {j}): {diff:e} of {scale:e}");
                 }
+            }
+        }
+    }
+
+    /// The parameters of the regime test: under-damped, over-damped, near-critical (contour
+    /// rule) and critical outputs, two forces.
+    fn regime_params() -> LfmParams {
+        let b = vec![2.0, 4.5, 8.0, 1.0, 3.0];
+        let c = vec![
+            1.0,
+            2.0 * (4.5f64 * (1.0 + 1e-9)).sqrt(),
+            9.0,
+            2.0,
+            2.0 * (3.0f64 * (1.0 - 1e-3)).sqrt(),
+        ];
+        let sens: Vec<Vec<f64>> = (0..5)
+            .map(|k| {
+                vec![
+                    ((k * 2) as f64 * 0.9).sin(),
+                    ((k * 2 + 1) as f64 * 0.9).cos(),
+                ]
+            })
+            .collect();
+        LfmParams::new(b, c, sens, vec![0.8, 2.5]).unwrap()
+    }
+
+    #[test]
+    fn the_point_wise_contraction_equals_the_block_wise_one_in_every_regime() {
+        let p = regime_params();
+        let times: Vec<f64> = (0..9).map(|i| 0.25 * i as f64).collect();
+        let other: Vec<f64> = (0..6).map(|i| 0.1 + 0.37 * i as f64).collect();
+        // a layout with outputs observed at different times, one output absent
+        let (t_mixed, o_mixed): (Vec<f64>, Vec<usize>) = (0..14)
+            .map(|i| (0.3 * (i / 2) as f64, [0, 2, 3, 4][i % 4]))
+            .unzip();
+        for layout in [
+            Layout::grid(5, &times).unwrap(),
+            Layout::grid_cross(5, &times, &other).unwrap(),
+            Layout::symmetric(5, &t_mixed, &o_mixed).unwrap(),
+        ] {
+            let ev = KernelEval::new(&p, &layout, true).unwrap();
+            // a weight matrix that is not symmetric
+            let w = Mat::<f64>::from_fn(layout.n_rows(), layout.n_cols(), |i, j| {
+                ((i * 7 + j * 3) as f64 * 0.37).sin() + 0.1 * i as f64
+            });
+            let (fast, slow) = (ev.contract(w.as_ref()), ev.contract_blockwise(w.as_ref()));
+            for (k, (a, b)) in fast.iter().zip(&slow).enumerate() {
+                assert!(
+                    (a - b).abs() <= 1e-12 * (1.0 + b.abs()),
+                    "parameter {k}: {a} vs {b}"
+                );
             }
         }
     }
