@@ -386,11 +386,18 @@ impl ZCols {
         let mut data = vec![0.0; np * ncr];
         if ncr > 0 {
             // Ω is symmetric: its columns of block d' are its rows of block d'
-            let lhs =
-                MatRef::from_column_major_slice(&om[d2 * nu * np..(d2 + 1) * nu * np], np, nu);
-            let rhs = MatRef::from_row_major_slice(&h, nu, ncr);
-            let dst = faer::MatMut::from_column_major_slice_mut(&mut data, np, ncr);
-            faer::linalg::matmul::matmul(dst, faer::Accum::Replace, lhs, rhs, 1.0, faer::Par::Seq);
+            for y in 0..nu {
+                let orow = &om[(d2 * nu + y) * np..(d2 * nu + y + 1) * np];
+                for c in 0..ncr {
+                    let hv = h[y * ncr + c];
+                    if hv == 0.0 {
+                        continue;
+                    }
+                    for (z, &o) in data[c * np..(c + 1) * np].iter_mut().zip(orow) {
+                        *z += o * hv;
+                    }
+                }
+            }
         }
         Self {
             data,
@@ -881,66 +888,116 @@ impl<'a> KernelEval<'a> {
         let p = self.params;
         let nq = p.n_forces();
         let nu = lay.u.len();
+        let ndf = lay.diffs.len();
+        let zero = C64::new(0.0, 0.0);
         let mut k = Mat::<f64>::zeros(lay.n_rows(), lay.n_cols());
-        // Within a block of outputs (d, d2) and a force q, with c_mn = fold S S' c w_m w_n /
+        // Within a block of outputs (d, d') and a force q, with c_mn = fold S S' c w_m w_n /
         // (z_m + z_n), an entry is Re of
         //   Σ_n γ_n A_n[x][y] + Σ_m δ_m A_m[y][x] − Σ_m e_m[x] P_m[y] − Σ_n e_n[y] R_n[x]
-        // with γ_n = Σ_m c_mn, δ_m = Σ_n c_mn, P_m = Σ_n c_mn b_n, R_n = Σ_m c_mn b_m: per
-        // entry one term per node instead of one per node pair.
-        struct Force<'t> {
-            col: Vec<(&'t Table, C64, Vec<C64>)>, // (A_n, γ_n, R_n)
-            row: Vec<(&'t Table, C64, Vec<C64>)>, // (A_m, δ_m, P_m)
-        }
+        // with γ_n = Σ_m c_mn, δ_m = Σ_n c_mn, P_m = Σ_n c_mn b_n, R_n = Σ_m c_mn b_m. Each
+        // A = T(u[y] − u[x]) − eb[x] e[y] is a function of the time difference minus a rank-one
+        // term, so the block is two functions of the difference (summed over nodes and forces)
+        // minus a sum of rank-one terms:
+        //   Re[Tc(Δ_xy) + Tr(Δ_yx) − Σ_n (γ_n eb_n + R_n)[x] e_n[y] − Σ_m e_m[x] (δ_m eb_m + P_m)[y]].
+        // e = e^{−z u} does not depend on the force, and Re(f ē) = Re(f̄ e): every rank-one
+        // term of a node, over all forces, and of its conjugate folds into one.
+        let mut tc = vec![zero; ndf];
+        let mut tr = vec![zero; ndf];
+        // (e, f) of the rank-one terms f[x] e[y] (column nodes) and e[x] f[y] (row nodes)
+        let mut cols: Vec<(usize, Vec<C64>)> = Vec::new();
+        let mut rows: Vec<(usize, Vec<C64>)> = Vec::new();
+        let mut blk = vec![0.0; nu * nu];
         for d in 0..lay.n_outputs {
             if lay.rows_of[d].is_empty() {
                 continue;
             }
             for d2 in 0..lay.n_outputs {
-                if lay.cols_of[d2].is_empty() {
+                if lay.cols_of[d2].is_empty() || (lay.symmetric && d2 < d) {
                     continue;
                 }
                 let (r1, r2) = (&self.rules[d], &self.rules[d2]);
                 let (m_range, n_range, fold) = fold_ranges(r1, r2);
-                let forces: Vec<Force<'_>> = (0..nq)
-                    .map(|q| {
-                        let ss = p.sensitivity(d, q) * p.sensitivity(d2, q);
-                        let c = 0.5 * SQRT_PI * p.lengthscale()[q];
-                        let t1 = &self.tables[d * nq + q];
-                        let t2 = &self.tables[d2 * nq + q];
-                        let coef = |m: usize, n: usize| {
-                            (fold * ss * c) * r1.w[m] * r2.w[n] / (r1.z[m] + r2.z[n])
-                        };
-                        Force {
-                            col: node_sums(n_range.clone(), m_range.clone(), t2, t1, nu, |n, m| {
-                                coef(m, n)
-                            }),
-                            row: node_sums(m_range.clone(), n_range.clone(), t1, t2, nu, coef),
+                tc.iter_mut().for_each(|v| *v = zero);
+                tr.iter_mut().for_each(|v| *v = zero);
+                cols.clear();
+                rows.clear();
+                for n in n_range.clone() {
+                    if r2.conj_of[n].is_none() {
+                        cols.push((n, vec![zero; nu]));
+                    }
+                }
+                for m in m_range.clone() {
+                    rows.push((m, vec![zero; nu]));
+                }
+                for q in 0..nq {
+                    let ss = p.sensitivity(d, q) * p.sensitivity(d2, q);
+                    let c = 0.5 * SQRT_PI * p.lengthscale()[q];
+                    let t1 = &self.tables[d * nq + q];
+                    let t2 = &self.tables[d2 * nq + q];
+                    let coef =
+                        |m: usize, n: usize| (fold * ss * c) * r1.w[m] * r2.w[n] / (r1.z[m] + r2.z[n]);
+                    let col_sums =
+                        node_sums(n_range.clone(), m_range.clone(), t2, t1, nu, |n, m| coef(m, n));
+                    for ((tn, gamma, rn), n) in col_sums.into_iter().zip(n_range.clone()) {
+                        for (v, &t) in tc.iter_mut().zip(&tn.td) {
+                            *v += gamma * t;
                         }
-                    })
-                    .collect();
-                // Re(a·b) without forming the imaginary part
+                        let (own, conj) = match r2.conj_of[n] {
+                            Some(src) => (src, true),
+                            None => (n, false),
+                        };
+                        let acc = &mut cols.iter_mut().find(|c| c.0 == own).expect("own node").1;
+                        for (x, a) in acc.iter_mut().enumerate() {
+                            let f = gamma * tn.eb[x] + rn[x];
+                            *a += if conj { f.conj() } else { f };
+                        }
+                    }
+                    let row_sums = node_sums(m_range.clone(), n_range.clone(), t1, t2, nu, coef);
+                    for ((tm, delta, pm), (_, acc)) in row_sums.into_iter().zip(rows.iter_mut()) {
+                        for (v, &t) in tr.iter_mut().zip(&tm.td) {
+                            *v += delta * t;
+                        }
+                        for (y, a) in acc.iter_mut().enumerate() {
+                            *a += delta * tm.eb[y] + pm[y];
+                        }
+                    }
+                }
+                let (e1, e2) = (&self.tables[d * nq], &self.tables[d2 * nq]);
                 let re = |a: C64, b: C64| a.re * b.re - a.im * b.im;
+                // the block on the distinct times
+                for x in 0..nu {
+                    let row = &mut blk[x * nu..(x + 1) * nu];
+                    for (y, v) in row.iter_mut().enumerate() {
+                        *v = tc[lay.diff_idx[x * nu + y] as usize].re
+                            + tr[lay.diff_idx[y * nu + x] as usize].re;
+                    }
+                    for (n, f) in &cols {
+                        let (fx, e) = (f[x], &e2[*n].eg);
+                        for (v, &ey) in row.iter_mut().zip(e) {
+                            *v -= re(fx, ey);
+                        }
+                    }
+                    for (m, f) in &rows {
+                        let ex = e1[*m].eg[x];
+                        for (v, &fy) in row.iter_mut().zip(f) {
+                            *v -= re(ex, fy);
+                        }
+                    }
+                }
                 for &i in &lay.rows_of[d] {
-                    let ti = lay.row_time(i);
                     let x = lay.row_u[i];
+                    if lay.u[x] == 0.0 {
+                        continue;
+                    }
                     for &j in &lay.cols_of[d2] {
-                        if lay.symmetric && j < i {
+                        if lay.symmetric && d2 == d && j < i {
                             continue;
                         }
-                        let tj = lay.col_time(j);
-                        let mut v = 0.0;
-                        if ti != 0.0 && tj != 0.0 {
-                            let y = lay.col_u[j];
-                            let (kxy, kyx) = (x * nu + y, y * nu + x);
-                            for f in &forces {
-                                for (tn, gamma, r) in &f.col {
-                                    v += re(*gamma, tn.a[kxy]) - re(tn.eg[y], r[x]);
-                                }
-                                for (tm, delta, pm) in &f.row {
-                                    v += re(*delta, tm.a[kyx]) - re(tm.eg[x], pm[y]);
-                                }
-                            }
+                        let y = lay.col_u[j];
+                        if lay.u[y] == 0.0 {
+                            continue;
                         }
+                        let v = blk[x * nu + y];
                         k[(i, j)] = v;
                         if lay.symmetric {
                             k[(j, i)] = v;
