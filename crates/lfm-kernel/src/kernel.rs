@@ -23,9 +23,9 @@
 //!   `2e^P − exp(P − z²)·erfcx(−z)` when `Re z < 0`, where `Re P ≤ 0`: nothing overflows.
 //! - The divided difference is taken with the explicit two-node rule when the roots are well
 //!   separated, and by Cauchy's integral `F[g₁,g₂] = (1/2πi)∮ F(z)/(z² − Cz + B) dz` on a circle
-//!   around `a` (32-point trapezoidal rule, spectrally accurate: the error is about `(|δ|/r)^32`, and the
-//!   switch to it at `|δ| = 0.3 r`, `r = min(max(2/t_max, C/20), C/4)`, keeps the explicit rule's
-//!   cancellation below about `1e-14`) when `|δ|` is small, including
+//!   around `a` (24-point trapezoidal rule, spectrally accurate: the error is about `(|δ|/r)^24`, and the
+//!   switch to it at `|δ| = 0.2 r`, `r = min(max(2/t_max, C/20), C/4)`, keeps the explicit rule's
+//!   cancellation to about `1e-14`) when `|δ|` is small, including
 //!   `δ = 0` (critical damping). No branch divides by `ω`.
 //! - Derivatives with respect to `B` and `C` act on the rule's weights (and, for the explicit
 //!   rule, on its nodes through `∂H/∂g`); derivatives with respect to `l` are analytic.
@@ -43,9 +43,9 @@ use crate::params::{LfmParams, NoiseVar};
 const SQRT_PI: f64 = 1.772_453_850_905_516;
 const INV_SQRT_PI: f64 = 0.564_189_583_547_756_3;
 /// Number of trapezoidal nodes of the Cauchy-integral rule near critical damping.
-const CONTOUR_NODES: usize = 32;
+const CONTOUR_NODES: usize = 24;
 /// The contour rule is used when `|δ| < CONTOUR_SWITCH · r`.
-const CONTOUR_SWITCH: f64 = 0.3;
+const CONTOUR_SWITCH: f64 = 0.2;
 /// Contour radius `r = min(max(CONTOUR_RADIUS_T / t_max, a/10), a/2)`: large enough that the
 /// explicit rule is accurate beyond the switch, small enough that `F` grows only by about
 /// `e^{r t}` on it where its `e^{−gt}` parts matter.
@@ -934,10 +934,13 @@ impl<'a> KernelEval<'a> {
                     let c = 0.5 * SQRT_PI * p.lengthscale()[q];
                     let t1 = &self.tables[d * nq + q];
                     let t2 = &self.tables[d2 * nq + q];
-                    let coef =
-                        |m: usize, n: usize| (fold * ss * c) * r1.w[m] * r2.w[n] / (r1.z[m] + r2.z[n]);
+                    let coef = |m: usize, n: usize| {
+                        (fold * ss * c) * r1.w[m] * r2.w[n] / (r1.z[m] + r2.z[n])
+                    };
                     let col_sums =
-                        node_sums(n_range.clone(), m_range.clone(), t2, t1, nu, |n, m| coef(m, n));
+                        node_sums(n_range.clone(), m_range.clone(), t2, t1, nu, |n, m| {
+                            coef(m, n)
+                        });
                     for ((tn, gamma, rn), n) in col_sums.into_iter().zip(n_range.clone()) {
                         for (v, &t) in tc.iter_mut().zip(&tn.td) {
                             *v += gamma * t;
@@ -1614,8 +1617,10 @@ mod tests {
 
     #[test]
     fn contour_and_explicit_rules_agree_on_an_exponential() {
-        // F = e^{−gs}: the divided difference at (g1, g2) has the closed form.
-        let (b, c) = (1.0_f64, 2.02_f64);
+        // F = e^{−gs}: the divided difference at (g1, g2) has the closed form. |δ| = 0.1 is
+        // just inside the switch (0.2 r, r = 0.5025), where the contour rule is least accurate
+        // and the explicit one most.
+        let (b, c) = (1.0_f64, 2.01_f64);
         let s = 1.7;
         let t_max = 1.0_f64;
         let a = 0.5 * c;
