@@ -566,7 +566,7 @@ struct Table {
 }
 
 impl Table {
-    fn build(z: C64, l: f64, layout: &Layout, grads: bool) -> Self {
+    fn build(z: C64, l: f64, layout: &Layout, grads: bool, full: bool) -> Self {
         let u = &layout.u;
         let nu = u.len();
         let nu_ = C64::new(0.0, 0.0) + z * (0.5 * l); // ν = z l / 2
@@ -604,8 +604,8 @@ impl Table {
             b.push(e3 - e * erfcx_nu);
             xc.push(g);
         }
-        let mut a = vec![C64::new(0.0, 0.0); nu * nu];
-        for (x, &ebx) in eb.iter().enumerate() {
+        let mut a = vec![C64::new(0.0, 0.0); if full { nu * nu } else { 0 }];
+        for (x, &ebx) in eb.iter().enumerate().filter(|_| full) {
             for (y, &egy) in eg.iter().enumerate() {
                 let k = x * nu + y;
                 a[k] = e1[layout.diff_idx[k] as usize] - egy * ebx;
@@ -625,9 +625,10 @@ impl Table {
         let nul = nu_ * l; // ∂(ν²)/∂z = ν l
         let nuz = nu_ * z; // ∂(ν²)/∂l = ν z
         let two_over = 2.0 * INV_SQRT_PI;
-        let mut ag = vec![C64::new(0.0, 0.0); nu * nu];
-        let mut al = vec![C64::new(0.0, 0.0); nu * nu];
-        for x in 0..nu {
+        let nfull = if full { nu } else { 0 };
+        let mut ag = vec![C64::new(0.0, 0.0); nfull * nfull];
+        let mut al = vec![C64::new(0.0, 0.0); nfull * nfull];
+        for x in 0..nfull {
             for y in 0..nu {
                 let k = x * nu + y;
                 let di = layout.diff_idx[k] as usize;
@@ -826,6 +827,9 @@ pub struct KernelEval<'a> {
     /// `tables[(d * q_count + q)][m]`
     tables: Vec<Vec<Table>>,
     grads: bool,
+    /// The tables include the full `S × S` arrays of `A`, `∂_g A`, `∂_l A` (only the per-pair
+    /// paths, [`KernelEval::jacobian`] and [`KernelEval::contract_blockwise`], read them).
+    full: bool,
 }
 
 impl<'a> KernelEval<'a> {
@@ -839,6 +843,20 @@ impl<'a> KernelEval<'a> {
         params: &'a LfmParams,
         layout: &'a Layout,
         grads: bool,
+    ) -> Result<Self, KernelError> {
+        Self::build(params, layout, grads, false)
+    }
+
+    /// The same evaluation with the full per-node arrays, for the per-pair paths.
+    fn with_full_tables(&self) -> Self {
+        Self::build(self.params, self.layout, self.grads, true).expect("checked by new")
+    }
+
+    fn build(
+        params: &'a LfmParams,
+        layout: &'a Layout,
+        grads: bool,
+        full: bool,
     ) -> Result<Self, KernelError> {
         let d = params.n_outputs();
         if layout.n_outputs != d {
@@ -865,7 +883,7 @@ impl<'a> KernelEval<'a> {
                     for m in 0..rule.len() {
                         let t = match rule.conj_of[m] {
                             Some(src) => ts[src].conj(),
-                            None => Table::build(rule.z[m], l, layout, grads),
+                            None => Table::build(rule.z[m], l, layout, grads, full),
                         };
                         ts.push(t);
                     }
@@ -879,6 +897,7 @@ impl<'a> KernelEval<'a> {
             rules,
             tables,
             grads,
+            full,
         })
     }
 
@@ -1215,6 +1234,9 @@ impl<'a> KernelEval<'a> {
     #[doc(hidden)]
     pub fn contract_blockwise(&self, w: MatRef<'_, f64>) -> Vec<f64> {
         assert!(self.grads, "KernelEval::contract needs grads = true");
+        if !self.full {
+            return self.with_full_tables().contract_blockwise(w);
+        }
         let lay = self.layout;
         assert!(w.nrows() == lay.n_rows() && w.ncols() == lay.n_cols());
         let p = self.params;
@@ -1366,6 +1388,9 @@ impl<'a> KernelEval<'a> {
     /// If the evaluation was built with `grads = false`.
     pub fn jacobian(&self) -> Vec<Mat<f64>> {
         assert!(self.grads, "KernelEval::jacobian needs grads = true");
+        if !self.full {
+            return self.with_full_tables().jacobian();
+        }
         let (nr, nc) = (self.layout.n_rows(), self.layout.n_cols());
         struct J {
             j: Vec<Mat<f64>>,
@@ -1655,7 +1680,7 @@ mod tests {
         }
         let lay = ev.layout;
         let mut s = V(Mat::zeros(lay.n_rows(), lay.n_cols()), lay.symmetric);
-        ev.assemble(&mut s, false);
+        ev.with_full_tables().assemble(&mut s, false);
         s.0
     }
 
