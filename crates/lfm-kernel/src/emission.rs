@@ -89,6 +89,14 @@ pub struct MStepOptions {
     pub max_iter: u64,
     /// L-BFGS memory.
     pub memory: usize,
+    /// Warm-started M-steps: each state's L-BFGS starts from the curvature pairs (its
+    /// inverse-Hessian approximation) left by that state's previous M-step in the same fit,
+    /// instead of from the identity. The objective changes little between EM iterations, so
+    /// the remembered curvature stays a good model of it: the M-step gets much closer to its
+    /// maximum in the same number of iterations, and EM needs far fewer of them (BENCHMARKS.md:
+    /// the mocap-sized fit converges in 40 iterations instead of not in 100). Every M-step
+    /// still only accepts a point that improves its objective, so EM stays monotone.
+    pub warm_start: bool,
 }
 
 impl Default for MStepOptions {
@@ -96,7 +104,39 @@ impl Default for MStepOptions {
         Self {
             max_iter: crate::options::defaults::M_STEP_MAX_ITER,
             memory: crate::options::defaults::M_STEP_MEMORY,
+            warm_start: crate::options::defaults::M_STEP_WARM_START,
         }
+    }
+}
+
+/// The L-BFGS solver of the M-step, with its curvature pairs.
+type MStepSolver =
+    LBFGS<MoreThuenteLineSearch<DVector<f64>, DVector<f64>, f64>, DVector<f64>, DVector<f64>, f64>;
+
+/// Each state's M-step solver as its last M-step left it (see [`MStepOptions::warm_start`]).
+/// Memory of the fit in progress, not part of the model: a clone starts without it.
+struct WarmStarts(Vec<Mutex<Option<MStepSolver>>>);
+
+impl WarmStarts {
+    fn new(n_states: usize) -> Self {
+        Self((0..n_states).map(|_| Mutex::new(None)).collect())
+    }
+}
+
+impl Clone for WarmStarts {
+    fn clone(&self) -> Self {
+        Self::new(self.0.len())
+    }
+}
+
+impl std::fmt::Debug for WarmStarts {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let warm = self
+            .0
+            .iter()
+            .filter(|m| m.lock().map(|s| s.is_some()).unwrap_or(false))
+            .count();
+        write!(f, "WarmStarts({warm} of {} states)", self.0.len())
     }
 }
 
@@ -141,6 +181,7 @@ pub struct LfmEmission {
     factors: Vec<Cholesky>,
     m_step: MStepOptions,
     noise_floor: f64,
+    warm: WarmStarts,
 }
 
 /// Posterior-weighted sufficient statistics of every state: `N_k = Σ γ` and
@@ -213,6 +254,7 @@ impl LfmEmission {
             chi,
             layout,
             first_point,
+            warm: WarmStarts::new(states.len()),
             states,
             factors,
             m_step: MStepOptions::default(),
@@ -524,6 +566,7 @@ impl LfmEmission {
         start: &LfmState,
         n: f64,
         scatter: &Mat<f64>,
+        warm: Option<&Mutex<Option<MStepSolver>>>,
     ) -> Result<MStep<LfmState>, LfmError> {
         let leading = match self.first_point {
             FirstPoint::Condition => self.n_outputs(),
@@ -547,19 +590,31 @@ impl LfmEmission {
             // noise floor): nothing to compare against, keep them.
             Err(_) => return Ok(MStep::Keep),
         };
-        let solver = LBFGS::new(MoreThuenteLineSearch::new(), self.m_step.memory)
-            .with_tolerance_grad(1e-9)
-            .and_then(|s| s.with_tolerance_cost(1e-13))
-            .expect("valid L-BFGS tolerances");
+        let warm = warm.filter(|_| self.m_step.warm_start);
+        let remembered = warm.and_then(|w| w.lock().expect("warm-start lock").take());
+        let solver = match remembered {
+            Some(s) => s,
+            None => LBFGS::new(MoreThuenteLineSearch::new(), self.m_step.memory)
+                .with_tolerance_grad(1e-9)
+                .and_then(|s| s.with_tolerance_cost(1e-13))
+                .expect("valid L-BFGS tolerances"),
+        };
         let max_iter = self.m_step.max_iter;
         // A failed run (e.g. a line search that leaves the valid region) is not an error of
         // the fit: the best point evaluated so far is still a valid candidate, and the failure
-        // is passed up for the report.
-        let failure = Executor::new(&problem, solver)
+        // is passed up for the report (and the next M-step of the state starts afresh).
+        let failure = match Executor::new(&problem, solver)
             .configure(|st| st.param(DVector::from_vec(x0.clone())).max_iters(max_iter))
             .run()
-            .err()
-            .map(|e| format!("L-BFGS stopped: {e}"));
+        {
+            Ok(result) => {
+                if let Some(w) = warm {
+                    *w.lock().expect("warm-start lock") = Some(result.solver);
+                }
+                None
+            }
+            Err(e) => Some(format!("L-BFGS stopped: {e}")),
+        };
         let best = problem.best.lock().expect("best lock").take();
         let improved = match best {
             Some((f, x)) if f < f0 => Some(problem.state_of(&x)?),
@@ -742,7 +797,7 @@ impl LearnEmission for LfmEmission {
                                 x[(i, members[j])]
                             });
                             let scatter = &xm * xm.transpose();
-                            Some(em.optimise(&em.states[k], members.len() as f64, &scatter))
+                            Some(em.optimise(&em.states[k], members.len() as f64, &scatter, None))
                         })
                         .collect()
                 };
@@ -804,7 +859,12 @@ impl LearnEmission for LfmEmission {
                 scatter[(j, i)] = v;
             }
         }
-        self.optimise(&self.states[state], stats.weights[state], &scatter)
+        self.optimise(
+            &self.states[state],
+            stats.weights[state],
+            &scatter,
+            self.warm.0.get(state),
+        )
     }
 
     fn set_state(&mut self, state: usize, params: LfmState) -> Result<(), LfmError> {

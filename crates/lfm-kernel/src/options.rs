@@ -41,6 +41,8 @@ pub mod defaults {
     pub const M_STEP_MAX_ITER: u64 = 25;
     /// L-BFGS memory.
     pub const M_STEP_MEMORY: usize = 7;
+    /// Each state's L-BFGS continues from its previous M-step's curvature pairs.
+    pub const M_STEP_WARM_START: bool = true;
 }
 
 /// An option of a fit or of a model call, for messages.

@@ -8,7 +8,9 @@ mod common;
 
 use common::thesis::{best_permutation_accuracy, generating_model, sample_set, walking_model};
 use common::*;
-use lfm_kernel::{FirstPoint, FitOptions, HmmLfm, Scale, Trajectory, linspace};
+use lfm_kernel::{
+    FirstPoint, FitOptions, HmmLfm, MStepOptions, Scale, Termination, Trajectory, linspace,
+};
 
 fn monotone(history: &[f64]) -> bool {
     history.windows(2).all(|w| w[1] >= w[0] - 1e-9 * w[0].abs())
@@ -45,6 +47,45 @@ fn recovers_the_thesis_primitives_from_scratch() {
     for (a, b) in fit0.params.spring().iter().zip(true0.params.spring()) {
         assert!((a / b).ln().abs() < 0.5, "spring {a} vs {b}");
     }
+}
+
+#[test]
+fn warm_started_m_steps_save_em_iterations() {
+    // The same data, seed and restart; only the M-step's memory between EM iterations differs.
+    let truth = generating_model();
+    let (train, _) = sample_set(&truth, 10, 20, 1001);
+    let fit = |warm_start: bool| {
+        let m_step = MStepOptions {
+            warm_start,
+            ..MStepOptions::default()
+        };
+        let opts = FitOptions::new().seed(1).n_init(1).m_step(m_step);
+        HmmLfm::fit(&train, &opts, |_| {}).expect("fit").1
+    };
+    let (warm, cold) = (fit(true), fit(false));
+    eprintln!(
+        "warm: {} iterations ({}), log-likelihood {:.3}; cold: {} iterations ({}), {:.3}",
+        warm.iterations,
+        warm.termination,
+        warm.log_likelihood,
+        cold.iterations,
+        cold.termination,
+        cold.log_likelihood
+    );
+    assert!(monotone(&warm.history), "EM decreased: {:?}", warm.history);
+    assert_eq!(warm.termination, Termination::Converged);
+    assert!(
+        2 * warm.iterations <= cold.iterations,
+        "warm {} vs cold {} iterations",
+        warm.iterations,
+        cold.iterations
+    );
+    assert!(
+        warm.log_likelihood >= cold.log_likelihood - 1e-3 * cold.log_likelihood.abs(),
+        "warm {} vs cold {}",
+        warm.log_likelihood,
+        cold.log_likelihood
+    );
 }
 
 #[test]
@@ -303,7 +344,7 @@ fn log_likelihoods_are_in_the_users_units() {
 
 #[test]
 fn options_are_checked_once_with_their_names_and_ranges() {
-    use lfm_kernel::{FitOption, LfmError, MStepOptions};
+    use lfm_kernel::{FitOption, LfmError};
     let cases: Vec<(FitOptions, FitOption, &str)> = vec![
         (
             FitOptions::new().n_states(0),
@@ -335,8 +376,8 @@ fn options_are_checked_once_with_their_names_and_ranges() {
         ),
         (
             FitOptions::new().m_step(MStepOptions {
-                max_iter: 25,
                 memory: 0,
+                ..MStepOptions::default()
             }),
             FitOption::MStepMemory,
             "m_step.memory = 0",

@@ -115,7 +115,7 @@ fn one_e_step_update_of_pi_and_a_matches_the_original_code() {
         a,
         em.with_m_step(MStepOptions {
             max_iter: 0,
-            memory: 7,
+            ..MStepOptions::default()
         }),
     )
     .expect("model");
