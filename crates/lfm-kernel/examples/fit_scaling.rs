@@ -6,10 +6,11 @@
 //! ```text
 //! cargo run --release -p hmmlfm-lfm-kernel --example fit_scaling -- \
 //!     [--frames N] [--outputs D] [--states K] [--forces Q] [--segment-len S] \
-//!     [--n-init R] [--max-iter I] [--threads T] [--seed SEED]
+//!     [--n-init R] [--max-iter I] [--threads T] [--seed SEED] [--trace 1] [--cold 1]
 //! ```
 //! Prints one line: the shape, the wall time, the iterations and how the fit ended, and the
-//! time per EM iteration.
+//! time per EM iteration. `--trace 1` also prints every restart's log-likelihood at iterations
+//! 0–9 and every tenth (stderr); `--cold 1` turns off the warm-started M-steps.
 
 #![allow(clippy::print_stdout, clippy::print_stderr)]
 
@@ -31,6 +32,8 @@ fn main() -> Result<(), LfmError> {
         ("--max-iter", 100),
         ("--threads", 0),
         ("--seed", 0),
+        ("--trace", 0),
+        ("--cold", 0),
     ];
     let args: Vec<String> = std::env::args().skip(1).collect();
     for pair in args.chunks(2) {
@@ -104,7 +107,21 @@ fn main() -> Result<(), LfmError> {
         .seed(get("--seed") as u64);
     let threads = get("--threads");
     let start = Instant::now();
-    let fit = || HmmLfm::fit(&data, &options, |_| {});
+    let options = options.m_step(lfm_kernel::MStepOptions {
+        warm_start: get("--cold") == 0,
+        ..lfm_kernel::MStepOptions::default()
+    });
+    let trace = get("--trace") > 0;
+    let fit = || {
+        HmmLfm::fit(&data, &options, |p| {
+            if trace && (p.iteration % 10 == 0 || p.iteration < 10) {
+                eprintln!(
+                    "restart {} iteration {:>3}: log-likelihood {:.3}",
+                    p.restart, p.iteration, p.log_likelihood
+                );
+            }
+        })
+    };
     let (_, report) = if threads > 0 {
         rayon::ThreadPoolBuilder::new()
             .num_threads(threads)

@@ -268,6 +268,14 @@ impl LfmEmission {
         self
     }
 
+    /// The same emission without the M-steps' memory of a fit in progress (see
+    /// [`MStepOptions::warm_start`]); a clone has none either.
+    #[must_use]
+    pub fn without_m_step_memory(mut self) -> Self {
+        self.warm = WarmStarts::new(self.states.len());
+        self
+    }
+
     /// The same emission with another first-point mode.
     pub fn with_first_point(mut self, first_point: FirstPoint) -> Self {
         self.first_point = first_point;

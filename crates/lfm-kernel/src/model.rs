@@ -328,6 +328,9 @@ impl HmmLfm {
                 }
             },
         )?;
+        // the M-steps' memory belongs to this fit, not to the model
+        let (pi, a, emission) = hmm.into_parts();
+        let hmm = Hmm::new(pi, a, emission.without_m_step_memory())?;
         let model = Self {
             outputs,
             input_scale,
