@@ -316,10 +316,17 @@ struct ZCols {
     data: Vec<f64>,
     np: usize,
     nu: usize,
-    nk: usize,
+    /// Per force and node: `b`, `∂_l b` (and `∂_g b` for moving nodes).
+    nk_force: usize,
+    /// Per node, the same for every force (`e = e^{−z u}` does not depend on `l`): `e` (and
+    /// `u∘e` for moving nodes), after the per-force columns.
+    nk_node: usize,
+    node_base: usize,
     moving: bool,
-    /// `slot[q * n_nodes + n] = (column group, conjugated)`
+    /// `slot[q * n_nodes + n] = (column group, conjugated)` of the per-force columns
     slot: Vec<(usize, bool)>,
+    /// `node_slot[n]` likewise for the per-node columns
+    node_slot: Vec<(usize, bool)>,
     n_nodes: usize,
 }
 
@@ -352,7 +359,7 @@ impl ZCols {
         tables: &[Vec<Table>],
         u: &[f64],
     ) -> Self {
-        let nk = if rule.moving { 5 } else { 3 };
+        let (nk_force, nk_node) = if rule.moving { (3, 2) } else { (2, 1) };
         let n_nodes = rule.len();
         let mut slot = vec![(0, false); tables.len() * n_nodes];
         let mut own = Vec::new();
@@ -370,32 +377,52 @@ impl ZCols {
                 };
             }
         }
-        let ncr = 2 * nk * own.len();
+        let mut node_slot = vec![(0, false); n_nodes];
+        let mut own_nodes = Vec::new();
+        if let Some(ts) = tables.iter().find(|ts| !ts.is_empty()) {
+            for n in 0..n_nodes {
+                node_slot[n] = match rule.conj_of[n] {
+                    Some(src) => (node_slot[src].0, true),
+                    None => {
+                        own_nodes.push(&ts[n]);
+                        (own_nodes.len() - 1, false)
+                    }
+                };
+            }
+        }
+        let node_base = nk_force * own.len();
+        let ncr = 2 * (node_base + nk_node * own_nodes.len());
         let mut h = vec![0.0; nu * ncr];
-        for (o, t) in own.iter().enumerate() {
-            for y in 0..nu {
-                let vals = [t.b[y], t.bl[y], t.eg[y]];
-                let moving = [t.bg.get(y).copied().unwrap_or_default(), t.eg[y] * u[y]];
-                for (k, v) in vals.iter().chain(&moving).take(nk).enumerate() {
-                    let c = 2 * (o * nk + k);
-                    h[y * ncr + c] = v.re;
-                    h[y * ncr + c + 1] = v.im;
+        let mut put = |y: usize, c: usize, v: C64| {
+            h[y * ncr + 2 * c] = v.re;
+            h[y * ncr + 2 * c + 1] = v.im;
+        };
+        for y in 0..nu {
+            for (o, t) in own.iter().enumerate() {
+                put(y, o * nk_force, t.b[y]);
+                put(y, o * nk_force + 1, t.bl[y]);
+                if rule.moving {
+                    put(y, o * nk_force + 2, t.bg[y]);
+                }
+            }
+            for (o, t) in own_nodes.iter().enumerate() {
+                put(y, node_base + o * nk_node, t.eg[y]);
+                if rule.moving {
+                    put(y, node_base + o * nk_node + 1, t.eg[y] * u[y]);
                 }
             }
         }
         let mut data = vec![0.0; np * ncr];
-        if ncr > 0 {
-            // Ω is symmetric: its columns of block d' are its rows of block d'
-            for y in 0..nu {
-                let orow = &om[(d2 * nu + y) * np..(d2 * nu + y + 1) * np];
-                for c in 0..ncr {
-                    let hv = h[y * ncr + c];
-                    if hv == 0.0 {
-                        continue;
-                    }
-                    for (z, &o) in data[c * np..(c + 1) * np].iter_mut().zip(orow) {
-                        *z += o * hv;
-                    }
+        // Ω is symmetric: its columns of block d' are its rows of block d'
+        for y in 0..nu {
+            let orow = &om[(d2 * nu + y) * np..(d2 * nu + y + 1) * np];
+            for c in 0..ncr {
+                let hv = h[y * ncr + c];
+                if hv == 0.0 {
+                    continue;
+                }
+                for (z, &o) in data[c * np..(c + 1) * np].iter_mut().zip(orow) {
+                    *z += o * hv;
                 }
             }
         }
@@ -403,21 +430,40 @@ impl ZCols {
             data,
             np,
             nu,
-            nk,
+            nk_force,
+            nk_node,
+            node_base,
             moving: rule.moving,
             slot,
+            node_slot,
             n_nodes,
         }
     }
 
     /// Block `r` of the product of kind `k` for node `n` at force `q`.
     fn col(&self, q: usize, n: usize, k: usize, r: usize) -> ZView<'_> {
-        let (o, conj) = self.slot[q * self.n_nodes + n];
-        let c = 2 * (o * self.nk + k);
+        let (c, conj) = match k {
+            KE | KUE => {
+                let (o, conj) = self.node_slot[n];
+                (
+                    self.node_base + o * self.nk_node + usize::from(k == KUE),
+                    conj,
+                )
+            }
+            _ => {
+                let (o, conj) = self.slot[q * self.n_nodes + n];
+                let j = match k {
+                    KB => 0,
+                    KBL => 1,
+                    _ => 2,
+                };
+                (o * self.nk_force + j, conj)
+            }
+        };
         let at = |c: usize| &self.data[c * self.np + r * self.nu..c * self.np + (r + 1) * self.nu];
         ZView {
-            re: at(c),
-            im: at(c + 1),
+            re: at(2 * c),
+            im: at(2 * c + 1),
             sign: if conj { -1.0 } else { 1.0 },
         }
     }
