@@ -397,7 +397,7 @@ impl ZCols {
             h[y * ncr + 2 * c] = v.re;
             h[y * ncr + 2 * c + 1] = v.im;
         };
-        for y in 0..nu {
+        for (y, &uy) in u.iter().enumerate() {
             for (o, t) in own.iter().enumerate() {
                 put(y, o * nk_force, t.b[y]);
                 put(y, o * nk_force + 1, t.bl[y]);
@@ -408,7 +408,7 @@ impl ZCols {
             for (o, t) in own_nodes.iter().enumerate() {
                 put(y, node_base + o * nk_node, t.eg[y]);
                 if rule.moving {
-                    put(y, node_base + o * nk_node + 1, t.eg[y] * u[y]);
+                    put(y, node_base + o * nk_node + 1, t.eg[y] * uy);
                 }
             }
         }
