@@ -745,6 +745,16 @@ def cases():
     cs.append(mk("heavy_B1_C1e4_over", "heavy damping",
                  "strongly over-damped, roots ~1e-4 and ~1e4, l = 0.5",
                  [1.0], [1e4], [[1.0]], [0.5], T8))
+    cs.append(mk("light_B4_C1e-5_osc", "light damping",
+                 "lightly damped, omega ~ 2, decay 5e-6: the conjugate root pair sums to 1e-5",
+                 [4.0], [1e-5], [[1.0]], [1.0], T8))
+    T8_1 = [i / 8 for i in range(1, 9)]
+    cs.append(mk("heavy_B1_C1e3_l4", "heavy damping",
+                 "strongly over-damped, slow root ~1e-3, lengthscale 4 beyond t_max = 1",
+                 [1.0], [1e3], [[1.0]], [4.0], T8_1))
+    cs.append(mk("heavy_B1_C1e3_l25", "heavy damping",
+                 "strongly over-damped, slow root ~1e-3, lengthscale 25 = 25 t_max",
+                 [1.0], [1e3], [[1.0]], [25.0], T8_1))
     # 9. general D = 3, Q = 2 cross-covariance
     cs.append(mk("general_D3_Q2_cross", "general cross",
                  "toy-like scales, outputs under/under/over-damped; interleaved cross-covariance",
@@ -1115,7 +1125,8 @@ def write_readme(outdir):
 
 ORDER = ["large_t_D1", "general_D3_Q2_cross", "tiny_l1e-3_D2_cross", "tiny_l1e-3_D2",
          "heavy_B1e4_C1_osc", "tiny_l1e-4_D1", "nearcrit_D2_Q2", "heavy_B2.5e7_C1e4_critical",
-         "heavy_B1_C1e4_over", "heavy_B1e4_C1e4", "mixed_D2_Q1_nearcrit_1e-11"]
+         "heavy_B1_C1e4_over", "heavy_B1e4_C1e4", "mixed_D2_Q1_nearcrit_1e-11",
+         "light_B4_C1e-5_osc", "heavy_B1_C1e3_l4", "heavy_B1_C1e3_l25"]
 
 
 def main():

@@ -31,6 +31,9 @@
 //!   rule, on its nodes through `∂H/∂g`); derivatives with respect to `l` are analytic.
 //! - The Faddeeva evaluations depend on the time difference and on one time only, so they are
 //!   computed once per distinct difference (`2S − 1` on a uniform grid of `S` times).
+//! - A node pair whose roots nearly cancel (`|g + g'| t_max < 0.1`: strongly over-damped or
+//!   lightly damped outputs) is evaluated in the matrix as the mean of `H` over a small circle
+//!   around `g'` (`H` is entire in `g'`), where `1/(g + g')` no longer cancels.
 //! - `K(0, ·) = 0` exactly: entries at time zero are set to zero.
 
 use faer::{Mat, MatRef};
@@ -46,6 +49,19 @@ const INV_SQRT_PI: f64 = 0.564_189_583_547_756_3;
 const CONTOUR_NODES: usize = 24;
 /// The contour rule is used when `|δ| < CONTOUR_SWITCH · r`.
 const CONTOUR_SWITCH: f64 = 0.2;
+/// A node pair whose roots sum to less than `SMALL_SUM / t_max` in modulus (a strongly
+/// over-damped output's slow root with another, a lightly damped output's root with its
+/// conjugate) loses about `1e-16 / (|z + z'| t_max)` of its value in the closed form's
+/// `1/(z + z')` (more when `l ≫ t_max`). The matrix then evaluates that pair as the mean over
+/// `MEAN_NODES` points on a circle of radius `ρ = MEAN_RADIUS · min(1/t_max, 2/l)` around the
+/// second root, where the closed form is accurate: the pair's function is entire in each root,
+/// so the mean is its value at the centre, and the trapezoidal rule's error is about
+/// `(ρ t_max)^N / N!`. `ρ ≤ 1/l` keeps `ν = z l/2` within ±½ on the circle (a wider circle
+/// makes the closed form's terms grow like `e^{(ρl/2)²}`), and the pair qualifies only when
+/// `|z + z'| < ρ/2`, so that no point of the circle comes near a zero sum.
+const SMALL_SUM: f64 = 0.1;
+const MEAN_NODES: usize = 16;
+const MEAN_RADIUS: f64 = 0.5;
 /// Contour radius `r = min(max(CONTOUR_RADIUS_T / t_max, a/10), a/2)`: large enough that the
 /// explicit rule is accurate beyond the switch, small enough that `F` grows only by about
 /// `e^{r t}` on it where its `e^{−gt}` parts matter.
@@ -972,6 +988,26 @@ impl<'a> KernelEval<'a> {
         let mut cols: Vec<(usize, Vec<C64>)> = Vec::new();
         let mut rows: Vec<(usize, Vec<C64>)> = Vec::new();
         let mut blk = vec![0.0; nu * nu];
+        // pairs with a small root sum (see SMALL_SUM), and the tables of the circle's points
+        // around a root, built when first needed: mean_tables[(d', q, n)][k]
+        let radius = |l: f64| MEAN_RADIUS * (1.0 / lay.t_max).min(2.0 / l);
+        let small = |r1: &Rule, m: usize, r2: &Rule, n: usize, l: f64| {
+            let sum = (r1.z[m] + r2.z[n]).norm();
+            r1.moving && r2.moving && sum * lay.t_max < SMALL_SUM && sum < 0.5 * radius(l)
+        };
+        let mean_nodes = |z: C64, l: f64| -> Vec<C64> {
+            let rho = radius(l);
+            (0..MEAN_NODES)
+                .map(|k| {
+                    let theta = std::f64::consts::PI * (2 * k + 1) as f64 / MEAN_NODES as f64;
+                    z + C64::from_polar(rho, theta)
+                })
+                .collect()
+        };
+        let mut mean_tables: std::collections::BTreeMap<(usize, usize, usize), Vec<Table>> =
+            std::collections::BTreeMap::new();
+        // rank-one terms of those circle points as column nodes: ((force, d'-node, k), f)
+        let mut mean_cols: Vec<((usize, usize, usize), Vec<C64>)> = Vec::new();
         for d in 0..lay.n_outputs {
             if lay.rows_of[d].is_empty() {
                 continue;
@@ -986,6 +1022,7 @@ impl<'a> KernelEval<'a> {
                 tr.iter_mut().for_each(|v| *v = zero);
                 cols.clear();
                 rows.clear();
+                mean_cols.clear();
                 for n in n_range.clone() {
                     if r2.conj_of[n].is_none() {
                         cols.push((n, vec![zero; nu]));
@@ -999,9 +1036,53 @@ impl<'a> KernelEval<'a> {
                     let c = 0.5 * SQRT_PI * p.lengthscale()[q];
                     let t1 = &self.tables[d * nq + q];
                     let t2 = &self.tables[d2 * nq + q];
+                    let lq = p.lengthscale()[q];
                     let coef = |m: usize, n: usize| {
-                        (fold * ss * c) * r1.w[m] * r2.w[n] / (r1.z[m] + r2.z[n])
+                        if small(r1, m, r2, n, lq) {
+                            zero
+                        } else {
+                            (fold * ss * c) * r1.w[m] * r2.w[n] / (r1.z[m] + r2.z[n])
+                        }
                     };
+                    // the small-sum pairs: the mean over the circle's points z'_k around z_n,
+                    // each a pair (m, k) with weight w_n / N, the same four terms as any pair
+                    for m in m_range.clone() {
+                        for n in n_range.clone() {
+                            if !small(r1, m, r2, n, lq) {
+                                continue;
+                            }
+                            let vz = mean_nodes(r2.z[n], lq);
+                            let vt = mean_tables.entry((d2, q, n)).or_insert_with(|| {
+                                let l = p.lengthscale()[q];
+                                vz.iter()
+                                    .map(|&z| Table::build(z, l, lay, false, false))
+                                    .collect()
+                            });
+                            let tm = &t1[m];
+                            let w = (fold * ss * c) * r1.w[m] * r2.w[n] / MEAN_NODES as f64;
+                            let row_acc =
+                                &mut rows.iter_mut().find(|r| r.0 == m).expect("row node").1;
+                            for (kk, (tk, &zk)) in vt.iter().zip(&vz).enumerate() {
+                                let ck = w / (r1.z[m] + zk);
+                                for (v, &t) in tc.iter_mut().zip(&tk.td) {
+                                    *v += ck * t;
+                                }
+                                for (v, &t) in tr.iter_mut().zip(&tm.td) {
+                                    *v += ck * t;
+                                }
+                                for (y, a) in row_acc.iter_mut().enumerate() {
+                                    *a += ck * (tm.eb[y] + tk.b[y]);
+                                }
+                                let f: Vec<C64> =
+                                    (0..nu).map(|x| ck * (tk.eb[x] + tm.b[x])).collect();
+                                // the circle (so e) depends on the force through ρ(l)
+                                match mean_cols.iter_mut().find(|c| c.0 == (q, n, kk)) {
+                                    Some(c) => c.1.iter_mut().zip(&f).for_each(|(a, b)| *a += b),
+                                    None => mean_cols.push(((q, n, kk), f)),
+                                }
+                            }
+                        }
+                    }
                     let col_sums =
                         node_sums(n_range.clone(), m_range.clone(), t2, t1, nu, |n, m| {
                             coef(m, n)
@@ -1041,6 +1122,13 @@ impl<'a> KernelEval<'a> {
                     }
                     for (n, f) in &cols {
                         let (fx, e) = (f[x], &e2[*n].eg);
+                        for (v, &ey) in row.iter_mut().zip(e) {
+                            *v -= re(fx, ey);
+                        }
+                    }
+                    for ((q, n, kk), f) in &mean_cols {
+                        let fx = f[x];
+                        let e = &mean_tables[&(d2, *q, *n)][*kk].eg;
                         for (v, &ey) in row.iter_mut().zip(e) {
                             *v -= re(fx, ey);
                         }
@@ -1819,6 +1907,46 @@ mod tests {
                     "parameter {k}: {a} vs {b}"
                 );
             }
+        }
+    }
+
+    #[test]
+    fn pairs_with_a_small_root_sum_agree_with_the_closed_form_in_every_layout() {
+        // Two strongly over-damped outputs (slow roots 1e-3 and 2e-3: every slow–slow pair,
+        // within and across outputs, has a small sum), a lightly damped one (its root and its
+        // conjugate sum to 2e-4) and a regular one; two forces, one with l > 2 t_max (where the
+        // circle is narrower) — the mean-over-a-circle path against the per-pair closed form,
+        // which is accurate to ~1e-12 here: a wrong weight or a missing term would be O(1).
+        let p = LfmParams::new(
+            vec![1.0, 2.0, 4.0, 3.0],
+            vec![1e3, 1e3, 2e-4, 1.0],
+            vec![
+                vec![1.0, 0.5],
+                vec![-0.7, 1.2],
+                vec![0.4, -0.3],
+                vec![0.9, 0.8],
+            ],
+            vec![0.6, 7.0],
+        )
+        .unwrap();
+        let times: Vec<f64> = (1..=6).map(|i| 0.5 * i as f64).collect();
+        let other: Vec<f64> = (0..4).map(|i| 0.2 + 0.7 * i as f64).collect();
+        for layout in [
+            Layout::grid(4, &times).unwrap(),
+            Layout::grid_cross(4, &times, &other).unwrap(),
+        ] {
+            let ev = KernelEval::new(&p, &layout, false).unwrap();
+            let (fast, pairs) = (ev.matrix(), per_pair_values(&ev));
+            let scale = (0..fast.nrows())
+                .flat_map(|i| (0..fast.ncols()).map(move |j| (i, j)))
+                .fold(0.0_f64, |m, (i, j)| m.max(pairs[(i, j)].abs()));
+            let mut worst = 0.0_f64;
+            for i in 0..fast.nrows() {
+                for j in 0..fast.ncols() {
+                    worst = worst.max((fast[(i, j)] - pairs[(i, j)]).abs() / scale);
+                }
+            }
+            assert!(worst <= 1e-10, "{worst:e}");
         }
     }
 }

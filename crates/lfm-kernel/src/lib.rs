@@ -74,8 +74,8 @@
 //! thesis), evaluated here
 //!
 //! - in every damping regime (under-, over-, critically damped, and mixtures), with no branch
-//!   that divides by `ω = 0`, accurate to about `1e-13` of the largest entry (one documented
-//!   regime to ~3e-12, `docs/numerics.md`);
+//!   that divides by `ω = 0`, accurate to about `1e-13` of the largest entry, also where two
+//!   roots nearly cancel (strongly over-damped or lightly damped outputs, `docs/numerics.md`);
 //! - without overflow for lengthscales `1e-4 … 1e4`, springs and dampers up to `1e4` and
 //!   times up to `1e3`;
 //! - with the analytic gradient with respect to every parameter, as derivative matrices or

@@ -27,27 +27,9 @@ fn check_quadrature_case(path: &std::path::Path) -> f64 {
     // Where the fixture itself is less accurate than TOL, its stated accuracy is the bound.
     let max = truth.iter().flatten().fold(0.0_f64, |m, &x| m.max(x.abs()));
     let stated = case.get("abs_accuracy").map(num).unwrap_or(0.0) / max;
-    // The one documented loss: when the real part of an output's slow root is small
-    // against 1/t_max (a lightly damped output, C ≪ 1/t, or a strongly over-damped one,
-    // g₁ ≈ B/C), the closed form's 1/(g + g') cancels like 1e-15/(Re g · t_max) (3e-12 at
-    // B = 1, C = 1e4, t_max = 2; README, "Accuracy and deviations").
-    let t_max = vec_f(&case["t"])
-        .into_iter()
-        .chain(vec_f(&case["tp"]))
-        .fold(0.0, f64::max);
-    let slow = (0..params.n_outputs())
-        .map(|d| {
-            let (b, c) = (params.spring()[d], params.damper()[d]);
-            let a = 0.5 * c;
-            if params.damping_gap(d) > 0.0 {
-                b / (a + (a * a - b).sqrt())
-            } else {
-                a
-            }
-        })
-        .fold(f64::INFINITY, f64::min);
-    let slow_bound = 1e-15 / (slow * t_max);
-    let bound = TOL.max(4.0 * stated).max(slow_bound);
+    // every regime, including strongly over-damped and lightly damped outputs (a root sum
+    // |z + z'| ≪ 1/t_max, where the closed form alone would lose 1e-16/(|z + z'| t_max))
+    let bound = TOL.max(4.0 * stated);
     eprintln!(
         "{:<48} max|K−K_true|/max|K_true| = {err:.2e} (bound {bound:.0e})",
         path.display()
