@@ -6,7 +6,8 @@
 //! ```text
 //! cargo run --release -p hmmlfm-lfm-kernel --example fit_scaling -- \
 //!     [--frames N] [--outputs D] [--states K] [--forces Q] [--segment-len S] \
-//!     [--n-init R] [--max-iter I] [--threads T] [--seed SEED] [--trace 1] [--cold 1]
+//!     [--n-init R] [--max-iter I] [--threads T] [--seed SEED] [--trace 1] [--cold 1] \
+//!     [--m-step-iter N]
 //! ```
 //! Prints one line: the shape, the wall time, the iterations and how the fit ended, and the
 //! time per EM iteration. `--trace 1` also prints every restart's log-likelihood at iterations
@@ -34,6 +35,7 @@ fn main() -> Result<(), LfmError> {
         ("--seed", 0),
         ("--trace", 0),
         ("--cold", 0),
+        ("--m-step-iter", 25),
     ];
     let args: Vec<String> = std::env::args().skip(1).collect();
     for pair in args.chunks(2) {
@@ -109,6 +111,7 @@ fn main() -> Result<(), LfmError> {
     let start = Instant::now();
     let options = options.m_step(lfm_kernel::MStepOptions {
         warm_start: get("--cold") == 0,
+        max_iter: get("--m-step-iter") as u64,
         ..lfm_kernel::MStepOptions::default()
     });
     let trace = get("--trace") > 0;
