@@ -93,9 +93,10 @@ pub struct MStepOptions {
     /// inverse-Hessian approximation) left by that state's previous M-step in the same fit,
     /// instead of from the identity. The objective changes little between EM iterations, so
     /// the remembered curvature stays a good model of it: the M-step gets much closer to its
-    /// maximum in the same number of iterations, and EM needs far fewer of them (BENCHMARKS.md:
-    /// the mocap-sized fit converges in 40 iterations instead of not in 100). Every M-step
-    /// still only accepts a point that improves its objective, so EM stays monotone.
+    /// maximum in the same number of iterations, and EM needs far fewer of them
+    /// (BENCHMARKS.md). Every M-step still only accepts a point that improves its objective, so
+    /// EM stays monotone. The memory lives in the [`LfmEmission`] being fitted: see
+    /// [`LfmEmission::without_m_step_memory`].
     pub warm_start: bool,
 }
 
@@ -270,6 +271,12 @@ impl LfmEmission {
 
     /// The same emission without the M-steps' memory of a fit in progress (see
     /// [`MStepOptions::warm_start`]); a clone has none either.
+    ///
+    /// While it has that memory, an M-step ([`LearnEmission::m_step_state`]) continues from the
+    /// curvature the previous one left, so two calls with the same statistics can return
+    /// different (both improving) parameters. [`crate::HmmLfm::fit`] returns its model without
+    /// it; an emission fitted with the generic engine directly (`hmm::BaumWelch::fit`) keeps it
+    /// until cloned or passed through this method, and a further fit of it then starts warm.
     #[must_use]
     pub fn without_m_step_memory(mut self) -> Self {
         self.warm = WarmStarts::new(self.states.len());

@@ -31,9 +31,11 @@
 //!   rule, on its nodes through `∂H/∂g`); derivatives with respect to `l` are analytic.
 //! - The Faddeeva evaluations depend on the time difference and on one time only, so they are
 //!   computed once per distinct difference (`2S − 1` on a uniform grid of `S` times).
-//! - A node pair whose roots nearly cancel (`|g + g'| t_max < 0.1`: strongly over-damped or
-//!   lightly damped outputs) is evaluated in the matrix as the mean of `H` over a small circle
-//!   around `g'` (`H` is entire in `g'`), where `1/(g + g')` no longer cancels.
+//! - A pair of explicit-rule nodes whose roots nearly cancel (`|g + g'| t_max < 0.1` and
+//!   `|g + g'| < ρ/2`, `ρ = ½ min(1/t_max, 2/l)`: strongly over-damped or lightly damped outputs)
+//!   is evaluated in the matrix as the mean of `H` over the circle of radius `ρ` around `g'`
+//!   (`H` is entire in `g'`), where `1/(g + g')` no longer cancels. The gradient contraction
+//!   keeps the closed form there.
 //! - `K(0, ·) = 0` exactly: entries at time zero are set to zero.
 
 use faer::{Mat, MatRef};
@@ -1179,6 +1181,11 @@ impl<'a> KernelEval<'a> {
         let nd = lay.n_outputs;
         let nu = lay.u.len();
         let np = nd * nu;
+        // Ω has a row and a column per (output, distinct time): for a layout much sparser than
+        // that grid (few outputs per time), gathering it would cost much more memory than W
+        if np * np > 16 * lay.n_rows() * lay.n_cols() {
+            return self.contract_blockwise(w);
+        }
         let u = &lay.u;
         let zero = C64::new(0.0, 0.0);
         let mut g = vec![0.0; p.n_params()];
@@ -1917,23 +1924,30 @@ mod tests {
         // conjugate sum to 2e-4) and a regular one; two forces, one with l > 2 t_max (where the
         // circle is narrower) — the mean-over-a-circle path against the per-pair closed form,
         // which is accurate to ~1e-12 here: a wrong weight or a missing term would be O(1).
+        // (the third force, l = 900, makes the circle so narrow, ρ = 1/900, that the slow
+        // pairs qualify for the other forces only)
         let p = LfmParams::new(
             vec![1.0, 2.0, 4.0, 3.0],
             vec![1e3, 1e3, 2e-4, 1.0],
             vec![
-                vec![1.0, 0.5],
-                vec![-0.7, 1.2],
-                vec![0.4, -0.3],
-                vec![0.9, 0.8],
+                vec![1.0, 0.5, 0.2],
+                vec![-0.7, 1.2, -0.4],
+                vec![0.4, -0.3, 0.6],
+                vec![0.9, 0.8, 0.1],
             ],
-            vec![0.6, 7.0],
+            vec![0.6, 7.0, 900.0],
         )
         .unwrap();
         let times: Vec<f64> = (1..=6).map(|i| 0.5 * i as f64).collect();
         let other: Vec<f64> = (0..4).map(|i| 0.2 + 0.7 * i as f64).collect();
+        // outputs at different times, output 1 absent
+        let (t_mixed, o_mixed): (Vec<f64>, Vec<usize>) = (0..12)
+            .map(|i| (0.25 * (1 + i / 2) as f64, [0, 2, 3][i % 3]))
+            .unzip();
         for layout in [
             Layout::grid(4, &times).unwrap(),
             Layout::grid_cross(4, &times, &other).unwrap(),
+            Layout::symmetric(4, &t_mixed, &o_mixed).unwrap(),
         ] {
             let ev = KernelEval::new(&p, &layout, false).unwrap();
             let (fast, pairs) = (ev.matrix(), per_pair_values(&ev));

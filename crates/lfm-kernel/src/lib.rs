@@ -75,7 +75,8 @@
 //!
 //! - in every damping regime (under-, over-, critically damped, and mixtures), with no branch
 //!   that divides by `ω = 0`, accurate to about `1e-13` of the largest entry, also where two
-//!   roots nearly cancel (strongly over-damped or lightly damped outputs, `docs/numerics.md`);
+//!   roots nearly cancel (strongly over-damped or lightly damped outputs; shown for lengthscales
+//!   up to 25 `t_max`, beyond which the error grows with `l`, `docs/numerics.md`);
 //! - without overflow for lengthscales `1e-4 … 1e4`, springs and dampers up to `1e4` and
 //!   times up to `1e3`;
 //! - with the analytic gradient with respect to every parameter, as derivative matrices or

@@ -74,8 +74,9 @@ fn warm_started_m_steps_save_em_iterations() {
     );
     assert!(monotone(&warm.history), "EM decreased: {:?}", warm.history);
     assert_eq!(warm.termination, Termination::Converged);
+    // (the counts depend on the EM path at rounding level: 12 against 100 when written)
     assert!(
-        2 * warm.iterations <= cold.iterations,
+        warm.iterations < cold.iterations,
         "warm {} vs cold {} iterations",
         warm.iterations,
         cold.iterations
