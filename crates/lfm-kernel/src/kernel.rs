@@ -319,6 +319,65 @@ pub fn grid_points(n_outputs: usize, times: &[f64]) -> (Vec<f64>, Vec<usize>) {
     (t, o)
 }
 
+/// The per-node-pair sums of one block and force in the gradient contraction: given the
+/// weighted sums of a pair's tables (`Σ ω φ`, `Σ ω ∂_l φ`, `Σ ω ψ₁`, `Σ ω ψ₂`, the last two the
+/// `∂_g` parts of the row and the column node), the contributions to `K`'s sensitivity
+/// factor, `l`, and both outputs' `B` and `C`.
+#[derive(Default)]
+struct PairSums {
+    sk: C64,
+    sl: C64,
+    sb1: C64,
+    sc1: C64,
+    sb2: C64,
+    sc2: C64,
+}
+
+impl PairSums {
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn add(&mut self, r1: &Rule, m: usize, r2: &Rule, n: usize, c: f64, l: f64, s: [C64; 4]) {
+        let [s_phi, s_phil, s_psi1, s_psi2] = s;
+        let inv_s = 1.0 / (r1.z[m] + r2.z[n]);
+        let cs = c * inv_s;
+        let h = cs * s_phi; // Σ ω H
+        let (w1, w2) = (r1.w[m], r2.w[n]);
+        let ww = w1 * w2;
+        self.sk += ww * h;
+        self.sl += ww * (h / l + cs * s_phil);
+        if r1.moving {
+            let hz = -h * inv_s + cs * s_psi1;
+            self.sb1 += (r1.wb[m] * h + w1 * r1.zb[m] * hz) * w2;
+            self.sc1 += (r1.wc[m] * h + w1 * r1.zc[m] * hz) * w2;
+        } else {
+            self.sb1 += r1.wb[m] * w2 * h;
+            self.sc1 += r1.wc[m] * w2 * h;
+        }
+        if r2.moving {
+            let hz2 = -h * inv_s + cs * s_psi2;
+            self.sb2 += w1 * (r2.wb[n] * h + w2 * r2.zb[n] * hz2);
+            self.sc2 += w1 * (r2.wc[n] * h + w2 * r2.zc[n] * hz2);
+        } else {
+            self.sb2 += w1 * r2.wb[n] * h;
+            self.sc2 += w1 * r2.wc[n] * h;
+        }
+    }
+
+    /// Adds the block's contributions (times `f`, the fold and symmetry factor) to `g`.
+    fn apply(&self, g: &mut [f64], p: &LfmParams, d: usize, d2: usize, q: usize, f: f64) {
+        let (s1, s2) = (p.sensitivity(d, q), p.sensitivity(d2, q));
+        let ss = s1 * s2;
+        let k0 = f * self.sk.re;
+        g[p.index_sensitivity(d, q)] += s2 * k0;
+        g[p.index_sensitivity(d2, q)] += s1 * k0;
+        g[p.index_lengthscale(q)] += ss * f * self.sl.re;
+        g[p.index_spring(d)] += ss * f * self.sb1.re;
+        g[p.index_damper(d)] += ss * f * self.sc1.re;
+        g[p.index_spring(d2)] += ss * f * self.sb2.re;
+        g[p.index_damper(d2)] += ss * f * self.sc2.re;
+    }
+}
+
 /// Which product of Ω with a node's per-time table a [`ZCols`] column holds.
 const KB: usize = 0;
 const KBL: usize = 1;
@@ -1302,8 +1361,7 @@ impl<'a> KernelEval<'a> {
                         };
                         cols.push(v);
                     }
-                    let (mut sk, mut sl, mut sb1, mut sc1, mut sb2, mut sc2) =
-                        (zero, zero, zero, zero, zero, zero);
+                    let mut acc = PairSums::default();
                     for m in m_range.clone() {
                         let tm = &t1[m];
                         // ⟨Ωᵀ, A_m⟩ = ⟨Ω_{d'd}, A_m⟩ (Ω is symmetric)
@@ -1328,42 +1386,10 @@ impl<'a> KernelEval<'a> {
                             } else {
                                 zero
                             };
-                            let inv_s = 1.0 / (r1.z[m] + r2.z[n]);
-                            let cs = c * inv_s;
-                            let h = cs * s_phi; // Σ ω H
-                            let (w1, w2) = (r1.w[m], r2.w[n]);
-                            let ww = w1 * w2;
-                            sk += ww * h;
-                            sl += ww * (h / l + cs * s_phil);
-                            if r1.moving {
-                                let hz = -h * inv_s + cs * s_psi1;
-                                sb1 += (r1.wb[m] * h + w1 * r1.zb[m] * hz) * w2;
-                                sc1 += (r1.wc[m] * h + w1 * r1.zc[m] * hz) * w2;
-                            } else {
-                                sb1 += r1.wb[m] * w2 * h;
-                                sc1 += r1.wc[m] * w2 * h;
-                            }
-                            if r2.moving {
-                                let hz2 = -h * inv_s + cs * s_psi2;
-                                sb2 += w1 * (r2.wb[n] * h + w2 * r2.zb[n] * hz2);
-                                sc2 += w1 * (r2.wc[n] * h + w2 * r2.zc[n] * hz2);
-                            } else {
-                                sb2 += w1 * r2.wb[n] * h;
-                                sc2 += w1 * r2.wc[n] * h;
-                            }
+                            acc.add(r1, m, r2, n, c, l, [s_phi, s_phil, s_psi1, s_psi2]);
                         }
                     }
-                    let (s1, s2) = (p.sensitivity(d, q), p.sensitivity(d2, q));
-                    let ss = s1 * s2;
-                    let f = fold * mult;
-                    let k0 = f * sk.re;
-                    g[p.index_sensitivity(d, q)] += s2 * k0;
-                    g[p.index_sensitivity(d2, q)] += s1 * k0;
-                    g[p.index_lengthscale(q)] += ss * f * sl.re;
-                    g[p.index_spring(d)] += ss * f * sb1.re;
-                    g[p.index_damper(d)] += ss * f * sc1.re;
-                    g[p.index_spring(d2)] += ss * f * sb2.re;
-                    g[p.index_damper(d2)] += ss * f * sc2.re;
+                    acc.apply(&mut g, p, d, d2, q, fold * mult);
                 }
             }
         }
@@ -1438,8 +1464,7 @@ impl<'a> KernelEval<'a> {
                         };
                         cols.push(sums);
                     }
-                    let (mut sk, mut sl, mut sb1, mut sc1, mut sb2, mut sc2) =
-                        (zero, zero, zero, zero, zero, zero);
+                    let mut acc = PairSums::default();
                     for m in m_range.clone() {
                         let tm = &t1[m];
                         // ⟨Ωᵀ, A_m⟩, ⟨Ωᵀ, ∂_l A_m⟩, ⟨Ωᵀ, ∂_g A_m⟩ (A_m[y][x] against Ω[x][y])
@@ -1480,41 +1505,10 @@ impl<'a> KernelEval<'a> {
                             } else {
                                 zero
                             };
-                            let inv_s = 1.0 / (r1.z[m] + r2.z[n]);
-                            let cs = c * inv_s;
-                            let h = cs * s_phi; // Σ ω H
-                            let (w1, w2) = (r1.w[m], r2.w[n]);
-                            let ww = w1 * w2;
-                            sk += ww * h;
-                            sl += ww * (h / l + cs * s_phil);
-                            if r1.moving {
-                                let hz = -h * inv_s + cs * s_psi1;
-                                sb1 += (r1.wb[m] * h + w1 * r1.zb[m] * hz) * w2;
-                                sc1 += (r1.wc[m] * h + w1 * r1.zc[m] * hz) * w2;
-                            } else {
-                                sb1 += r1.wb[m] * w2 * h;
-                                sc1 += r1.wc[m] * w2 * h;
-                            }
-                            if r2.moving {
-                                let hz2 = -h * inv_s + cs * s_psi2;
-                                sb2 += w1 * (r2.wb[n] * h + w2 * r2.zb[n] * hz2);
-                                sc2 += w1 * (r2.wc[n] * h + w2 * r2.zc[n] * hz2);
-                            } else {
-                                sb2 += w1 * r2.wb[n] * h;
-                                sc2 += w1 * r2.wc[n] * h;
-                            }
+                            acc.add(r1, m, r2, n, c, l, [s_phi, s_phil, s_psi1, s_psi2]);
                         }
                     }
-                    let (s1, s2) = (p.sensitivity(d, q), p.sensitivity(d2, q));
-                    let ss = s1 * s2;
-                    let k0 = fold * sk.re;
-                    g[p.index_sensitivity(d, q)] += s2 * k0;
-                    g[p.index_sensitivity(d2, q)] += s1 * k0;
-                    g[p.index_lengthscale(q)] += ss * fold * sl.re;
-                    g[p.index_spring(d)] += ss * fold * sb1.re;
-                    g[p.index_damper(d)] += ss * fold * sc1.re;
-                    g[p.index_spring(d2)] += ss * fold * sb2.re;
-                    g[p.index_damper(d2)] += ss * fold * sc2.re;
+                    acc.apply(&mut g, p, d, d2, q, fold);
                 }
             }
         }
