@@ -1819,27 +1819,23 @@ mod tests {
         s.0
     }
 
+    /// `max |a − b|` over the entries, relative to the largest `|b|`.
+    fn max_difference_of_max(a: &Mat<f64>, b: &Mat<f64>) -> f64 {
+        let (mut diff, mut scale) = (0.0_f64, 0.0_f64);
+        for i in 0..b.nrows() {
+            for j in 0..b.ncols() {
+                diff = diff.max((a[(i, j)] - b[(i, j)]).abs());
+                scale = scale.max(b[(i, j)].abs());
+            }
+        }
+        diff / scale
+    }
+
     #[test]
     fn the_factored_matrix_equals_the_per_pair_sum_in_every_regime() {
         // under-damped, over-damped, near-critical (contour rule) and critical outputs, on a
         // grid and on a cross layout
-        let b = vec![2.0, 4.5, 8.0, 1.0, 3.0];
-        let c = vec![
-            1.0,
-            2.0 * (4.5f64 * (1.0 + 1e-9)).sqrt(),
-            9.0,
-            2.0,
-            2.0 * (3.0f64 * (1.0 - 1e-3)).sqrt(),
-        ];
-        let sens: Vec<Vec<f64>> = (0..5)
-            .map(|k| {
-                vec![
-                    ((k * 2) as f64 * 0.9).sin(),
-                    ((k * 2 + 1) as f64 * 0.9).cos(),
-                ]
-            })
-            .collect();
-        let p = LfmParams::new(b, c, sens, vec![0.8, 2.5]).unwrap();
+        let p = regime_params();
         let times: Vec<f64> = (0..9).map(|i| 0.25 * i as f64).collect();
         let other: Vec<f64> = (0..6).map(|i| 0.1 + 0.37 * i as f64).collect();
         for layout in [
@@ -1847,16 +1843,8 @@ mod tests {
             Layout::grid_cross(5, &times, &other).unwrap(),
         ] {
             let ev = KernelEval::new(&p, &layout, false).unwrap();
-            let (fast, pairs) = (ev.matrix(), per_pair_values(&ev));
-            let scale = (0..fast.nrows())
-                .flat_map(|i| (0..fast.ncols()).map(move |j| (i, j)))
-                .fold(0.0_f64, |m, (i, j)| m.max(pairs[(i, j)].abs()));
-            for i in 0..fast.nrows() {
-                for j in 0..fast.ncols() {
-                    let diff = (fast[(i, j)] - pairs[(i, j)]).abs();
-                    assert!(diff <= 1e-14 * scale, "({i}, {j}): {diff:e} of {scale:e}");
-                }
-            }
+            let worst = max_difference_of_max(&ev.matrix(), &per_pair_values(&ev));
+            assert!(worst <= 1e-14, "{worst:e} of the largest entry");
         }
     }
 
@@ -1944,16 +1932,7 @@ mod tests {
             Layout::symmetric(4, &t_mixed, &o_mixed).unwrap(),
         ] {
             let ev = KernelEval::new(&p, &layout, false).unwrap();
-            let (fast, pairs) = (ev.matrix(), per_pair_values(&ev));
-            let scale = (0..fast.nrows())
-                .flat_map(|i| (0..fast.ncols()).map(move |j| (i, j)))
-                .fold(0.0_f64, |m, (i, j)| m.max(pairs[(i, j)].abs()));
-            let mut worst = 0.0_f64;
-            for i in 0..fast.nrows() {
-                for j in 0..fast.ncols() {
-                    worst = worst.max((fast[(i, j)] - pairs[(i, j)]).abs() / scale);
-                }
-            }
+            let worst = max_difference_of_max(&ev.matrix(), &per_pair_values(&ev));
             assert!(worst <= 1e-10, "{worst:e}");
         }
     }
