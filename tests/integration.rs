@@ -191,6 +191,13 @@ fn the_readme_command_fits_and_segments_the_bundled_example() {
     for word in ["states used", "log-likelihood", "AIC", "BIC", "time"] {
         assert!(err.contains(word), "summary lacks {word}:\n{err}");
     }
+    // one line per restart
+    for r in 1..=4 {
+        assert!(
+            err.contains(&format!("restart {r}: objective ")),
+            "no line for restart {r}:\n{err}"
+        );
+    }
     let seg = run_ok([model.as_os_str(), data.as_os_str()].iter().fold(
         vec![std::ffi::OsString::from("segment")],
         |mut v, a| {
@@ -209,6 +216,54 @@ fn the_readme_command_fits_and_segments_the_bundled_example() {
         100.0 * acc
     );
     assert!(acc >= 0.95, "{acc}");
+}
+
+#[test]
+fn repairs_are_reported_and_their_flags_checked() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let model = tmp.path().join("model.json");
+    let data = example("synthetic.csv");
+    // The example's states hold 18, 79 and 23 of 120 segments: with a share of 0.9 (36
+    // segments) the small ones are repaired until the budget of two is spent.
+    let o = hmmlfm()
+        .args([
+            "fit".as_ref(),
+            data.as_os_str(),
+            "-o".as_ref(),
+            model.as_os_str(),
+        ])
+        .args([
+            "--n-init",
+            "1",
+            "--repair-share",
+            "0.9",
+            "--max-repairs",
+            "2",
+        ])
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let err = stderr(&o);
+    let lines: Vec<&str> = err
+        .lines()
+        .filter(|l| l.contains("repair before M-step"))
+        .collect();
+    assert_eq!(lines.len(), 2, "{err}");
+    assert!(err.contains("2 repairs"), "{err}");
+    HmmLfm::from_json(&std::fs::read_to_string(&model).expect("read")).expect("json");
+    for bad in ["1", "-0.5", "x"] {
+        let o = hmmlfm()
+            .args([
+                "fit".as_ref(),
+                data.as_os_str(),
+                "--repair-share".as_ref(),
+                bad.as_ref(),
+            ])
+            .output()
+            .expect("run");
+        assert_eq!(o.status.code(), Some(2), "{bad}");
+        assert!(stderr(&o).contains("[0, 1)"), "{bad}: {}", stderr(&o));
+    }
 }
 
 #[test]

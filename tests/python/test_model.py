@@ -51,6 +51,12 @@ def test_the_callback_sees_every_iteration_and_nothing_is_printed(thesis_model, 
     assert len(calls) == sum(r["iterations"] + 1 for r in report["restarts"])
     kept = [c for c in calls if c["restart"] == report["restart"]]
     assert [c["log_likelihood"] for c in kept] == report["history"]
+    # every restart's expected segments per state add up to the training segments
+    for r in report["restarts"]:
+        assert len(r["state_weights"]) == 3 and r["repairs"] >= 0
+        assert sum(r["state_weights"]) == pytest.approx(report["n_segments"], rel=1e-9)
+    assert isinstance(report["repairs"], list)
+    assert report["restarts"][report["restart"]]["repairs"] == len(report["repairs"])
     out, err = capfd.readouterr()
     assert out == "" and err == ""
 

@@ -320,6 +320,15 @@ fn positive_f64(s: &str) -> Result<f64, String> {
     }
 }
 
+fn repair_share(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if (0.0..1.0).contains(&x) => Ok(x),
+        _ => Err(format!(
+            "{s:?}: expected a number in [0, 1) (0 turns repairs off)"
+        )),
+    }
+}
+
 fn non_negative_f64(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(x) if x >= 0.0 && x.is_finite() => Ok(x),
@@ -386,6 +395,18 @@ pub struct FitArgs {
     /// Dirichlet pseudo-count added to the counts of π and A, e.g. `--pseudo-count 1`.
     #[arg(long, value_name = "C", default_value_t = defaults::PSEUDO_COUNT, value_parser = non_negative_f64, help_heading = "Fitting")]
     pub pseudo_count: f64,
+    /// When EM converges with a state expecting fewer segments than this share of an even
+    /// split (segments / states), re-seed it and go on, e.g. `--repair-share 0` (no repairs).
+    ///
+    /// A repaired state is fitted to the worst-explained half of the largest state's segments
+    /// and takes half of that state's transitions in; EM goes on from there (docs/model.md,
+    /// *Repairs*).
+    /// The summary counts the repairs and says when a state stayed unused.
+    #[arg(long, value_name = "SHARE", default_value_t = defaults::REPAIR_SHARE, value_parser = repair_share, allow_negative_numbers = true, help_heading = "Fitting")]
+    pub repair_share: f64,
+    /// Repairs per restart, at most, e.g. `--max-repairs 3`.
+    #[arg(long, value_name = "N", default_value_t = defaults::MAX_REPAIRS, help_heading = "Fitting")]
+    pub max_repairs: usize,
     /// Worker threads (default: one per core); results do not depend on it, e.g. `--threads 2`.
     #[arg(long, value_name = "N", value_parser = positive, help_heading = "Fitting")]
     pub threads: Option<usize>,
@@ -507,6 +528,8 @@ mod tests {
         assert_eq!(a.seed, d.get_seed());
         assert_eq!(InitStrategy::from(a.init), d.get_init());
         assert_eq!(a.pseudo_count, d.get_pseudo_count());
+        assert_eq!(a.repair_share, d.get_repair_share());
+        assert_eq!(a.max_repairs, d.get_max_repairs());
     }
 
     #[test]

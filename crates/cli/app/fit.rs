@@ -36,7 +36,9 @@ impl Config {
             .tol(a.tol)
             .seed(a.seed)
             .init(a.init.into())
-            .pseudo_count(a.pseudo_count);
+            .pseudo_count(a.pseudo_count)
+            .repair_share(a.repair_share)
+            .max_repairs(a.max_repairs);
         options.check().map_err(|e| CliError::from_lfm("", &e))?;
         let read = read_options(a.input)?;
         if read.selection.is_none() && any_amc(&a.files) {
@@ -55,47 +57,113 @@ impl Config {
     }
 }
 
-fn describe(w: &FitWarning) -> String {
+/// The kinds of fit warning, in the order the summary lists them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum Kind {
+    ObjectiveDecreased,
+    DeadState,
+    DeadRow,
+    SolverFailed,
+    Other,
+}
+
+fn kind(w: &FitWarning) -> (Kind, Option<usize>) {
     match w {
-        FitWarning::DeadState {
-            iteration,
-            state,
-            responsibility,
-        } => format!(
-            "state {state} had responsibility {responsibility:.3e} before M-step {iteration} \
-             and kept its parameters"
-        ),
-        FitWarning::DeadTransitionRow {
-            iteration,
-            row,
-            responsibility,
-        } => format!(
-            "row {row} of the transition matrix had {responsibility:.3e} expected transitions \
-             before M-step {iteration} and was kept"
-        ),
+        FitWarning::ObjectiveDecreased { .. } => (Kind::ObjectiveDecreased, None),
+        FitWarning::DeadState { state, .. } => (Kind::DeadState, Some(*state)),
+        FitWarning::DeadTransitionRow { row, .. } => (Kind::DeadRow, Some(*row)),
+        FitWarning::MStepSolverFailed { state, .. } => (Kind::SolverFailed, Some(*state)),
+        _ => (Kind::Other, None),
+    }
+}
+
+fn first_detail(w: &FitWarning) -> String {
+    match w {
         FitWarning::ObjectiveDecreased {
             iteration,
             previous,
             current,
-        } => format!(
-            "the objective decreased from {previous} to {current} at M-step {iteration}; the \
-             model before that M-step was kept"
-        ),
-        FitWarning::MStepSolverFailed {
+        } => format!("from {previous} to {current} at M-step {iteration}"),
+        FitWarning::DeadState {
             iteration,
-            state,
-            moved,
-            reason,
-        } => format!(
-            "the optimiser of state {state} failed at M-step {iteration} ({reason}); {}",
-            if *moved {
-                "its best improving point was kept"
-            } else {
-                "the state kept its parameters"
-            }
-        ),
+            responsibility,
+            ..
+        } => format!("first at M-step {iteration}, {responsibility:.3e} expected segments"),
+        FitWarning::DeadTransitionRow {
+            iteration,
+            responsibility,
+            ..
+        } => format!("first at M-step {iteration}, {responsibility:.3e} expected transitions"),
+        FitWarning::MStepSolverFailed {
+            iteration, reason, ..
+        } => format!("first at M-step {iteration}: {reason}"),
         other => format!("{other:?}"),
     }
+}
+
+/// One line per kind of warning: how many, which states, the first one, and what to make of it.
+fn summarise(warnings: &[FitWarning]) -> Vec<String> {
+    let mut kinds: Vec<(Kind, usize, Vec<usize>, &FitWarning)> = Vec::new();
+    for w in warnings {
+        let (k, state) = kind(w);
+        let entry = match kinds.iter_mut().find(|e| e.0 == k) {
+            Some(e) => e,
+            None => {
+                kinds.push((k, 0, Vec::new(), w));
+                kinds.last_mut().expect("just pushed")
+            }
+        };
+        entry.1 += 1;
+        if let Some(s) = state
+            && !entry.2.contains(&s)
+        {
+            entry.2.push(s);
+        }
+    }
+    kinds.sort_by_key(|e| e.0);
+    kinds
+        .into_iter()
+        .map(|(k, n, mut states, first)| {
+            states.sort_unstable();
+            let which = states
+                .iter()
+                .map(usize::to_string)
+                .collect::<Vec<_>>()
+                .join(", ");
+            let times = if n == 1 {
+                "once".to_string()
+            } else {
+                format!("{n} times")
+            };
+            let detail = first_detail(first);
+            match k {
+                Kind::ObjectiveDecreased => format!(
+                    "the objective decreased ({detail}); the model before that M-step was kept. \
+                     This points at a numerical problem: please report it with the data"
+                ),
+                Kind::DeadState => format!(
+                    "state{} {which} had almost no segments {times} ({detail}) and kept {} \
+                     parameters: the data may not support this many states (try more --n-init, \
+                     another --seed or fewer --states)",
+                    if states.len() == 1 { "" } else { "s" },
+                    if states.len() == 1 { "its" } else { "their" }
+                ),
+                Kind::DeadRow => format!(
+                    "transition row{} {which} had almost no expected transitions {times} \
+                     ({detail}) and kept {} values (the states were hardly used)",
+                    if states.len() == 1 { "" } else { "s" },
+                    if states.len() == 1 { "its" } else { "their" }
+                ),
+                Kind::SolverFailed => format!(
+                    "the M-step optimiser of state{} {which} stopped early {times} ({detail}); \
+                     EM went on from its best point, which is harmless unless the fit ended \
+                     with \"M-step failed\"",
+                    if states.len() == 1 { "" } else { "s" }
+                ),
+                Kind::Other => format!("{n} other fit warnings ({detail})"),
+            }
+        })
+        .collect()
 }
 
 /// Runs `fit`.
@@ -144,16 +212,46 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
     cfg.output
         .write(lfm_kernel::io::model_json(&model).as_bytes())?;
 
-    for w in report.warnings.iter().take(5) {
-        warn(describe(w));
-    }
-    if report.warnings.len() > 5 {
-        warn(format!(
-            "… and {} more fit warnings",
-            report.warnings.len() - 5
-        ));
+    for line in summarise(&report.warnings) {
+        warn(line);
     }
     let k = model.n_states();
+    if report.restarts.len() > 1 || report.restarts.iter().any(|r| !r.repairs.is_empty()) {
+        for (i, r) in report.restarts.iter().enumerate() {
+            let used = r.state_weights.iter().filter(|&&w| w >= 0.5).count();
+            note(format!(
+                "restart {}: objective {:.6}, states used {used} of {k}, {} iterations, {}{}",
+                i + 1,
+                r.objective,
+                r.iterations,
+                match r.termination {
+                    Termination::MaxIterations => "reached --max-iter".to_string(),
+                    other => other.to_string(),
+                },
+                match r.repairs.len() {
+                    0 => String::new(),
+                    1 => ", 1 repair".to_string(),
+                    n => format!(", {n} repairs"),
+                }
+            ));
+        }
+    }
+    for r in &report.repairs {
+        note(format!(
+            "repair before M-step {}: state {} ({:.1} expected segments) refitted to {} segments \
+             of state {}{}",
+            r.iteration,
+            r.state,
+            r.responsibility,
+            r.steps,
+            r.donor,
+            if r.moved {
+                ""
+            } else {
+                " (failed: it did not move)"
+            }
+        ));
+    }
     let termination = match report.termination {
         Termination::MaxIterations => "reached --max-iter".to_string(),
         Termination::Stopped => "stopped".to_string(),
@@ -181,6 +279,28 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
         let mut counts = vec![0usize; k];
         for z in paths.iter().flatten() {
             counts[*z] += 1;
+        }
+        let unused: Vec<String> = (0..k)
+            .filter(|&j| counts[j] == 0)
+            .map(|j| j.to_string())
+            .collect();
+        if !unused.is_empty() {
+            let why = if cfg.options.get_repair_share() == 0.0 {
+                "repairs are off (--repair-share 0)".to_string()
+            } else if report.repairs.len() >= cfg.options.get_max_repairs() {
+                format!("after {} repairs (--max-repairs)", report.repairs.len())
+            } else {
+                format!(
+                    "after {} repair{}; its expected share stayed above --repair-share",
+                    report.repairs.len(),
+                    if report.repairs.len() == 1 { "" } else { "s" }
+                )
+            };
+            warn(format!(
+                "state{} {} unused on the training data, {why}",
+                if unused.len() == 1 { "" } else { "s" },
+                unused.join(", ")
+            ));
         }
         note(format!(
             "states used (Viterbi on the training data): {} of {k}; segments per state: {}",

@@ -178,4 +178,19 @@ pub trait LearnEmission: Emission + Clone {
     /// # Errors
     /// The emission's error if the parameters are invalid.
     fn set_state(&mut self, state: usize, params: Self::StateParams) -> Result<(), Self::Error>;
+
+    /// Called before the engine re-fits state `state` to other steps (a repair, see
+    /// [`BaumWelch`](crate::BaumWelch), *Repairs*): an emission that keeps memory of the fit
+    /// in progress per state (e.g. an optimiser's curvature) drops that state's here. The
+    /// default does nothing.
+    fn forget_state(&mut self, _state: usize) {}
+
+    /// The current parameters of state `state`, in the form
+    /// [`set_state`](Self::set_state) takes, if the emission can give them. A repair starts
+    /// the collapsed state from a copy of the donor's parameters when it can (so its M-step
+    /// can only explain the donor's worst steps better than the donor does); the default
+    /// `None` makes it start from its own.
+    fn state_params(&self, _state: usize) -> Option<Self::StateParams> {
+        None
+    }
 }

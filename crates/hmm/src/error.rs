@@ -41,6 +41,8 @@ pub enum Setting {
     Restarts,
     /// Covariance floor of the Gaussian emission (finite, `≥ 0`).
     CovarianceFloor,
+    /// Share of an even split below which a state is repaired (finite, in `[0, 1)`).
+    RepairShare,
 }
 
 impl fmt::Display for Setting {
@@ -51,6 +53,7 @@ impl fmt::Display for Setting {
             Setting::MinResponsibility => "minimum responsibility",
             Setting::Restarts => "number of restarts",
             Setting::CovarianceFloor => "covariance floor",
+            Setting::RepairShare => "repair share",
         })
     }
 }

@@ -16,11 +16,14 @@ pub const DEFAULT_MAX_ITER: usize = 100;
 pub const DEFAULT_TOL: f64 = 1e-6;
 /// Default [`BaumWelchParams::min_responsibility`].
 pub const DEFAULT_MIN_RESPONSIBILITY: f64 = 1e-8;
+/// Default [`BaumWelchParams::max_repairs`] (repairs are off by default:
+/// [`BaumWelchParams::repair_share`] is 0).
+pub const DEFAULT_MAX_REPAIRS: usize = 10;
 
 /// Unvalidated settings of [`BaumWelch`]; [`BaumWelchParams::build`] validates them.
 ///
 /// Defaults: `max_iter` = 100, `tol` = 1e-6, `pseudo_count` = 0, `n_init` = 1, `seed` = 0,
-/// `min_responsibility` = 1e-8.
+/// `min_responsibility` = 1e-8, `repair_share` = 0 (no repairs), `max_repairs` = 10.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BaumWelchParams {
     max_iter: usize,
@@ -29,6 +32,8 @@ pub struct BaumWelchParams {
     n_init: usize,
     seed: u64,
     min_responsibility: f64,
+    repair_share: f64,
+    max_repairs: usize,
 }
 
 impl Default for BaumWelchParams {
@@ -40,6 +45,8 @@ impl Default for BaumWelchParams {
             n_init: 1,
             seed: 0,
             min_responsibility: DEFAULT_MIN_RESPONSIBILITY,
+            repair_share: 0.0,
+            max_repairs: DEFAULT_MAX_REPAIRS,
         }
     }
 }
@@ -102,6 +109,25 @@ impl BaumWelchParams {
         self
     }
 
+    /// Repairs of collapsed states: when EM converges with a state whose total responsibility
+    /// `N_k` is below `repair_share · N / K` (`N` steps in all, `K` states; `1/K` of the steps
+    /// is an even share), that state is re-seeded and EM goes on — see [`BaumWelch`],
+    /// *Repairs*. In `[0, 1)`; `0` (the default)
+    /// turns repairs off.
+    #[must_use]
+    pub fn repair_share(mut self, repair_share: f64) -> Self {
+        self.repair_share = repair_share;
+        self
+    }
+
+    /// At most this many repairs per restart (default 10); a state still collapsed when they
+    /// are spent stays as it is (and [`RestartSummary::state_weights`] shows it).
+    #[must_use]
+    pub fn max_repairs(mut self, max_repairs: usize) -> Self {
+        self.max_repairs = max_repairs;
+        self
+    }
+
     /// Validates the settings.
     ///
     /// # Errors
@@ -117,6 +143,12 @@ impl BaumWelchParams {
         check(Setting::Tolerance, self.tol)?;
         check(Setting::PseudoCount, self.pseudo_count)?;
         check(Setting::MinResponsibility, self.min_responsibility)?;
+        if !(self.repair_share >= 0.0 && self.repair_share < 1.0) {
+            return Err(HmmError::InvalidSetting {
+                setting: Setting::RepairShare,
+                value: self.repair_share,
+            });
+        }
         if self.n_init == 0 {
             return Err(HmmError::InvalidSetting {
                 setting: Setting::Restarts,
@@ -142,7 +174,30 @@ impl BaumWelchParams {
 ///    [`LearnEmission::m_step_state`] (in parallel), the others keep their parameters.
 ///
 /// Each block (π, each row of A, each emission state) is maximised or left unchanged, so the
-/// objective `log p(Y) + log prior` never decreases (generalised EM).
+/// objective `log p(Y) + log prior` never decreases (generalised EM) — between repairs.
+///
+/// # Repairs
+/// With [`BaumWelchParams::repair_share`] `> 0`, when EM has converged with a state that has
+/// collapsed (the one with the smallest `N_k` first), it re-seeds that state and goes on; a
+/// state that is small early in a fit is left to grow by itself:
+///
+/// 1. The *donor* is the largest other state (largest `N_k`; ties to the lower index).
+/// 2. The steps whose most probable state (largest `γ_n(k)`) is the donor are ranked by the
+///    donor's own log-density of them, and the worst-explained half (rounded up) is taken.
+/// 3. The collapsed state's emission is fitted to those steps alone: it starts from a copy of
+///    the donor's parameters ([`LearnEmission::state_params`]; from its own where the
+///    emission cannot give them), [`LearnEmission::forget_state`] drops any memory of its
+///    earlier fit, and [`LearnEmission::m_step_state`] runs on statistics that weigh those
+///    steps 1 and every other step 0. Started from the donor, the M-step can only explain
+///    them better than the donor does.
+/// 4. It takes half of the donor's probability of being entered: `π` and every column of
+///    `A` move half of the donor's entry to the repaired state, whose row of `A` becomes a copy
+///    of the donor's.
+///
+/// A repair trades objective now for a used state, so the objective may drop at a repair
+/// (recorded in [`Repair`]); EM is monotone from there on, and convergence is declared only
+/// with no state collapsed or no repairs left (or when `max_iter` comes first). A donor with fewer than two steps, or a
+/// state the M-step cannot move, makes the repair fail (recorded, [`Repair::moved`] false).
 #[derive(Debug, Clone, PartialEq)]
 pub struct BaumWelch {
     params: BaumWelchParams,
@@ -324,6 +379,32 @@ pub struct RestartSummary {
     pub iterations: usize,
     /// Final objective.
     pub objective: f64,
+    /// `N_k`, the expected number of steps of every state under the final model.
+    pub state_weights: Vec<f64>,
+    /// Repairs done (see [`BaumWelch`], *Repairs*).
+    pub repairs: Vec<Repair>,
+}
+
+/// One repair of a collapsed state (see [`BaumWelch`], *Repairs*).
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub struct Repair {
+    /// Done before M-step `iteration` (1-based).
+    pub iteration: usize,
+    /// The collapsed state.
+    pub state: usize,
+    /// Its total responsibility `N_k` before the repair.
+    pub responsibility: f64,
+    /// The state whose worst-explained steps it was fitted to.
+    pub donor: usize,
+    /// Number of those steps.
+    pub steps: usize,
+    /// Whether the state's emission parameters changed.
+    pub moved: bool,
+    /// The objective before and after the repair.
+    pub objective_before: f64,
+    /// See `objective_before`.
+    pub objective_after: f64,
 }
 
 /// The report of a fit (of the kept restart, except [`FitReport::restarts`]).
@@ -344,6 +425,9 @@ pub struct FitReport {
     pub objective_history: Vec<f64>,
     /// Warnings, in the order they arose.
     pub warnings: Vec<FitWarning>,
+    /// Repairs of the kept restart (see [`BaumWelch`], *Repairs*); `history` is
+    /// non-decreasing between them.
+    pub repairs: Vec<Repair>,
     /// Index of the kept restart.
     pub restart: usize,
     /// One summary per restart, in order.
@@ -378,6 +462,8 @@ struct Run<E> {
     history: Vec<f64>,
     objective_history: Vec<f64>,
     warnings: Vec<FitWarning>,
+    repairs: Vec<Repair>,
+    state_weights: Vec<f64>,
     log_prior: f64,
     n_observations: usize,
 }
@@ -498,6 +584,8 @@ impl BaumWelch {
                 termination: r.termination,
                 iterations: r.history.len() - 1,
                 objective: r.objective(),
+                state_weights: r.state_weights.clone(),
+                repairs: r.repairs.clone(),
             })
             .collect();
         let stopped = runs.iter().any(|r| r.termination == Termination::Stopped);
@@ -516,6 +604,7 @@ impl BaumWelch {
             history: run.history,
             objective_history: run.objective_history,
             warnings: run.warnings,
+            repairs: run.repairs,
             restart: best,
             restarts,
             n_free_params: run.model.n_free_params(),
@@ -539,6 +628,8 @@ impl BaumWelch {
         let mut history = vec![counts.log_likelihood];
         let mut objective_history = vec![objective];
         let mut warnings = Vec::new();
+        let mut repairs = Vec::new();
+        let mut pending_repair = None;
         let stop = observer(&Progress {
             restart,
             iteration: 0,
@@ -554,6 +645,18 @@ impl BaumWelch {
         let mut iteration = 0;
         while termination == Termination::MaxIterations && iteration < self.params.max_iter {
             iteration += 1;
+            if let Some(state) = pending_repair.take() {
+                let (repaired, repair) =
+                    self.repair(model, seqs, &counts, state, iteration, objective)?;
+                model = repaired;
+                counts = e_step(&model, seqs)?;
+                log_prior = self.log_prior(&model);
+                objective = counts.log_likelihood + log_prior;
+                repairs.push(Repair {
+                    objective_after: objective,
+                    ..repair
+                });
+            }
             let previous = model.clone();
             let (next, stuck) = self.m_step(model, &counts, iteration, &mut warnings)?;
             model = next;
@@ -589,7 +692,13 @@ impl BaumWelch {
             } else if stuck {
                 termination = Termination::MStepFailed;
             } else if rel < self.params.tol || rel <= 0.0 {
-                termination = Termination::Converged;
+                // converged; with a collapsed state and repairs left, repair it and go on
+                pending_repair = self
+                    .collapsed(&counts.n)
+                    .filter(|_| repairs.len() < self.params.max_repairs);
+                if pending_repair.is_none() {
+                    termination = Termination::Converged;
+                }
             }
         }
         Ok(Run {
@@ -598,9 +707,155 @@ impl BaumWelch {
             history,
             objective_history,
             warnings,
+            repairs,
+            state_weights: counts.n,
             log_prior,
             n_observations: counts.n_observations,
         })
+    }
+
+    /// The collapsed state with the smallest `N_k`, if any (see
+    /// [`BaumWelchParams::repair_share`]).
+    fn collapsed(&self, n: &[f64]) -> Option<usize> {
+        let share = self.params.repair_share;
+        if share <= 0.0 || n.len() < 2 {
+            return None;
+        }
+        let limit = share * n.iter().sum::<f64>() / n.len() as f64;
+        (0..n.len())
+            .filter(|&k| n[k] < limit)
+            .min_by(|&a, &b| n[a].total_cmp(&n[b]))
+    }
+
+    /// Re-seeds `state` (see [`BaumWelch`], *Repairs*); the returned record's
+    /// `objective_after` is filled in by the caller.
+    fn repair<E: LearnEmission>(
+        &self,
+        model: Hmm<E>,
+        seqs: &[&E::Sequence],
+        counts: &Counts<E::Stats>,
+        state: usize,
+        iteration: usize,
+        objective: f64,
+    ) -> Result<(Hmm<E>, Repair), HmmError> {
+        let k = model.n_states();
+        let donor = (0..k)
+            .filter(|&j| j != state)
+            .fold(None, |best: Option<usize>, j| match best {
+                Some(b) if counts.n[b] >= counts.n[j] => Some(b),
+                _ => Some(j),
+            })
+            .expect("at least two states");
+        let mut record = Repair {
+            iteration,
+            state,
+            responsibility: counts.n[state],
+            donor,
+            steps: 0,
+            moved: false,
+            objective_before: objective,
+            objective_after: objective,
+        };
+        let per_sequence: Vec<Result<(RowMatrix, RowMatrix), HmmError>> = seqs
+            .par_iter()
+            .enumerate()
+            .map(|(i, &seq)| {
+                let lb = model.emission_matrix(seq, i)?;
+                let post = model.posteriors_of_matrix(&lb, Pairwise::None, i)?;
+                Ok((lb, post.gamma))
+            })
+            .collect();
+        let per_sequence = per_sequence.into_iter().collect::<Result<Vec<_>, _>>()?;
+        // (donor's log-density, sequence, step) of the donor's steps, worst first
+        let mut candidates: Vec<(f64, usize, usize)> = Vec::new();
+        for (i, (lb, gamma)) in per_sequence.iter().enumerate() {
+            for (n, row) in gamma.iter_rows().enumerate() {
+                let top = (0..k).fold(0, |b, j| if row[j] > row[b] { j } else { b });
+                if top == donor {
+                    candidates.push((lb.row(n)[donor], i, n));
+                }
+            }
+        }
+        if candidates.len() < 2 {
+            return Ok((model, record));
+        }
+        candidates.sort_by(|a, b| a.0.total_cmp(&b.0).then((a.1, a.2).cmp(&(b.1, b.2))));
+        candidates.truncate(candidates.len().div_ceil(2));
+        candidates.sort_by_key(|c| (c.1, c.2));
+        record.steps = candidates.len();
+        let (mut initial, mut transition, mut emission) = model.into_parts();
+        // start from the donor's parameters (statistics are accumulated by the model whose
+        // M-step uses them, so the copy comes first)
+        let mut copied = false;
+        let original = emission.state_params(state);
+        if let Some(p) = emission.state_params(donor) {
+            emission
+                .set_state(state, p)
+                .map_err(|e| HmmError::emission(EmissionStage::SetState { state }, e))?;
+            copied = true;
+        }
+        emission.forget_state(state);
+        let mut stats = emission.new_stats();
+        let mut c = 0;
+        for (i, (lb, _)) in per_sequence.iter().enumerate() {
+            if c == candidates.len() || candidates[c].1 != i {
+                continue;
+            }
+            let mut weights = RowMatrix::zeros(lb.rows(), k);
+            while c < candidates.len() && candidates[c].1 == i {
+                weights.row_mut(candidates[c].2)[state] = 1.0;
+                c += 1;
+            }
+            let mut lb_now = lb.clone();
+            if copied {
+                emission
+                    .log_likelihoods(seqs[i], &mut lb_now)
+                    .map_err(|e| {
+                        HmmError::emission(EmissionStage::LogLikelihoods { sequence: i }, e)
+                    })?;
+            }
+            emission
+                .accumulate(&mut stats, seqs[i], &weights, &lb_now)
+                .map_err(|e| HmmError::emission(EmissionStage::Accumulate { sequence: i }, e))?;
+        }
+        let params = match emission
+            .m_step_state(state, &stats)
+            .map_err(|e| HmmError::emission(EmissionStage::MStep { state }, e))?
+        {
+            MStep::Update(p)
+            | MStep::SolverFailed {
+                params: Some(p), ..
+            } => Some(p),
+            MStep::Keep | MStep::SolverFailed { params: None, .. } => None,
+        };
+        // a copy of the donor that its M-step did not move would stay the donor's twin
+        record.moved = params.is_some();
+        if let Some(p) = params {
+            emission
+                .set_state(state, p)
+                .map_err(|e| HmmError::emission(EmissionStage::SetState { state }, e))?;
+        } else if let Some(o) = original.filter(|_| copied) {
+            emission
+                .set_state(state, o)
+                .map_err(|e| HmmError::emission(EmissionStage::SetState { state }, e))?;
+        }
+        if record.moved {
+            let half = 0.5 * initial[donor];
+            initial[donor] -= half;
+            initial[state] += half;
+            for j in 0..k {
+                let row = transition.row_mut(j);
+                let half = 0.5 * row[donor];
+                row[donor] -= half;
+                row[state] += half;
+            }
+            let donor_row = transition.row(donor).to_vec();
+            transition.row_mut(state).copy_from_slice(&donor_row);
+        }
+        Ok((
+            Hmm::from_parts_unchecked(initial, transition, emission),
+            record,
+        ))
     }
 
     /// `c (Σ_{π_k>0} log π_k + Σ_{A_jk>0} log A_jk)`.

@@ -738,6 +738,10 @@ impl LearnEmission for GaussianEmission {
         self.states[state] = params;
         Ok(())
     }
+
+    fn state_params(&self, state: usize) -> Option<GaussianState> {
+        self.states.get(state).cloned()
+    }
 }
 
 #[cfg(test)]

@@ -454,3 +454,115 @@ fn fit_from_data_recovers_a_well_separated_model() {
         assert!((m[0] - means[(j, 0)]).abs() < 0.1 && (m[1] - means[(j, 1)]).abs() < 0.1);
     }
 }
+
+/// Three well-separated clusters; the start puts one state on the first cluster with a
+/// variance wide enough to cover the second, one on the third, and one far from everything.
+fn collapsed_start() -> (Hmm<GaussianEmission>, Vec<Vec<Vec<f64>>>) {
+    let one = |v: f64| RowMatrix::from_rows(&[vec![v]]).unwrap();
+    let truth = Hmm::new(
+        vec![1.0 / 3.0; 3],
+        RowMatrix::from_rows(&[
+            vec![0.9, 0.05, 0.05],
+            vec![0.05, 0.9, 0.05],
+            vec![0.05, 0.05, 0.9],
+        ])
+        .unwrap(),
+        GaussianEmission::new(
+            &RowMatrix::from_rows(&[vec![0.0], vec![6.0], vec![12.0]]).unwrap(),
+            &[one(1.0), one(1.0), one(1.0)],
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let seqs = sample_sequences(&truth, &[400, 300], 7);
+    let start = Hmm::new(
+        vec![0.5, 0.4, 0.1],
+        RowMatrix::from_rows(&[
+            vec![0.8, 0.1, 0.1],
+            vec![0.1, 0.8, 0.1],
+            vec![0.3, 0.3, 0.4],
+        ])
+        .unwrap(),
+        GaussianEmission::new(
+            &RowMatrix::from_rows(&[vec![0.0], vec![12.0], vec![1e6]]).unwrap(),
+            &[one(16.0), one(1.0), one(1.0)],
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    (start, seqs)
+}
+
+#[test]
+fn a_collapsed_state_is_repaired_from_the_worst_explained_half_of_the_largest() {
+    let (start, seqs) = collapsed_start();
+    let fit = |share: f64| {
+        BaumWelchParams::new()
+            .max_iter(200)
+            .repair_share(share)
+            .build()
+            .unwrap()
+            .fit(start.clone(), &seqs, |_| {})
+            .unwrap()
+    };
+    // Without repairs the far state stays dead and the wide one covers two clusters.
+    let (_, plain) = fit(0.0);
+    assert!(plain.repairs.is_empty());
+    assert!(
+        plain
+            .warnings
+            .iter()
+            .any(|w| matches!(w, FitWarning::DeadState { state: 2, .. }))
+    );
+    let (model, report) = fit(0.25);
+    assert_eq!(report.repairs.len(), 1, "{:?}", report.repairs);
+    let r = &report.repairs[0];
+    assert_eq!((r.state, r.donor), (2, 0));
+    assert!(r.moved && r.responsibility < 1e-6);
+    // at convergence: the fit without repairs ran the same iterations up to there
+    assert_eq!(
+        report.objective_history[..r.iteration],
+        plain.objective_history[..r.iteration]
+    );
+    assert_eq!(r.objective_before, plain.objective_history[r.iteration - 1]);
+    // the donor's steps are those of the two clusters it covers; half of them are taken
+    assert!(r.steps > 180 && r.steps < 300, "{}", r.steps);
+    // EM is monotone from the repair on, and ends at the truth
+    let after = &report.objective_history[r.iteration..];
+    assert!(after[0] >= r.objective_after - 1e-9 * r.objective_after.abs());
+    assert!(after.windows(2).all(|w| w[1] >= w[0] - 1e-9 * w[0].abs()));
+    let mut means: Vec<f64> = (0..3).map(|k| model.emission().mean(k)[0]).collect();
+    means.sort_by(f64::total_cmp);
+    for (m, want) in means.iter().zip([0.0, 6.0, 12.0]) {
+        assert!((m - want).abs() < 0.3, "means {means:?}");
+    }
+    let used = report.restarts[0]
+        .state_weights
+        .iter()
+        .filter(|&&w| w > 100.0);
+    assert_eq!(used.count(), 3, "{:?}", report.restarts[0].state_weights);
+    assert!(report.log_likelihood > plain.log_likelihood + 100.0);
+}
+
+#[test]
+fn repairs_stop_at_the_budget_and_bad_shares_are_refused() {
+    let (start, seqs) = collapsed_start();
+    let (_, report) = BaumWelchParams::new()
+        .max_iter(50)
+        .repair_share(0.25)
+        .max_repairs(0)
+        .build()
+        .unwrap()
+        .fit(start, &seqs, |_| {})
+        .unwrap();
+    assert!(report.repairs.is_empty());
+    for bad in [-0.1, 1.0, f64::NAN] {
+        assert!(matches!(
+            BaumWelchParams::new().repair_share(bad).build(),
+            Err(HmmError::InvalidSetting {
+                setting: hmm::Setting::RepairShare,
+                ..
+            })
+        ));
+    }
+}

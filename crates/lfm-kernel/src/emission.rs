@@ -882,6 +882,16 @@ impl LearnEmission for LfmEmission {
         )
     }
 
+    fn state_params(&self, state: usize) -> Option<LfmState> {
+        self.states.get(state).cloned()
+    }
+
+    fn forget_state(&mut self, state: usize) {
+        if let Some(w) = self.warm.0.get(state) {
+            *w.lock().expect("warm-start lock") = None;
+        }
+    }
+
     fn set_state(&mut self, state: usize, params: LfmState) -> Result<(), LfmError> {
         let f = factor(&params, &self.layout)?;
         self.states[state] = params;

@@ -125,6 +125,10 @@ pub struct RestartReport {
     pub iterations: usize,
     /// Final objective (user units).
     pub objective: f64,
+    /// Expected number of segments of every state under the restart's final model.
+    pub state_weights: Vec<f64>,
+    /// Its repairs of collapsed states, in order.
+    pub repairs: Vec<hmm::Repair>,
 }
 
 /// The report of [`HmmLfm::fit`] (of the kept restart, except [`FitReport::restarts`]).
@@ -146,6 +150,9 @@ pub struct FitReport {
     pub objective_history: Vec<f64>,
     /// Warnings of the kept restart, in the order they arose.
     pub warnings: Vec<FitWarning>,
+    /// Repairs of collapsed states in the kept restart ([`FitOptions::repair_share`]), in
+    /// order (objectives in user units); `history` is non-decreasing between them.
+    pub repairs: Vec<hmm::Repair>,
     /// Index of the kept restart.
     pub restart: usize,
     /// Every restart, in order.
@@ -305,6 +312,8 @@ impl HmmLfm {
             .n_init(options.n_init)
             .seed(options.seed)
             .pseudo_count(options.pseudo_count)
+            .repair_share(options.repair_share)
+            .max_repairs(options.max_repairs)
             .build()?;
         let n_segments: usize = trajectories.iter().map(|t| t.n_segments(s)).sum();
         let n_values = n_segments * values_per_segment(options.first_point, s, d);
@@ -339,6 +348,17 @@ impl HmmLfm {
         };
         let log_likelihood = report.log_likelihood + shift;
         let k = report.n_free_params as f64;
+        let in_user_units = |repairs: &[hmm::Repair]| -> Vec<hmm::Repair> {
+            repairs
+                .iter()
+                .map(|r| {
+                    let mut r = r.clone();
+                    r.objective_before += shift;
+                    r.objective_after += shift;
+                    r
+                })
+                .collect()
+        };
         let report = FitReport {
             termination: report.termination,
             iterations: report.iterations,
@@ -347,6 +367,7 @@ impl HmmLfm {
             history: report.history.iter().map(|v| v + shift).collect(),
             objective_history: report.objective_history.iter().map(|v| v + shift).collect(),
             warnings: report.warnings,
+            repairs: in_user_units(&report.repairs),
             restart: report.restart,
             restarts: report
                 .restarts
@@ -355,6 +376,8 @@ impl HmmLfm {
                     termination: r.termination,
                     iterations: r.iterations,
                     objective: r.objective + shift,
+                    state_weights: r.state_weights.clone(),
+                    repairs: in_user_units(&r.repairs),
                 })
                 .collect(),
             n_free_params: report.n_free_params,

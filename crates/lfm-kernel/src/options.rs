@@ -43,6 +43,11 @@ pub mod defaults {
     pub const M_STEP_MEMORY: usize = 7;
     /// Each state's L-BFGS continues from its previous M-step's curvature pairs.
     pub const M_STEP_WARM_START: bool = true;
+    /// When EM converges with a state expecting fewer segments than this share of an even
+    /// split (`N/K`), the state is re-seeded (a repair; 0 turns repairs off).
+    pub const REPAIR_SHARE: f64 = 0.25;
+    /// Repairs per restart, at most.
+    pub const MAX_REPAIRS: usize = 10;
 }
 
 /// An option of a fit or of a model call, for messages.
@@ -67,6 +72,10 @@ pub enum FitOption {
     Tol,
     /// `pseudo_count` / `--pseudo-count`.
     PseudoCount,
+    /// `repair_share` / `--repair-share`.
+    RepairShare,
+    /// `max_repairs` / `--max-repairs`.
+    MaxRepairs,
     /// `m_step.max_iter` (library only).
     MStepMaxIter,
     /// `m_step.memory` (library only).
@@ -96,6 +105,8 @@ impl FitOption {
             Self::MaxIter => "max_iter",
             Self::Tol => "tol",
             Self::PseudoCount => "pseudo_count",
+            Self::RepairShare => "repair_share",
+            Self::MaxRepairs => "max_repairs",
             Self::MStepMaxIter => "m_step.max_iter",
             Self::MStepMemory => "m_step.memory",
             Self::Outputs => "outputs",
@@ -118,6 +129,8 @@ impl FitOption {
             Self::MaxIter => "--max-iter",
             Self::Tol => "--tol",
             Self::PseudoCount => "--pseudo-count",
+            Self::RepairShare => "--repair-share",
+            Self::MaxRepairs => "--max-repairs",
             Self::Outputs => "--columns/--joints",
             Self::Segments => "--segments",
             other => other.name(),
@@ -200,6 +213,8 @@ pub struct FitOptions {
     pub(crate) init: InitStrategy,
     pub(crate) m_step: MStepOptions,
     pub(crate) pseudo_count: f64,
+    pub(crate) repair_share: f64,
+    pub(crate) max_repairs: usize,
     pub(crate) outputs: Option<Vec<String>>,
 }
 
@@ -219,6 +234,8 @@ impl Default for FitOptions {
             init: defaults::INIT,
             m_step: MStepOptions::default(),
             pseudo_count: defaults::PSEUDO_COUNT,
+            repair_share: defaults::REPAIR_SHARE,
+            max_repairs: defaults::MAX_REPAIRS,
             outputs: None,
         }
     }
@@ -273,6 +290,15 @@ impl FitOptions {
         /// Dirichlet pseudo-count added to the counts of π and A (finite, ≥ 0; default
         /// [`defaults::PSEUDO_COUNT`]).
         pseudo_count: f64;
+        /// Repairs of collapsed states: when EM converges with a state whose expected number
+        /// of segments is below `repair_share · N / K`, that state is re-fitted to the
+        /// worst-explained half of the largest state's segments and EM goes on
+        /// (`hmm::BaumWelch`, *Repairs*; counted in
+        /// [`FitReport::repairs`](crate::FitReport::repairs)). In `[0, 1)`, 0 turns repairs
+        /// off (default [`defaults::REPAIR_SHARE`]).
+        repair_share: f64;
+        /// Repairs per restart, at most (default [`defaults::MAX_REPAIRS`]).
+        max_repairs: usize;
     }
 
     /// Output names (default `y0 … y{D−1}`); their number must be the data's.
@@ -334,6 +360,14 @@ impl FitOptions {
     pub fn get_pseudo_count(&self) -> f64 {
         self.pseudo_count
     }
+    /// Repair share.
+    pub fn get_repair_share(&self) -> f64 {
+        self.repair_share
+    }
+    /// Repairs per restart, at most.
+    pub fn get_max_repairs(&self) -> usize {
+        self.max_repairs
+    }
     /// Output names.
     pub fn get_outputs(&self) -> Option<&[String]> {
         self.outputs.as_deref()
@@ -392,6 +426,14 @@ impl FitOptions {
         at_least(FitOption::NInit, self.n_init, 1)?;
         non_negative(FitOption::Tol, self.tol)?;
         non_negative(FitOption::PseudoCount, self.pseudo_count)?;
+        if !(self.repair_share >= 0.0 && self.repair_share < 1.0) {
+            return Err(OptionError::new(
+                FitOption::RepairShare,
+                self.repair_share,
+                "a number in [0, 1) (0 turns repairs off)",
+            )
+            .into());
+        }
         if self.m_step.max_iter == 0 {
             return Err(OptionError::new(FitOption::MStepMaxIter, 0, "a whole number >= 1").into());
         }

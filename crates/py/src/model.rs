@@ -252,9 +252,25 @@ fn report_dict<'py>(
         rd.set_item("termination", r.termination.name())?;
         rd.set_item("iterations", r.iterations)?;
         rd.set_item("objective", r.objective)?;
+        rd.set_item("state_weights", r.state_weights.clone())?;
+        rd.set_item("repairs", r.repairs.len())?;
         restarts.append(rd)?;
     }
     d.set_item("restarts", restarts)?;
+    let repairs = PyList::empty(py);
+    for r in &report.repairs {
+        let rd = PyDict::new(py);
+        rd.set_item("iteration", r.iteration)?;
+        rd.set_item("state", r.state)?;
+        rd.set_item("responsibility", r.responsibility)?;
+        rd.set_item("donor", r.donor)?;
+        rd.set_item("segments", r.steps)?;
+        rd.set_item("moved", r.moved)?;
+        rd.set_item("objective_before", r.objective_before)?;
+        rd.set_item("objective_after", r.objective_after)?;
+        repairs.append(rd)?;
+    }
+    d.set_item("repairs", repairs)?;
     let warnings = PyList::empty(py);
     for w in &report.warnings {
         warnings.append(warning_dict(py, w)?)?;
@@ -477,8 +493,11 @@ impl PyHmmLfm {
     /// (``"converged"``, ``"max-iter"``, ``"stopped"``, ``"objective-decreased"`` or
     /// ``"m-step-failed"``), ``history`` (log-likelihood after every iteration, the first entry
     /// being the starting model), ``aic``, ``bic``, ``n_free_params``, ``n_segments``,
-    /// ``log_prior``, ``objective_history``, ``restart`` (the kept one), ``restarts``,
-    /// ``warnings`` and ``seed``.
+    /// ``log_prior``, ``objective_history``, ``restart`` (the kept one), ``restarts`` (each
+    /// with ``termination``, ``iterations``, ``objective``, ``state_weights`` — the expected
+    /// segments per state — and its number of ``repairs``), ``repairs`` (of the kept restart:
+    /// ``iteration``, ``state``, ``responsibility``, ``donor``, ``segments``, ``moved``,
+    /// ``objective_before``, ``objective_after``), ``warnings`` and ``seed``.
     #[pyo3(signature = (list_of_arrays, callback = None))]
     fn fit<'py>(
         &self,

@@ -33,6 +33,20 @@ class _RestartSummary(TypedDict):
     termination: _Termination
     iterations: int
     objective: float
+    state_weights: list[float]
+    repairs: int
+
+class _Repair(TypedDict):
+    """One repair of a collapsed state (see the fitting guide, *Repairs*)."""
+
+    iteration: int
+    state: int
+    responsibility: float
+    donor: int
+    segments: int
+    moved: bool
+    objective_before: float
+    objective_after: float
 
 class _FitReport(TypedDict):
     """What ``HmmLfm.fit`` returns (a plain dict at run time)."""
@@ -51,6 +65,7 @@ class _FitReport(TypedDict):
     n_values: int
     restart: int
     restarts: list[_RestartSummary]
+    repairs: list[_Repair]
     warnings: list[dict[str, Any]]
     seed: int
 
