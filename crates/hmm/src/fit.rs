@@ -806,16 +806,20 @@ impl BaumWelch {
                 weights.row_mut(candidates[c].2)[state] = 1.0;
                 c += 1;
             }
-            let mut lb_now = lb.clone();
-            if copied {
-                emission
-                    .log_likelihoods(seqs[i], &mut lb_now)
-                    .map_err(|e| {
-                        HmmError::emission(EmissionStage::LogLikelihoods { sequence: i }, e)
-                    })?;
-            }
+            // the copied state's column changed: the emission sees the current model's matrix
+            let fresh;
+            let lb_now = if copied {
+                let mut m = RowMatrix::zeros(lb.rows(), k);
+                emission.log_likelihoods(seqs[i], &mut m).map_err(|e| {
+                    HmmError::emission(EmissionStage::LogLikelihoods { sequence: i }, e)
+                })?;
+                fresh = m;
+                &fresh
+            } else {
+                lb
+            };
             emission
-                .accumulate(&mut stats, seqs[i], &weights, &lb_now)
+                .accumulate(&mut stats, seqs[i], &weights, lb_now)
                 .map_err(|e| HmmError::emission(EmissionStage::Accumulate { sequence: i }, e))?;
         }
         let params = match emission
