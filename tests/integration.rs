@@ -267,6 +267,102 @@ fn repairs_are_reported_and_their_flags_checked() {
 }
 
 #[test]
+fn fix_tie_and_prior_flags_reach_the_model_and_bad_ones_exit_two() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let model = tmp.path().join("model.json");
+    let data = example("synthetic.csv");
+    let o = hmmlfm()
+        .args([
+            "fit".as_ref(),
+            data.as_os_str(),
+            "-o".as_ref(),
+            model.as_os_str(),
+        ])
+        .args([
+            "--n-init",
+            "1",
+            "--max-iter",
+            "3",
+            "--scale",
+            "none",
+            "--fix",
+            "sensitivity=1",
+            "--fix",
+            "states[2].damper[0]=4",
+            "--tie",
+            "noise_var",
+        ])
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", stderr(&o));
+    // 59 free parameters, minus 12 sensitivities, one damper and 3 tied noise variances
+    // per state
+    assert!(stderr(&o).contains("(37 free parameters"), "{}", stderr(&o));
+    let json = std::fs::read_to_string(&model).expect("read");
+    let m = HmmLfm::from_json(&json).expect("json");
+    for s in m.emission().states() {
+        assert!(s.params.sensitivity_flat().iter().all(|&v| v == 1.0));
+        assert!(
+            s.noise
+                .as_slice()
+                .iter()
+                .all(|&v| v == s.noise.as_slice()[0])
+        );
+    }
+    assert_eq!(m.emission().states()[2].params.damper()[0], 4.0);
+    let v: serde_json::Value = serde_json::from_str(&json).expect("json");
+    assert_eq!(
+        v["constraints"]["tied"][0][0].as_str(),
+        Some("states[*].noise_var[*]")
+    );
+    assert!(v["priors"]["parameters"].is_array());
+    // maximum likelihood writes no priors
+    let o = hmmlfm()
+        .args([
+            "fit".as_ref(),
+            data.as_os_str(),
+            "-o".as_ref(),
+            model.as_os_str(),
+        ])
+        .args(["--n-init", "1", "--max-iter", "2", "--prior", "none"])
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        !std::fs::read_to_string(&model)
+            .expect("read")
+            .contains("priors")
+    );
+    for (flag, value, expected) in [
+        ("--fix", "spring=-1", "a spring must be positive"),
+        ("--fix", "springs=1", "unknown parameter \"springs\""),
+        ("--fix", "sensitivity", "expected PARAM=VALUE"),
+        ("--fix", "spring[9]=1", "output index 9 is out of range"),
+        ("--tie", "lengthscale", "nothing to tie"),
+        ("--prior", "flat", "expected default"),
+    ] {
+        let o = hmmlfm()
+            .args([
+                "fit".as_ref(),
+                data.as_os_str(),
+                flag.as_ref(),
+                value.as_ref(),
+            ])
+            .output()
+            .expect("run");
+        assert_eq!(o.status.code(), Some(2), "{flag} {value}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains(expected),
+            "{flag} {value}: {}",
+            stderr(&o)
+        );
+        let err = stderr(&o);
+        let errors: Vec<&str> = err.lines().filter(|l| l.contains("error")).collect();
+        assert_eq!(errors.len(), 1, "{}", stderr(&o));
+    }
+}
+
+#[test]
 fn sample_fit_segment_round_trip_recovers_the_states() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let m = example("thesis_synthetic_model.json");
@@ -823,8 +919,26 @@ fn bad_input_fails_cleanly_with_one_line_naming_the_place() {
         ),
         (
             "priors.json",
-            mutate(&|v| v["priors"] = serde_json::json!({"transition_pseudo_count": 1.0})),
-            &["priors.json:", "priors: is reserved for a newer hmmlfm"],
+            mutate(&|v| {
+                v["priors"] = serde_json::json!({"parameters": [
+                    {"parameter": "spring", "family": "normal", "location": 0.0, "scale": 1.0}
+                ]})
+            }),
+            &[
+                "priors.json:",
+                "priors.parameters: states[*].spring[*]: a prior on spring must be log-normal",
+            ],
+        ),
+        (
+            "constraints.json",
+            mutate(&|v| {
+                v["constraints"] =
+                    serde_json::json!({"fixed": [{"parameter": "states[5].spring", "value": 1.0}]})
+            }),
+            &[
+                "constraints.json:",
+                "constraints: states[5].spring[*]=1: state index 5 is out of range",
+            ],
         ),
         (
             "duration.json",

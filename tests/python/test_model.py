@@ -2,6 +2,7 @@
 the progress callback, GIL release, parameter properties and accepted array-likes."""
 
 import json
+import pickle
 import signal
 import subprocess
 import sys
@@ -23,7 +24,11 @@ def test_fit_then_segment_recovers_the_sampled_states(thesis_model):
     report = model.fit(train)
     assert report["termination"] in ("converged", "max-iter")
     assert len(report["history"]) == report["iterations"] + 1
-    assert all(b >= a - 1e-9 * abs(a) for a, b in zip(report["history"], report["history"][1:]))
+    # MAP-EM: the log-likelihood plus the log prior never decreases
+    obj = report["objective_history"]
+    assert all(b >= a - 1e-9 * abs(a) for a, b in zip(obj, obj[1:]))
+    assert report["log_prior"] < 0
+    assert abs(obj[-1] - report["history"][-1] - report["log_prior"]) < 1e-6 * abs(obj[-1])
     assert np.isfinite(report["aic"]) and np.isfinite(report["bic"])
     assert report["log_likelihood"] == report["history"][-1]
     assert model.fit_info["log_likelihood"] == report["log_likelihood"]
@@ -323,3 +328,35 @@ def test_the_defaults_are_the_librarys(thesis_model):
     assert (m.n_forces, m.segment_len, m.first_point) == (
         hmmlfm.DEFAULTS["n_forces"], hmmlfm.DEFAULTS["segment_len"],
         hmmlfm.DEFAULTS["first_point"])
+
+
+def test_fixed_and_tied_parameters_and_maximum_likelihood(thesis_model):
+    train, _ = sample_set(thesis_model, 4, 20, seed=7)
+    model = hmmlfm.HmmLfm(3, scale="none", n_init=1, max_iter=5, seed=2,
+                          fix={"sensitivity": 1.0, "states[0].damper[1]": 2.5},
+                          tie=["noise_var"])
+    report = model.fit(train)
+    assert np.all(model.sensitivity == 1.0)
+    assert model.damper[0, 1] == 2.5
+    assert np.all(model.noise_var == model.noise_var[:, :1])
+    # 59 free parameters without constraints: 12 sensitivities, one damper and 3 noise
+    # variances per state fewer
+    assert report["n_free_params"] == 59 - 12 - 1 - 9
+    # the constraints survive pickling and the model file
+    again = pickle.loads(pickle.dumps(model))
+    assert json.loads(again.to_json())["constraints"] == json.loads(model.to_json())["constraints"]
+    ml = hmmlfm.HmmLfm(3, n_init=1, max_iter=3, seed=2, prior="none")
+    r = ml.fit(train)
+    assert r["log_prior"] == 0.0 and r["objective_history"] == r["history"]
+    assert "priors" not in json.loads(ml.to_json())
+    for kwargs, message in [
+        (dict(fix={"springs": 1.0}), "unknown parameter"),
+        (dict(fix=["sensitivity"]), "fix must be a dict"),
+        (dict(fix={"spring": "x"}), "must be a finite real number"),
+        (dict(tie="lengthscale"), "tie must be a list"),
+        (dict(prior="flat"), "prior must be"),
+    ]:
+        with pytest.raises(hmmlfm.HmmLfmError, match=message):
+            hmmlfm.HmmLfm(3, **kwargs)
+    with pytest.raises(hmmlfm.HmmLfmError, match="a spring must be positive"):
+        hmmlfm.HmmLfm(3, fix={"spring": -1.0}).fit(train)

@@ -22,7 +22,8 @@ def test_signatures_are_those_of_the_spec():
     sig = lambda f: str(inspect.signature(f))  # noqa: E731
     assert sig(hmmlfm.HmmLfm) == (
         "(n_states, n_forces=1, segment_len=20, times=(0.1, 5.1), first_point='condition', "
-        "scale='max-abs', n_init=None, max_iter=100, tol=1e-06, seed=None, outputs=None)")
+        "scale='max-abs', n_init=None, max_iter=100, tol=1e-06, seed=None, outputs=None, "
+        "fix=None, tie=None, prior='default')")
     assert sig(hmmlfm.lfm_covariance) == "(spring, damper, sensitivity, lengthscale, t, tp=None)"
     m = hmmlfm.HmmLfm
     assert sig(m.fit) == "(self, /, list_of_arrays, callback=None)"

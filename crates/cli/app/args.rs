@@ -4,8 +4,9 @@
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use lfm_kernel::constraints::Fixed;
 use lfm_kernel::io::SkipFrames;
-use lfm_kernel::{FirstPoint, InitStrategy, Scale, defaults};
+use lfm_kernel::{FirstPoint, InitStrategy, ParamPath, PriorChoice, Scale, defaults};
 
 const ABOUT: &str = "Learn motor primitives from movement data: hidden Markov models whose \
                      states are latent force models (HMM-LFM)";
@@ -329,6 +330,35 @@ fn repair_share(s: &str) -> Result<f64, String> {
     }
 }
 
+/// `PARAM=VALUE` of `--fix`.
+fn parse_fix(s: &str) -> Result<Fixed, String> {
+    let (path, value) = s.rsplit_once('=').ok_or_else(|| {
+        format!("{s:?}: expected PARAM=VALUE, e.g. sensitivity=1 or 'states[0].spring[1]=2.5'")
+    })?;
+    let parameter: ParamPath = path.parse()?;
+    let value: f64 = value
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?}: the value {:?} is not a number", value.trim()))?;
+    Ok(Fixed { parameter, value })
+}
+
+/// `PARAM,PARAM,…` of `--tie`.
+fn parse_tie(s: &str) -> Result<Vec<ParamPath>, String> {
+    s.split(',').map(str::parse).collect()
+}
+
+/// `default` or `none` of `--prior`.
+fn parse_prior(s: &str) -> Result<PriorChoice, String> {
+    match s {
+        "default" => Ok(PriorChoice::Default),
+        "none" => Ok(PriorChoice::None),
+        _ => Err(format!(
+            "{s:?}: expected default (the weak default priors) or none (maximum likelihood)"
+        )),
+    }
+}
+
 fn non_negative_f64(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(x) if x >= 0.0 && x.is_finite() => Ok(x),
@@ -407,6 +437,29 @@ pub struct FitArgs {
     /// Repairs per restart, at most, e.g. `--max-repairs 3`.
     #[arg(long, value_name = "N", default_value_t = defaults::MAX_REPAIRS, help_heading = "Fitting")]
     pub max_repairs: usize,
+    /// Hold parameters at a value while fitting (repeatable), e.g. `--fix sensitivity=1` (the
+    /// thesis' synthetic setting) or `--fix 'states[0].noise_var[2]=0.01'`.
+    ///
+    /// PARAM is `spring`, `damper`, `sensitivity`, `lengthscale` or `noise_var`, optionally
+    /// with indices (`spring[0]`, `sensitivity[1][0]`) and a state (`states[2].damper[1]`); a
+    /// missing index or `*` means every one. Values are in your units: a noise variance in
+    /// squared data units, a sensitivity as at --scale none. Fixed parameters do not count in
+    /// the model's AIC and BIC (docs/model.md, *Constraints*).
+    #[arg(long, value_name = "PARAM=VALUE", value_parser = parse_fix, allow_hyphen_values = true, help_heading = "Constraints and priors")]
+    pub fix: Vec<Fixed>,
+    /// Make parameters share one value within each state (repeatable), e.g. `--tie lengthscale`
+    /// (one lengthscale for all forces) or `--tie noise_var` (one noise variance for all
+    /// outputs).
+    ///
+    /// A comma-separated list ties the parameters it names, e.g. `--tie 'spring[0],spring[1]'`.
+    /// Ties never link two states: each state's M-step is separate.
+    #[arg(long, value_name = "PARAM,…", value_parser = parse_tie, help_heading = "Constraints and priors")]
+    pub tie: Vec<Vec<ParamPath>>,
+    /// Priors on the parameters: `default` (weak priors set from the data and --times, which
+    /// keep states from explaining an output as white noise) or `none` (maximum likelihood),
+    /// e.g. `--prior none` (docs/model.md, *Priors*).
+    #[arg(long, value_name = "default|none", default_value = "default", value_parser = parse_prior, help_heading = "Constraints and priors")]
+    pub prior: PriorChoice,
     /// Worker threads (default: one per core); results do not depend on it, e.g. `--threads 2`.
     #[arg(long, value_name = "N", value_parser = positive, help_heading = "Fitting")]
     pub threads: Option<usize>,

@@ -6,7 +6,7 @@ use std::time::Instant;
 use crate::error::CliError;
 use crate::output::Output;
 use lfm_kernel::io::ReadOptions;
-use lfm_kernel::{FitOptions, FitWarning, HmmLfm, Termination, Trajectory};
+use lfm_kernel::{Constraints, FitOptions, FitWarning, HmmLfm, Termination, Trajectory};
 
 use super::args::FitArgs;
 use super::common::{any_amc, in_pool, load_inputs, note, read_options, warn};
@@ -38,7 +38,12 @@ impl Config {
             .init(a.init.into())
             .pseudo_count(a.pseudo_count)
             .repair_share(a.repair_share)
-            .max_repairs(a.max_repairs);
+            .max_repairs(a.max_repairs)
+            .constraints(Constraints {
+                fixed: a.fix,
+                tied: a.tie,
+            })
+            .priors(a.prior);
         options.check().map_err(|e| CliError::from_lfm("", &e))?;
         let read = read_options(a.input)?;
         if read.selection.is_none() && any_amc(&a.files) {

@@ -193,4 +193,13 @@ pub trait LearnEmission: Emission + Clone {
     fn state_params(&self, _state: usize) -> Option<Self::StateParams> {
         None
     }
+
+    /// The log prior density of the emission's parameters, for MAP-EM: the engine maximises
+    /// the log-likelihood plus this (and the Dirichlet term of
+    /// [`BaumWelchParams::pseudo_count`](crate::BaumWelchParams::pseudo_count)), so each
+    /// [`m_step_state`](Self::m_step_state) must improve its state's expected complete-data
+    /// log-likelihood plus its part of this prior. The default 0 is maximum likelihood.
+    fn log_prior(&self) -> f64 {
+        0.0
+    }
 }

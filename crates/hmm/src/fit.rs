@@ -417,7 +417,8 @@ pub struct FitReport {
     pub iterations: usize,
     /// `log p(Y)` of the returned model.
     pub log_likelihood: f64,
-    /// Log prior of the returned model (0 without pseudo-count).
+    /// Log prior of the returned model: the Dirichlet term of the pseudo-count plus the
+    /// emission's [`LearnEmission::log_prior`] (0 for maximum likelihood).
     pub log_prior: f64,
     /// `log p(Y)` after each M-step; entry 0 is the starting model (`iterations + 1` entries).
     pub history: Vec<f64>,
@@ -862,11 +863,13 @@ impl BaumWelch {
         ))
     }
 
-    /// `c (Σ_{π_k>0} log π_k + Σ_{A_jk>0} log A_jk)`.
+    /// `c (Σ_{π_k>0} log π_k + Σ_{A_jk>0} log A_jk)` plus the emission's
+    /// [`LearnEmission::log_prior`].
     fn log_prior<E: LearnEmission>(&self, model: &Hmm<E>) -> f64 {
         let c = self.params.pseudo_count;
+        let emission = model.emission().log_prior();
         if c == 0.0 {
-            return 0.0;
+            return emission;
         }
         let pos_log = |p: &f64| if *p > 0.0 { p.ln() } else { 0.0 };
         let s: f64 = model.initial_probs().iter().map(pos_log).sum::<f64>()
@@ -876,7 +879,7 @@ impl BaumWelch {
                 .iter()
                 .map(pos_log)
                 .sum::<f64>();
-        c * s
+        c * s + emission
     }
 
     fn m_step<E: LearnEmission>(

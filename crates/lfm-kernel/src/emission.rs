@@ -14,6 +14,10 @@ use rand_distr::StandardNormal;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::constraints::{
+    Constraints, ParamKind, ParamPath, Prior, PriorChoice, PriorFamily, Slot, StateMap, kind_of,
+    path_of, resolve_priors,
+};
 use crate::error::KernelError;
 use crate::gp::{Cholesky, stats_objective};
 use crate::kernel::{Layout, kyy};
@@ -165,6 +169,10 @@ pub struct LfmInit {
     pub strategy: InitStrategy,
     /// M-step settings of the fitted emission.
     pub m_step: MStepOptions,
+    /// Fixed and tied parameters (model units).
+    pub constraints: Constraints,
+    /// The priors of MAP-EM.
+    pub priors: PriorChoice,
 }
 
 /// The autoregressive LFM emission: each step is one segment of a trajectory; state `k` models
@@ -183,6 +191,13 @@ pub struct LfmEmission {
     m_step: MStepOptions,
     noise_floor: f64,
     warm: WarmStarts,
+    /// Fixed and tied parameters as given (model units), and per state, its coordinates
+    /// mapped to free parameters.
+    constraints: Constraints,
+    maps: Vec<StateMap>,
+    /// The priors as given, and per state and coordinate, the prior that applies.
+    priors: Vec<Prior>,
+    coordinate_priors: Vec<Vec<Option<Prior>>>,
 }
 
 /// Posterior-weighted sufficient statistics of every state: `N_k = Σ γ` and
@@ -251,16 +266,133 @@ impl LfmEmission {
             .iter()
             .map(|s| factor(s, &layout))
             .collect::<Result<Vec<_>, _>>()?;
+        let n = first.n_free_params();
         Ok(Self {
             chi,
             layout,
             first_point,
             warm: WarmStarts::new(states.len()),
+            maps: vec![StateMap::identity(n); states.len()],
+            coordinate_priors: vec![vec![None; n]; states.len()],
             states,
             factors,
             m_step: MStepOptions::default(),
             noise_floor: 0.0,
+            constraints: Constraints::default(),
+            priors: Vec::new(),
         })
+    }
+
+    /// The same emission with fixed and tied parameters (model units; `docs/model.md`,
+    /// "Constraints"). They govern fitting ([`LearnEmission::m_step_state`] moves only the free
+    /// parameters, [`Emission::n_free_params`] counts them); the states must already satisfy
+    /// them.
+    ///
+    /// # Errors
+    /// [`LfmError::InvalidSpec`] for a constraint that does not fit the model, or a state that
+    /// does not satisfy it (the parameter named).
+    pub fn with_constraints(mut self, constraints: Constraints) -> Result<Self, LfmError> {
+        let (k, d, q) = (self.n_states(), self.n_outputs(), self.n_forces());
+        let maps =
+            constraints
+                .resolve(k, d, q)
+                .map_err(|(item, reason)| LfmError::InvalidSpec {
+                    what: "constraint",
+                    item,
+                    reason,
+                })?;
+        for (s, (state, map)) in self.states.iter().zip(&maps).enumerate() {
+            let theta = natural(state);
+            let mut first: Vec<Option<f64>> = vec![None; map.n_free];
+            for (c, slot) in map.slots.iter().enumerate() {
+                let want = match *slot {
+                    Slot::Fixed(v) => v,
+                    Slot::Free(j) => *first[j].get_or_insert(theta[c]),
+                };
+                if (theta[c] - want).abs() > 1e-9 * want.abs().max(f64::MIN_POSITIVE) {
+                    return Err(LfmError::InvalidSpec {
+                        what: "constraint",
+                        item: path_of(s, d, q, c).to_string(),
+                        reason: format!("is {} but the constraints make it {want}", theta[c]),
+                    });
+                }
+            }
+        }
+        self.constraints = constraints;
+        self.maps = maps;
+        Ok(self)
+    }
+
+    /// The same emission with priors for MAP-EM (model units; `docs/model.md`, "Priors"):
+    /// fitting maximises the log-likelihood plus [`LearnEmission::log_prior`].
+    ///
+    /// # Errors
+    /// [`LfmError::InvalidSpec`] for a prior that does not fit the model.
+    pub fn with_priors(mut self, priors: Vec<Prior>) -> Result<Self, LfmError> {
+        let (k, d, q) = (self.n_states(), self.n_outputs(), self.n_forces());
+        self.coordinate_priors =
+            resolve_priors(&priors, k, d, q).map_err(|(item, reason)| LfmError::InvalidSpec {
+                what: "prior",
+                item,
+                reason,
+            })?;
+        self.priors = priors;
+        Ok(self)
+    }
+
+    /// The fixed and tied parameters (model units).
+    pub fn constraints(&self) -> &Constraints {
+        &self.constraints
+    }
+
+    /// The priors (model units).
+    pub fn priors(&self) -> &[Prior] {
+        &self.priors
+    }
+
+    /// `state` moved onto its constraints: fixed parameters set, each tied group set to the
+    /// geometric mean of its members (arithmetic for sensitivities).
+    fn project(&self, s: usize, state: &LfmState) -> Result<LfmState, LfmError> {
+        let map = &self.maps[s];
+        if map.is_identity() {
+            return Ok(state.clone());
+        }
+        let (d, q) = (self.n_outputs(), self.n_forces());
+        let theta = natural(state);
+        let mut sum = vec![0.0; map.n_free];
+        let mut count = vec![0usize; map.n_free];
+        // a group whose members already agree keeps their value to the bit
+        let mut same: Vec<Option<f64>> = vec![None; map.n_free];
+        let mut agree = vec![true; map.n_free];
+        for (c, slot) in map.slots.iter().enumerate() {
+            if let Slot::Free(j) = *slot {
+                agree[j] &= *same[j].get_or_insert(theta[c]) == theta[c];
+                sum[j] += if kind_of(d, q, c).is_positive() {
+                    theta[c].ln()
+                } else {
+                    theta[c]
+                };
+                count[j] += 1;
+            }
+        }
+        let out: Vec<f64> = map
+            .slots
+            .iter()
+            .enumerate()
+            .map(|(c, slot)| match *slot {
+                Slot::Fixed(v) => v,
+                Slot::Free(j) if agree[j] => theta[c],
+                Slot::Free(j) => {
+                    let m = sum[j] / count[j] as f64;
+                    if kind_of(d, q, c).is_positive() {
+                        m.exp()
+                    } else {
+                        m
+                    }
+                }
+            })
+            .collect();
+        of_natural(d, q, &out)
     }
 
     /// The same emission with other M-step settings.
@@ -376,6 +508,22 @@ impl LfmEmission {
     }
 }
 
+/// A state's coordinates ([`crate::constraints::coordinate`] order): `B, C, S, l, σ²`.
+fn natural(s: &LfmState) -> Vec<f64> {
+    let mut v = s.params.to_vec();
+    v.extend_from_slice(s.noise.as_slice());
+    v
+}
+
+/// The inverse of [`natural`].
+fn of_natural(d: usize, q: usize, v: &[f64]) -> Result<LfmState, LfmError> {
+    let np = 2 * d + d * q + q;
+    Ok(LfmState {
+        params: LfmParams::from_vec(d, q, &v[..np])?,
+        noise: NoiseVar::new(v[np..].to_vec())?,
+    })
+}
+
 fn factor(s: &LfmState, layout: &Layout) -> Result<Cholesky, LfmError> {
     let k = kyy(&s.params, &s.noise, layout)?;
     Ok(Cholesky::new(k.as_ref())?)
@@ -427,16 +575,20 @@ impl Emission for LfmEmission {
         Trajectory::new(d, data)
     }
 
+    /// Free parameters after the constraints ([`LfmEmission::with_constraints`]): without
+    /// them `K (2D + DQ + Q + D)`.
     fn n_free_params(&self) -> usize {
-        self.states.iter().map(LfmState::n_free_params).sum()
+        self.maps.iter().map(|m| m.n_free).sum()
     }
 }
 
 /// A cached evaluation: the point, the objective and its gradient.
 type Evaluated = (Vec<f64>, f64, Vec<f64>);
 
-/// The M-step problem of one state: minimise `−L(θ)/N` over
-/// `x = (log B, log C, S, log l, log(σ² − floor))`, remembering the best point evaluated.
+/// The M-step problem of one state: minimise `−(L(θ) + ln p(θ))/N` over the state's free
+/// parameters `z` ([`StateMap`]), each the coordinate `x = (log B, log C, S, log l,
+/// log(σ² − floor))` of the parameters it stands for; fixed parameters keep their values.
+/// Remembers the best point evaluated.
 struct MStepProblem<'a> {
     layout: &'a Layout,
     n: f64,
@@ -445,45 +597,97 @@ struct MStepProblem<'a> {
     d: usize,
     q: usize,
     floor: f64,
+    map: &'a StateMap,
+    priors: &'a [Option<Prior>],
     cache: Mutex<Option<Evaluated>>,
     best: Mutex<Option<(f64, Vec<f64>)>>,
 }
 
+/// A decoded point: the parameters (coordinate order), `dθ/dx` per coordinate (0 where fixed
+/// or clamped), the penalty that pulls clamped coordinates back and its gradient in `x`.
+struct Decoded {
+    theta: Vec<f64>,
+    chain: Vec<f64>,
+    penalty: f64,
+    pgrad: Vec<f64>,
+}
+
 impl MStepProblem<'_> {
-    /// The state at `x`, with springs, dampers and lengthscales clamped to
+    /// The parameters at `z`, with springs, dampers and lengthscales clamped to
     /// `[PARAM_MIN, PARAM_MAX]` (the range where the kernel is verified), and the quadratic
     /// penalty `Σ (x_i − clamp(x_i))²` (in log space) that pulls the optimiser back inside.
-    fn clamped(&self, x: &[f64]) -> Result<(LfmState, f64, Vec<f64>), LfmError> {
+    fn decode(&self, z: &[f64]) -> Decoded {
         let (d, q) = (self.d, self.q);
         let np = 2 * d + d * q + q;
         let (lo, hi) = (PARAM_MIN.ln(), PARAM_MAX.ln());
-        let mut v = x[..np].to_vec();
-        let mut penalty = 0.0;
-        let mut pgrad = vec![0.0; x.len()];
-        for (i, vi) in v.iter_mut().enumerate() {
-            if !is_sensitivity(i, d, q) {
-                let c = vi.clamp(lo, hi);
-                penalty += (*vi - c) * (*vi - c);
-                pgrad[i] = 2.0 * (*vi - c);
-                *vi = c.exp();
+        let n = self.map.slots.len();
+        let mut out = Decoded {
+            theta: vec![0.0; n],
+            chain: vec![0.0; n],
+            penalty: 0.0,
+            pgrad: vec![0.0; n],
+        };
+        for (i, slot) in self.map.slots.iter().enumerate() {
+            let x = match *slot {
+                Slot::Fixed(v) => {
+                    out.theta[i] = v;
+                    continue;
+                }
+                Slot::Free(j) => z[j],
+            };
+            if i >= np {
+                let e = x.exp();
+                out.theta[i] = self.floor + e;
+                out.chain[i] = e;
+            } else if is_sensitivity(i, d, q) {
+                out.theta[i] = x;
+                out.chain[i] = 1.0;
+            } else {
+                let c = x.clamp(lo, hi);
+                out.penalty += (x - c) * (x - c);
+                out.pgrad[i] = 2.0 * (x - c);
+                out.theta[i] = c.exp();
+                // clamped coordinates do not move the state
+                out.chain[i] = if x < lo || x > hi { 0.0 } else { out.theta[i] };
             }
         }
-        let params = LfmParams::from_vec(d, q, &v)?;
-        let noise = NoiseVar::new(x[np..].iter().map(|&z| self.floor + z.exp()).collect())?;
-        Ok((LfmState { params, noise }, penalty, pgrad))
+        out
     }
 
-    fn state_of(&self, x: &[f64]) -> Result<LfmState, LfmError> {
-        Ok(self.clamped(x)?.0)
+    fn state_of(&self, z: &[f64]) -> Result<LfmState, LfmError> {
+        of_natural(self.d, self.q, &self.decode(z).theta)
     }
 
-    fn eval(&self, x: &[f64]) -> Result<(f64, Vec<f64>), LfmError> {
-        if let Some((cx, f, g)) = self.cache.lock().expect("cache lock").as_ref()
-            && cx.as_slice() == x
+    /// `Σ ln p(θ_i)` over the coordinates with a prior that are not fixed, and its gradient
+    /// in `x`.
+    fn log_prior(&self, dec: &Decoded) -> (f64, Vec<f64>) {
+        let mut value = 0.0;
+        let mut grad = vec![0.0; dec.theta.len()];
+        for (i, p) in self.priors.iter().enumerate() {
+            let Some(p) = p else { continue };
+            if matches!(self.map.slots[i], Slot::Fixed(_)) {
+                continue;
+            }
+            let (u, du) = if kind_of(self.d, self.q, i).is_positive() {
+                (dec.theta[i].ln(), dec.chain[i] / dec.theta[i])
+            } else {
+                (dec.theta[i], dec.chain[i])
+            };
+            let (v, g) = p.log_density(u);
+            value += v;
+            grad[i] = g * du;
+        }
+        (value, grad)
+    }
+
+    fn eval(&self, z: &[f64]) -> Result<(f64, Vec<f64>), LfmError> {
+        if let Some((cz, f, g)) = self.cache.lock().expect("cache lock").as_ref()
+            && cz.as_slice() == z
         {
             return Ok((*f, g.clone()));
         }
-        let (st, penalty, pgrad) = self.clamped(x)?;
+        let dec = self.decode(z);
+        let st = of_natural(self.d, self.q, &dec.theta)?;
         let (value, grad) = stats_objective(
             &st.params,
             &st.noise,
@@ -493,7 +697,8 @@ impl MStepProblem<'_> {
             self.leading,
             0.0,
         )?;
-        if !value.is_finite() || grad.iter().any(|g| !g.is_finite()) {
+        let (lp, lp_grad) = self.log_prior(&dec);
+        if !value.is_finite() || grad.iter().any(|g| !g.is_finite()) || !lp.is_finite() {
             return Err(KernelError::NonFinite {
                 name: "m-step objective",
                 index: 0,
@@ -501,34 +706,18 @@ impl MStepProblem<'_> {
             }
             .into());
         }
-        let (d, q) = (self.d, self.q);
-        let np = 2 * d + d * q + q;
-        let (lo, hi) = (PARAM_MIN.ln(), PARAM_MAX.ln());
-        let f_true = -value / self.n;
-        let g: Vec<f64> = grad
-            .iter()
-            .enumerate()
-            .map(|(i, gi)| {
-                let chain = if i < np && is_sensitivity(i, d, q) {
-                    1.0
-                } else if i < np {
-                    // clamped coordinates do not move the state
-                    if x[i] < lo || x[i] > hi {
-                        0.0
-                    } else {
-                        x[i].exp()
-                    }
-                } else {
-                    x[i].exp()
-                };
-                -gi * chain / self.n + pgrad[i]
-            })
-            .collect();
-        let f = f_true + penalty;
-        *self.cache.lock().expect("cache lock") = Some((x.to_vec(), f, g.clone()));
+        let f_true = -(value + lp) / self.n;
+        let mut g = vec![0.0; self.map.n_free];
+        for (i, slot) in self.map.slots.iter().enumerate() {
+            if let Slot::Free(j) = *slot {
+                g[j] += -(grad[i] * dec.chain[i] + lp_grad[i]) / self.n + dec.pgrad[i];
+            }
+        }
+        let f = f_true + dec.penalty;
+        *self.cache.lock().expect("cache lock") = Some((z.to_vec(), f, g.clone()));
         let mut best = self.best.lock().expect("best lock");
         if best.as_ref().is_none_or(|(bf, _)| f_true < *bf) {
-            *best = Some((f_true, x.to_vec()));
+            *best = Some((f_true, z.to_vec()));
         }
         Ok((f, g))
     }
@@ -553,23 +742,29 @@ impl Gradient for MStepProblem<'_> {
 }
 
 impl LfmEmission {
-    fn to_unconstrained(&self, s: &LfmState) -> Vec<f64> {
+    /// The free parameters `z` of state `k` at `s` (each the mean of the coordinates it
+    /// stands for; see [`MStepProblem`]).
+    fn to_free(&self, k: usize, s: &LfmState) -> Vec<f64> {
         let (d, q) = (self.n_outputs(), self.n_forces());
-        let mut x: Vec<f64> = s
-            .params
-            .to_vec()
-            .iter()
-            .enumerate()
-            .map(|(i, &v)| if is_sensitivity(i, d, q) { v } else { v.ln() })
-            .collect();
-        // noise above the floor; a state below it (a loaded model) starts just above it
-        x.extend(
-            s.noise
-                .as_slice()
-                .iter()
-                .map(|&v| (v - self.noise_floor).max(1e-300).ln()),
-        );
-        x
+        let np = 2 * d + d * q + q;
+        let theta = natural(s);
+        let map = &self.maps[k];
+        let mut sum = vec![0.0; map.n_free];
+        let mut count = vec![0usize; map.n_free];
+        for (i, slot) in map.slots.iter().enumerate() {
+            let Slot::Free(j) = *slot else { continue };
+            let x = if i >= np {
+                // noise above the floor; a state below it (a loaded model) starts just above it
+                (theta[i] - self.noise_floor).max(1e-300).ln()
+            } else if is_sensitivity(i, d, q) {
+                theta[i]
+            } else {
+                theta[i].ln()
+            };
+            sum[j] += x;
+            count[j] += 1;
+        }
+        sum.iter().zip(&count).map(|(s, &c)| s / c as f64).collect()
     }
 
     /// Optimises one state's parameters on the statistics `(n, scatter)` from `start`:
@@ -578,6 +773,7 @@ impl LfmEmission {
     /// if any) when L-BFGS stopped with an error.
     fn optimise(
         &self,
+        k: usize,
         start: &LfmState,
         n: f64,
         scatter: &Mat<f64>,
@@ -595,10 +791,15 @@ impl LfmEmission {
             d: self.n_outputs(),
             q: self.n_forces(),
             floor: self.noise_floor,
+            map: &self.maps[k],
+            priors: &self.coordinate_priors[k],
             cache: Mutex::new(None),
             best: Mutex::new(None),
         };
-        let x0 = self.to_unconstrained(start);
+        if problem.map.n_free == 0 {
+            return Ok(MStep::Keep);
+        }
+        let x0 = self.to_free(k, start);
         let f0 = match problem.eval(&x0) {
             Ok((f, _)) => f,
             // The current parameters cannot be evaluated here (e.g. a loaded model below the
@@ -726,6 +927,78 @@ fn random_state<R: Rng + ?Sized>(
     Ok(LfmState { params, noise })
 }
 
+/// Scale (standard deviation of `ln x`) of the default log-normal priors.
+pub const DEFAULT_PRIOR_LOG_SCALE: f64 = 2.0;
+/// Scale of the default sensitivity prior, in multiples of the sensitivity that gives the
+/// prior's central dynamics the data's variance at the segment end.
+pub const DEFAULT_PRIOR_SENSITIVITY_SCALE: f64 = 3.0;
+/// The default noise prior is centred on this share of each output's variance at the segment
+/// end.
+pub const DEFAULT_PRIOR_NOISE_SHARE: f64 = 0.01;
+
+/// The weak default priors (`docs/model.md`, "Priors"), in model units, for sample locations
+/// `chi` spanning `T` and per-output residual variances `end_var` at the segment end:
+/// log-normal springs around `(2π/T)²` (one period per segment), dampers around `4π/T`
+/// (critical damping there), lengthscales around `T/2`, noise variances around
+/// [`DEFAULT_PRIOR_NOISE_SHARE`] of `end_var`, each with log-scale
+/// [`DEFAULT_PRIOR_LOG_SCALE`]; normal sensitivities around 0 whose scale is
+/// [`DEFAULT_PRIOR_SENSITIVITY_SCALE`] times the sensitivity that gives those central dynamics
+/// the variance `end_var` at the segment end.
+///
+/// # Errors
+/// The kernel's, for bad sample locations.
+pub fn default_priors(
+    chi: &[f64],
+    end_var: &[f64],
+    floor: f64,
+    q: usize,
+) -> Result<Vec<Prior>, LfmError> {
+    let d = end_var.len();
+    let span = chi[chi.len() - 1] - chi[0];
+    let omega = 2.0 * std::f64::consts::PI / span;
+    let (b0, c0, l0) = (omega * omega, 2.0 * omega, 0.5 * span);
+    let unit = vec![1.0 / (q as f64).sqrt(); d * q];
+    let central = LfmParams::from_flat(vec![b0; d], vec![c0; d], unit, vec![l0; q])?;
+    let layout = Layout::grid(d, chi)?;
+    let k = crate::kernel::KernelEval::new(&central, &layout, false)?.matrix();
+    let s = chi.len();
+    let log_normal = |kind, location: f64| Prior {
+        parameter: ParamPath::every(kind),
+        family: PriorFamily::LogNormal,
+        location,
+        scale: DEFAULT_PRIOR_LOG_SCALE,
+    };
+    let mut priors = vec![
+        log_normal(ParamKind::Spring, b0.ln()),
+        log_normal(ParamKind::Damper, c0.ln()),
+        log_normal(ParamKind::Lengthscale, l0.ln()),
+    ];
+    for (o, &v) in end_var.iter().enumerate() {
+        let v = v.max(floor);
+        let output = crate::constraints::Index::At(o);
+        let prior_var = k[((s - 1) * d + o, (s - 1) * d + o)].max(f64::MIN_POSITIVE);
+        priors.push(Prior {
+            parameter: ParamPath {
+                index: [output, crate::constraints::Index::All],
+                ..ParamPath::every(ParamKind::Sensitivity)
+            },
+            family: PriorFamily::Normal,
+            location: 0.0,
+            scale: DEFAULT_PRIOR_SENSITIVITY_SCALE * (v / prior_var).sqrt() / (q as f64).sqrt(),
+        });
+        priors.push(Prior {
+            parameter: ParamPath {
+                index: [output, crate::constraints::Index::All],
+                ..ParamPath::every(ParamKind::NoiseVar)
+            },
+            family: PriorFamily::LogNormal,
+            location: (DEFAULT_PRIOR_NOISE_SHARE * v).ln(),
+            scale: DEFAULT_PRIOR_LOG_SCALE,
+        });
+    }
+    Ok(priors)
+}
+
 /// Seeded k-means++ (the `hmm` crate's) on the columns of `x`; the cluster of every column.
 fn kmeans<R: Rng + ?Sized>(x: &Mat<f64>, k: usize, rng: &mut R) -> Vec<usize> {
     let cols: Vec<Vec<f64>> = (0..x.ncols())
@@ -777,8 +1050,29 @@ impl LearnEmission for LfmEmission {
         for _ in 0..n_states {
             states.push(random_state(rng, &chi, d, q, &end_var, floor)?);
         }
-        let mut em = Self::new(chi, options.first_point, states)?.with_m_step(options.m_step);
+        let priors = match &options.priors {
+            PriorChoice::Default => default_priors(&chi, &end_var, floor, q)?,
+            PriorChoice::None => Vec::new(),
+            PriorChoice::Given(p) => p.clone(),
+        };
+        let mut em = Self::new(chi, options.first_point, states)?
+            .with_m_step(options.m_step)
+            .with_priors(priors)?;
         em.noise_floor = floor;
+        let (k, dd, qq) = (n_states, d, q);
+        em.maps = options
+            .constraints
+            .resolve(k, dd, qq)
+            .map_err(|(item, reason)| LfmError::InvalidSpec {
+                what: "constraint",
+                item,
+                reason,
+            })?;
+        em.constraints = options.constraints.clone();
+        for k in 0..n_states {
+            let st = em.states[k].clone();
+            em.set_state(k, st)?;
+        }
         if options.strategy == InitStrategy::Cluster {
             let cols: Vec<Mat<f64>> = sequences.iter().map(|t| t.residuals(s)).collect();
             let total: usize = cols.iter().map(|c| c.ncols()).sum();
@@ -812,7 +1106,13 @@ impl LearnEmission for LfmEmission {
                                 x[(i, members[j])]
                             });
                             let scatter = &xm * xm.transpose();
-                            Some(em.optimise(&em.states[k], members.len() as f64, &scatter, None))
+                            Some(em.optimise(
+                                k,
+                                &em.states[k],
+                                members.len() as f64,
+                                &scatter,
+                                None,
+                            ))
                         })
                         .collect()
                 };
@@ -875,6 +1175,7 @@ impl LearnEmission for LfmEmission {
             }
         }
         self.optimise(
+            state,
             &self.states[state],
             stats.weights[state],
             &scatter,
@@ -892,10 +1193,209 @@ impl LearnEmission for LfmEmission {
         }
     }
 
+    /// The log prior density of the free parameters of every state (0 without priors).
+    fn log_prior(&self) -> f64 {
+        let (d, q) = (self.n_outputs(), self.n_forces());
+        let mut total = 0.0;
+        for ((state, map), priors) in self
+            .states
+            .iter()
+            .zip(&self.maps)
+            .zip(&self.coordinate_priors)
+        {
+            let theta = natural(state);
+            for (i, p) in priors.iter().enumerate() {
+                let Some(p) = p else { continue };
+                if matches!(map.slots[i], Slot::Fixed(_)) {
+                    continue;
+                }
+                let u = if kind_of(d, q, i).is_positive() {
+                    theta[i].ln()
+                } else {
+                    theta[i]
+                };
+                total += p.log_density(u).0;
+            }
+        }
+        total
+    }
+
+    /// Installs `params`, moved onto the state's constraints first (a repair's copy of
+    /// another state may differ in what is fixed).
     fn set_state(&mut self, state: usize, params: LfmState) -> Result<(), LfmError> {
+        let params = self.project(state, &params)?;
         let f = factor(&params, &self.layout)?;
         self.states[state] = params;
         self.factors[state] = f;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::constraints::Fixed;
+    use rand::SeedableRng;
+
+    /// A two-output, two-force state on five sample locations, its emission with constraints
+    /// and the default priors, and the statistics of a few segments drawn from it.
+    fn setup() -> (LfmEmission, f64, Mat<f64>) {
+        let chi = crate::model::linspace(0.1, 2.1, 5);
+        let (d, q) = (2, 2);
+        let params = LfmParams::from_flat(
+            vec![2.0, 0.7],
+            vec![1.5, 3.0],
+            vec![0.7, -0.4, 1.1, 0.3],
+            vec![0.8, 0.8],
+        )
+        .unwrap();
+        let noise = NoiseVar::new(vec![0.01, 0.01]).unwrap();
+        let state = LfmState { params, noise };
+        let constraints = Constraints {
+            fixed: vec![Fixed {
+                parameter: "sensitivity[0][1]".parse().unwrap(),
+                value: -0.4,
+            }],
+            tied: vec![
+                vec!["lengthscale".parse().unwrap()],
+                vec!["noise_var".parse().unwrap()],
+            ],
+        };
+        let priors = default_priors(&chi, &[0.5, 0.2], 1e-8, q).unwrap();
+        let mut em = LfmEmission::new(chi, FirstPoint::Condition, vec![state])
+            .unwrap()
+            .with_priors(priors)
+            .unwrap()
+            .with_constraints(constraints)
+            .unwrap();
+        em.noise_floor = 1e-8;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let p = em.segment_len() * d;
+        let n = 12;
+        let cols: Vec<Vec<f64>> = (0..n).map(|_| em.sample_residual(0, &mut rng)).collect();
+        let x = Mat::<f64>::from_fn(p, n, |i, j| cols[j][i] * 1.3);
+        let scatter = &x * x.transpose();
+        (em, n as f64, scatter)
+    }
+
+    fn problem<'a>(em: &'a LfmEmission, n: f64, scatter: &'a Mat<f64>) -> MStepProblem<'a> {
+        MStepProblem {
+            layout: &em.layout,
+            n,
+            scatter,
+            leading: em.n_outputs(),
+            d: em.n_outputs(),
+            q: em.n_forces(),
+            floor: em.noise_floor,
+            map: &em.maps[0],
+            priors: &em.coordinate_priors[0],
+            cache: Mutex::new(None),
+            best: Mutex::new(None),
+        }
+    }
+
+    #[test]
+    fn the_constrained_map_objective_is_the_log_posterior_and_its_gradient_is_exact() {
+        let (em, n, scatter) = setup();
+        // 2 springs + 2 dampers + 3 free sensitivities + 1 lengthscale + 1 noise
+        assert_eq!(em.n_free_params(), 9);
+        let pr = problem(&em, n, &scatter);
+        let z0 = em.to_free(0, &em.states[0]);
+        // the objective is −(L + ln p)/N with L from the statistics and ln p the emission's
+        let (f, g) = pr.eval(&z0).unwrap();
+        let st = &em.states[0];
+        let (l, _) = stats_objective(
+            &st.params,
+            &st.noise,
+            &em.layout,
+            n,
+            scatter.as_ref(),
+            2,
+            0.0,
+        )
+        .unwrap();
+        let want = -(l + em.log_prior()) / n;
+        assert!((f - want).abs() <= 1e-12 * want.abs(), "{f} vs {want}");
+        assert!(em.log_prior() < 0.0);
+        // central differences in every free coordinate
+        for j in 0..z0.len() {
+            let h = 1e-5 * z0[j].abs().max(1.0);
+            let at = |dz: f64| {
+                let mut z = z0.clone();
+                z[j] += dz;
+                pr.eval(&z).unwrap().0
+            };
+            let fd = (at(h) - at(-h)) / (2.0 * h);
+            assert!(
+                (fd - g[j]).abs() <= 1e-6 * g[j].abs().max(1e-3),
+                "coordinate {j}: {} vs {fd}",
+                g[j]
+            );
+        }
+    }
+
+    #[test]
+    fn m_steps_move_only_the_free_parameters_and_improve_the_log_posterior() {
+        let (mut em, n, scatter) = setup();
+        let stats = LfmStats {
+            weights: vec![n],
+            scatter: vec![scatter.clone()],
+        };
+        let before = problem(&em, n, &scatter)
+            .eval(&em.to_free(0, &em.states[0]))
+            .unwrap()
+            .0;
+        let MStep::Update(new) = em.m_step_state(0, &stats).unwrap() else {
+            panic!("no improvement")
+        };
+        em.set_state(0, new.clone()).unwrap();
+        assert_eq!(
+            new, em.states[0],
+            "an M-step result satisfies its constraints"
+        );
+        let p = &new.params;
+        assert_eq!(p.sensitivity(0, 1), -0.4);
+        assert_eq!(p.lengthscale()[0], p.lengthscale()[1]);
+        assert_eq!(new.noise.as_slice()[0], new.noise.as_slice()[1]);
+        assert_ne!(p.spring()[0], 2.0);
+        let after = problem(&em, n, &scatter)
+            .eval(&em.to_free(0, &em.states[0]))
+            .unwrap()
+            .0;
+        assert!(after < before, "{after} vs {before}");
+        // a state installed from elsewhere is moved onto the constraints
+        let mut other = new.clone();
+        other.params = LfmParams::from_flat(
+            vec![2.0, 0.7],
+            vec![1.5, 3.0],
+            vec![0.7, 5.0, 1.1, 0.3],
+            vec![0.5, 2.0],
+        )
+        .unwrap();
+        em.set_state(0, other).unwrap();
+        let p = &em.states[0].params;
+        assert_eq!(p.sensitivity(0, 1), -0.4);
+        assert!((p.lengthscale()[0] - 1.0).abs() < 1e-12, "geometric mean");
+    }
+
+    #[test]
+    fn a_state_that_breaks_its_constraints_is_refused_with_the_parameter_named() {
+        let (em, _, _) = setup();
+        let state = em.states[0].clone();
+        let c = Constraints {
+            fixed: vec![Fixed {
+                parameter: "states[0].damper[1]".parse().unwrap(),
+                value: 2.0,
+            }],
+            tied: vec![],
+        };
+        let e = LfmEmission::new(em.chi.clone(), FirstPoint::Condition, vec![state])
+            .unwrap()
+            .with_constraints(c)
+            .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "invalid constraint states[0].damper[1]: is 3 but the constraints make it 2"
+        );
     }
 }

@@ -115,6 +115,8 @@ pub use kernel::{KernelEval, Layout, grid_points, kff, kff_grid, kyy, kyy_grid, 
 pub use params::{LfmParams, NoiseVar};
 
 #[cfg(feature = "model")]
+pub mod constraints;
+#[cfg(feature = "model")]
 pub mod emission;
 #[cfg(feature = "model")]
 pub mod io;
@@ -127,6 +129,8 @@ mod options;
 #[cfg(feature = "model")]
 mod trajectory;
 
+#[cfg(feature = "model")]
+pub use constraints::{Constraints, ParamPath, Prior, PriorChoice};
 #[cfg(feature = "model")]
 pub use emission::{FirstPoint, InitStrategy, LfmEmission, LfmInit, LfmState, MStepOptions};
 #[cfg(feature = "model")]

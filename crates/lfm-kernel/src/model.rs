@@ -8,6 +8,7 @@
 use hmm::{BaumWelchParams, FitControl, FitWarning, Hmm, Pairwise, RowMatrix, Termination};
 use serde::{Deserialize, Serialize};
 
+use crate::constraints::{Constraints, Prior, PriorChoice, resolve_priors};
 use crate::emission::{FirstPoint, LfmEmission, LfmInit, LfmState};
 use crate::error::KernelError;
 use crate::lfm_error::LfmError;
@@ -210,6 +211,8 @@ pub struct HmmLfm {
     input_scale: f64,
     hmm: Hmm<LfmEmission>,
     fit: Option<FitInfo>,
+    /// The Dirichlet pseudo-count of π and A the model was fitted with.
+    pseudo_count: f64,
 }
 
 /// Values one segment's density covers: `(S−1)·D` in condition mode, `S·D` in joint mode.
@@ -299,12 +302,25 @@ impl HmmLfm {
             .iter()
             .map(|t| t.scaled(1.0 / input_scale))
             .collect();
+        // constraints and priors checked against the model's shape before any work, the
+        // constraints in the user's units (as given), then converted
+        let spec = |what, (item, reason)| LfmError::InvalidSpec { what, item, reason };
+        options
+            .constraints
+            .resolve(options.n_states, d, options.n_forces)
+            .map_err(|e| spec("constraint", e))?;
+        if let PriorChoice::Given(p) = &options.priors {
+            resolve_priors(p, options.n_states, d, options.n_forces)
+                .map_err(|e| spec("prior", e))?;
+        }
         let init = LfmInit {
             n_forces: options.n_forces,
             sample_locations: options.sample_locations(),
             first_point: options.first_point,
             strategy: options.init,
             m_step: options.m_step,
+            constraints: options.constraints.to_model_units(input_scale),
+            priors: options.priors.clone(),
         };
         let fitter = BaumWelchParams::new()
             .max_iter(options.max_iter)
@@ -345,6 +361,7 @@ impl HmmLfm {
             input_scale,
             hmm,
             fit: None,
+            pseudo_count: options.pseudo_count,
         };
         let log_likelihood = report.log_likelihood + shift;
         let k = report.n_free_params as f64;
@@ -438,6 +455,7 @@ impl HmmLfm {
             input_scale,
             hmm,
             fit: None,
+            pseudo_count: 0.0,
         })
     }
 
@@ -714,8 +732,11 @@ impl HmmLfm {
                 })
                 .collect(),
             start: None,
-            priors: None,
-            constraints: None,
+            priors: (!em.priors().is_empty() || self.pseudo_count > 0.0).then(|| PriorsFile {
+                transition_pseudo_count: self.pseudo_count,
+                parameters: em.priors().to_vec(),
+            }),
+            constraints: (!em.constraints().is_empty()).then(|| em.constraints().clone()),
             fit: self.fit.clone(),
         };
         serde_json::to_string_pretty(&file).expect("a model serialises")
@@ -762,8 +783,10 @@ impl HmmLfm {
             ))
         };
         reserved("start", file.start.is_some())?;
-        reserved("priors", file.priors.is_some())?;
-        reserved("constraints", file.constraints.is_some())?;
+        if file.version < 2 {
+            reserved("priors", file.priors.is_some())?;
+            reserved("constraints", file.constraints.is_some())?;
+        }
         for (i, st) in file.states.iter().enumerate() {
             reserved(&format!("states[{i}].duration"), st.duration.is_some())?;
         }
@@ -807,8 +830,35 @@ impl HmmLfm {
         for (si, st) in file.states.iter().enumerate() {
             states.push(state_of_file(si, st, d, q)?);
         }
-        let emission = LfmEmission::new(chi.clone(), file.first_point, states)
+        let mut emission = LfmEmission::new(chi.clone(), file.first_point, states)
             .map_err(|e| bad("states".into(), format!("covariance cannot be used: {e}")))?;
+        let spec_field = |field: &str, e: LfmError| match e {
+            LfmError::InvalidSpec { item, reason, .. } => {
+                bad(field.into(), format!("{item}: {reason}"))
+            }
+            other => bad(field.into(), other.to_string()),
+        };
+        let mut pseudo_count = 0.0;
+        if let Some(p) = file.priors {
+            if !(p.transition_pseudo_count >= 0.0 && p.transition_pseudo_count.is_finite()) {
+                return Err(bad(
+                    "priors.transition_pseudo_count".into(),
+                    format!(
+                        "{}; expected a finite number >= 0",
+                        p.transition_pseudo_count
+                    ),
+                ));
+            }
+            pseudo_count = p.transition_pseudo_count;
+            emission = emission
+                .with_priors(p.parameters)
+                .map_err(|e| spec_field("priors.parameters", e))?;
+        }
+        if let Some(c) = file.constraints {
+            emission = emission
+                .with_constraints(c)
+                .map_err(|e| spec_field("constraints", e))?;
+        }
         // π and A: shapes here (to name the row), values by the engine's own validation
         if file.transition_matrix.len() != k {
             return Err(bad(
@@ -853,6 +903,7 @@ impl HmmLfm {
             input_scale: file.input_scale,
             hmm,
             fit,
+            pseudo_count,
         })
     }
 }
@@ -964,11 +1015,21 @@ struct ModelFile {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     start: Option<serde_json::Value>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    priors: Option<serde_json::Value>,
+    priors: Option<PriorsFile>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    constraints: Option<serde_json::Value>,
+    constraints: Option<Constraints>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     fit: Option<FitInfo>,
+}
+
+/// The `priors` field of a model file.
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PriorsFile {
+    #[serde(default)]
+    transition_pseudo_count: f64,
+    #[serde(default)]
+    parameters: Vec<Prior>,
 }
 
 #[derive(Serialize, Deserialize)]

@@ -5,6 +5,7 @@
 
 use std::fmt;
 
+use crate::constraints::{Constraints, PriorChoice};
 use crate::emission::{FirstPoint, InitStrategy, MStepOptions};
 
 /// The default of every option. The command line's `--help` and the Python docstrings show
@@ -76,6 +77,12 @@ pub enum FitOption {
     RepairShare,
     /// `max_repairs` / `--max-repairs`.
     MaxRepairs,
+    /// `fix` / `--fix` (fixed parameters).
+    Fix,
+    /// `tie` / `--tie` (tied parameters).
+    Tie,
+    /// `prior` / `--prior`.
+    Prior,
     /// `m_step.max_iter` (library only).
     MStepMaxIter,
     /// `m_step.memory` (library only).
@@ -107,6 +114,9 @@ impl FitOption {
             Self::PseudoCount => "pseudo_count",
             Self::RepairShare => "repair_share",
             Self::MaxRepairs => "max_repairs",
+            Self::Fix => "fix",
+            Self::Tie => "tie",
+            Self::Prior => "prior",
             Self::MStepMaxIter => "m_step.max_iter",
             Self::MStepMemory => "m_step.memory",
             Self::Outputs => "outputs",
@@ -131,6 +141,9 @@ impl FitOption {
             Self::PseudoCount => "--pseudo-count",
             Self::RepairShare => "--repair-share",
             Self::MaxRepairs => "--max-repairs",
+            Self::Fix => "--fix",
+            Self::Tie => "--tie",
+            Self::Prior => "--prior",
             Self::Outputs => "--columns/--joints",
             Self::Segments => "--segments",
             other => other.name(),
@@ -215,6 +228,8 @@ pub struct FitOptions {
     pub(crate) pseudo_count: f64,
     pub(crate) repair_share: f64,
     pub(crate) max_repairs: usize,
+    pub(crate) constraints: Constraints,
+    pub(crate) priors: PriorChoice,
     pub(crate) outputs: Option<Vec<String>>,
 }
 
@@ -236,6 +251,8 @@ impl Default for FitOptions {
             pseudo_count: defaults::PSEUDO_COUNT,
             repair_share: defaults::REPAIR_SHARE,
             max_repairs: defaults::MAX_REPAIRS,
+            constraints: Constraints::default(),
+            priors: PriorChoice::Default,
             outputs: None,
         }
     }
@@ -299,6 +316,14 @@ impl FitOptions {
         repair_share: f64;
         /// Repairs per restart, at most (default [`defaults::MAX_REPAIRS`]).
         max_repairs: usize;
+        /// Fixed and tied parameters, values in the user's units (a sensitivity as for
+        /// `input_scale` 1, a noise variance in squared data units; `docs/model.md`,
+        /// "Constraints"; default none). The model stores them in model units.
+        constraints: Constraints;
+        /// The priors of MAP-EM (default [`PriorChoice::Default`], the weak default priors;
+        /// [`PriorChoice::None`] for maximum likelihood; given priors are in model units;
+        /// `docs/model.md`, "Priors").
+        priors: PriorChoice;
     }
 
     /// Output names (default `y0 … y{D−1}`); their number must be the data's.
@@ -367,6 +392,14 @@ impl FitOptions {
     /// Repairs per restart, at most.
     pub fn get_max_repairs(&self) -> usize {
         self.max_repairs
+    }
+    /// Fixed and tied parameters (user units).
+    pub fn get_constraints(&self) -> &Constraints {
+        &self.constraints
+    }
+    /// Priors.
+    pub fn get_priors(&self) -> &PriorChoice {
+        &self.priors
     }
     /// Output names.
     pub fn get_outputs(&self) -> Option<&[String]> {

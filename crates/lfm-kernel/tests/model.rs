@@ -9,7 +9,8 @@ mod common;
 use common::thesis::{best_permutation_accuracy, generating_model, sample_set, walking_model};
 use common::*;
 use lfm_kernel::{
-    FirstPoint, FitOptions, HmmLfm, MStepOptions, Scale, Termination, Trajectory, linspace,
+    FirstPoint, FitOptions, HmmLfm, MStepOptions, PriorChoice, Scale, Termination, Trajectory,
+    linspace,
 };
 
 fn monotone(history: &[f64]) -> bool {
@@ -23,10 +24,11 @@ fn recovers_the_thesis_primitives_from_scratch() {
     let (test, test_states) = sample_set(&truth, 10, 20, 2001);
     let opts = FitOptions::new().seed(1);
     let (model, report) = HmmLfm::fit(&train, &opts, |_| {}).expect("fit");
+    // MAP-EM: the log-likelihood plus the log prior never decreases
     assert!(
-        monotone(&report.history),
+        monotone(&report.objective_history),
         "EM decreased: {:?}",
-        report.history
+        report.objective_history
     );
     assert!(report.history.iter().all(|v| v.is_finite()));
     let decoded: Vec<Vec<usize>> = test
@@ -72,7 +74,11 @@ fn warm_started_m_steps_save_em_iterations() {
         cold.termination,
         cold.log_likelihood
     );
-    assert!(monotone(&warm.history), "EM decreased: {:?}", warm.history);
+    assert!(
+        monotone(&warm.objective_history),
+        "EM decreased: {:?}",
+        warm.objective_history
+    );
     assert_eq!(warm.termination, Termination::Converged);
     // (the counts depend on the EM path at rounding level: 12 against 100 when written)
     assert!(
@@ -93,14 +99,27 @@ fn warm_started_m_steps_save_em_iterations() {
 fn em_is_monotone_and_finite_in_both_modes_and_with_restarts() {
     let truth = generating_model();
     let (train, _) = sample_set(&truth, 3, 8, 77);
-    for fp in [FirstPoint::Condition, FirstPoint::Joint] {
+    for (fp, prior) in [
+        (FirstPoint::Condition, PriorChoice::Default),
+        (FirstPoint::Joint, PriorChoice::Default),
+        (FirstPoint::Condition, PriorChoice::None),
+    ] {
         let opts = FitOptions::new()
             .first_point(fp)
             .n_init(2)
             .max_iter(15)
-            .seed(5);
+            .seed(5)
+            .priors(prior.clone());
         let (model, report) = HmmLfm::fit(&train, &opts, |_| {}).expect("fit");
-        assert!(monotone(&report.history), "{fp}: {:?}", report.history);
+        assert!(
+            monotone(&report.objective_history),
+            "{fp}: {:?}",
+            report.objective_history
+        );
+        if prior == PriorChoice::None {
+            // maximum likelihood: the objective is the log-likelihood
+            assert_eq!(report.objective_history, report.history);
+        }
         assert_eq!(report.history.len(), report.iterations + 1);
         let s = model.score(&train[0]).expect("score");
         assert!(s.is_finite());
@@ -449,4 +468,124 @@ fn version_1_files_still_load() {
     assert_eq!(w["version"], 2);
     assert_eq!(w["fit"]["units"], "model");
     assert_eq!(w["fit"]["termination"], "max-iter");
+}
+
+fn path(s: &str) -> lfm_kernel::ParamPath {
+    s.parse().expect("a valid path")
+}
+
+#[test]
+fn fixed_and_tied_parameters_hold_in_user_units_and_map_em_is_monotone() {
+    use lfm_kernel::constraints::Fixed;
+    use lfm_kernel::Constraints;
+    let truth = generating_model();
+    let (train, _) = sample_set(&truth, 6, 20, 1001);
+    // values in the user's units: the data are scaled by 2 before fitting, so a sensitivity
+    // of 2 and a noise variance of 4e-3 in the data's units are 1 and 1e-3 in model units
+    let c = 2.0;
+    let constraints = Constraints {
+        fixed: vec![
+            Fixed {
+                parameter: path("sensitivity"),
+                value: 2.0,
+            },
+            Fixed {
+                parameter: path("states[1].noise_var[3]"),
+                value: 4e-3,
+            },
+        ],
+        tied: vec![vec![
+            path("states[0].spring[0]"),
+            path("states[0].spring[1]"),
+        ]],
+    };
+    let opts = FitOptions::new()
+        .seed(1)
+        .n_init(1)
+        .scale(Scale::Value(c))
+        .constraints(constraints.clone());
+    let (model, report) = HmmLfm::fit(&train, &opts, |_| {}).expect("fit");
+    let states = model.emission().states();
+    for s in states {
+        assert!(s.params.sensitivity_flat().iter().all(|&v| v == 1.0));
+    }
+    assert_eq!(states[1].noise.as_slice()[3], 1e-3);
+    assert_eq!(states[0].params.spring()[0], states[0].params.spring()[1]);
+    assert_ne!(states[1].params.spring()[0], states[1].params.spring()[1]);
+    // free parameters: 3 states × (4 + 4 + 4 + 1 + 4) + 2 + 6 = 59, minus 12 sensitivities,
+    // one noise variance and one tied spring
+    assert_eq!(report.n_free_params, 59 - 12 - 1 - 1);
+    // MAP-EM: the objective (log-likelihood + log prior) never decreases
+    assert!(
+        monotone(&report.objective_history),
+        "{:?}",
+        report.objective_history
+    );
+    assert!(report.log_prior < 0.0);
+    let last = report.history.len() - 1;
+    close(
+        report.objective_history[last] - report.history[last],
+        report.log_prior,
+        "log prior",
+    );
+    // the model file keeps constraints (model units) and priors; reading it back gives the
+    // same model and free-parameter count
+    let json = model.to_json();
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v["constraints"]["fixed"][0]["value"], 1.0);
+    assert_eq!(v["constraints"]["fixed"][1]["value"], 1e-3);
+    assert!(v["priors"]["parameters"].as_array().unwrap().len() >= 3);
+    let back = HmmLfm::from_json(&json).expect("round trip");
+    assert_eq!(back.to_json(), json);
+    assert_eq!(back.hmm().n_free_params(), report.n_free_params);
+    // a file whose state breaks its constraints is refused, naming the parameter
+    let broken = {
+        let mut w = v.clone();
+        w["states"][1]["noise_var"][3] = serde_json::json!(0.5);
+        w.to_string()
+    };
+    let e = HmmLfm::from_json(&broken).unwrap_err().to_string();
+    assert!(
+        e.contains("constraints: states[1].noise_var[3]: is 0.5"),
+        "{e}"
+    );
+    // maximum likelihood: no prior in the objective, none in the file
+    let (ml, ml_report) =
+        HmmLfm::fit(&train, &opts.clone().priors(PriorChoice::None), |_| {}).expect("fit");
+    assert_eq!(ml_report.log_prior, 0.0);
+    assert!(!ml.to_json().contains("\"priors\""));
+}
+
+#[test]
+fn constraints_that_do_not_fit_the_model_are_refused_before_any_work() {
+    use lfm_kernel::constraints::Fixed;
+    use lfm_kernel::{Constraints, LfmError};
+    let truth = generating_model();
+    let (train, _) = sample_set(&truth, 2, 5, 1);
+    for (constraints, message) in [
+        (
+            Constraints {
+                fixed: vec![Fixed {
+                    parameter: path("spring[4]"),
+                    value: 1.0,
+                }],
+                tied: vec![],
+            },
+            "invalid constraint states[*].spring[4]=1: output index 4 is out of range: the \
+             model has 4 outputs (0 to 3)",
+        ),
+        (
+            Constraints {
+                fixed: vec![],
+                tied: vec![vec![path("lengthscale")]],
+            },
+            "invalid constraint states[*].lengthscale[*]: names one parameter per state",
+        ),
+    ] {
+        let opts = FitOptions::new().constraints(constraints);
+        let e = HmmLfm::fit(&train, &opts, |_| {}).unwrap_err();
+        assert!(matches!(e, LfmError::InvalidSpec { .. }), "{e:?}");
+        assert!(e.to_string().starts_with(message), "{e}");
+        assert!(e.is_input_error());
+    }
 }

@@ -4,8 +4,10 @@ use std::ops::ControlFlow;
 use std::path::Path;
 use std::sync::{Arc, Mutex, PoisonError};
 
+use lfm_kernel::constraints::Fixed;
 use lfm_kernel::{
-    FirstPoint, FitOptions, FitProgress, FitReport, FitWarning, HmmLfm, Scale, Trajectory, linspace,
+    Constraints, FirstPoint, FitOptions, FitProgress, FitReport, FitWarning, HmmLfm, ParamPath,
+    PriorChoice, Scale, Trajectory, linspace,
 };
 use numpy::ndarray::{Array2, Array3};
 use numpy::{PyArray1, PyArray2, PyArray3};
@@ -34,6 +36,9 @@ struct Settings {
     tol: f64,
     seed: u64,
     outputs: Option<Vec<String>>,
+    /// Fixed and tied parameters (user units).
+    constraints: Constraints,
+    prior: PriorChoice,
 }
 
 impl Settings {
@@ -51,6 +56,8 @@ impl Settings {
             .tol(self.tol)
             .seed(self.seed)
             .outputs(self.outputs.clone())
+            .constraints(self.constraints.clone())
+            .priors(self.prior.clone())
     }
 
     /// The settings that describe a loaded model (fit settings at their defaults).
@@ -70,6 +77,13 @@ impl Settings {
             tol: default.get_tol(),
             seed: model.fit_info().map_or(default.get_seed(), |f| f.seed),
             outputs: Some(model.outputs().to_vec()),
+            // the model stores them in model units
+            constraints: em.constraints().to_model_units(1.0 / model.input_scale()),
+            prior: if em.priors().is_empty() {
+                PriorChoice::None
+            } else {
+                PriorChoice::Default
+            },
         }
     }
 }
@@ -119,6 +133,76 @@ fn times_of(obj: &Bound<'_, PyAny>) -> Result<(f64, f64)> {
         )));
     };
     Ok((t0, t1))
+}
+
+fn path_of(obj: &Bound<'_, PyAny>, name: &str) -> Result<ParamPath> {
+    string(obj, name)?
+        .parse()
+        .map_err(|e: String| Error::invalid(format!("{name}: {e}")))
+}
+
+/// `fix`: a dict `{PARAM: value}`.
+fn fix_of(obj: &Bound<'_, PyAny>) -> Result<Vec<Fixed>> {
+    let d = obj.cast::<PyDict>().map_err(|_| {
+        Error::invalid(format!(
+            "fix must be a dict {{parameter: value}}, e.g. {{\"sensitivity\": 1.0}}, got {}",
+            type_name(obj)
+        ))
+    })?;
+    let mut out = Vec::new();
+    for (k, v) in d.iter() {
+        let parameter = path_of(&k, "fix key")?;
+        let value = real(&v, &format!("fix[{parameter}]"))?;
+        out.push(Fixed { parameter, value });
+    }
+    Ok(out)
+}
+
+/// `tie`: a list whose entries are a str (`"lengthscale"`, `"spring[0],spring[1]"`) or a list
+/// of str, one tie group each.
+fn tie_of(obj: &Bound<'_, PyAny>) -> Result<Vec<Vec<ParamPath>>> {
+    let bad = || {
+        Error::invalid(format!(
+            "tie must be a list of groups (a str such as \"lengthscale\" or a list of str), got {}",
+            convert::repr(obj)
+        ))
+    };
+    if obj.is_instance_of::<PyString>() {
+        return Err(bad());
+    }
+    let mut groups = Vec::new();
+    for (i, item) in obj.try_iter().map_err(|_| bad())?.enumerate() {
+        let item = item?;
+        let name = format!("tie[{i}]");
+        let group = if item.is_instance_of::<PyString>() {
+            string(&item, &name)?
+                .split(',')
+                .map(|p| {
+                    p.parse()
+                        .map_err(|e: String| Error::invalid(format!("{name}: {e}")))
+                })
+                .collect::<Result<Vec<_>>>()?
+        } else {
+            let mut g = Vec::new();
+            for (j, p) in item.try_iter().map_err(|_| bad())?.enumerate() {
+                g.push(path_of(&p?, &format!("{name}[{j}]"))?);
+            }
+            g
+        };
+        groups.push(group);
+    }
+    Ok(groups)
+}
+
+fn prior_of(obj: &Bound<'_, PyAny>) -> Result<PriorChoice> {
+    match string(obj, "prior")?.as_str() {
+        "default" => Ok(PriorChoice::Default),
+        "none" => Ok(PriorChoice::None),
+        other => Err(Error::invalid(format!(
+            "prior must be \"default\" (weak default priors) or \"none\" (maximum \
+             likelihood), got {other:?}"
+        ))),
+    }
 }
 
 fn outputs_of(obj: &Bound<'_, PyAny>) -> Result<Vec<String>> {
@@ -338,7 +422,8 @@ fn write_atomic(path: &Path, text: &str) -> Result<()> {
 /// segmenting movement data into motor primitives.
 ///
 /// ``HmmLfm(n_states, n_forces=1, segment_len=20, times=(0.1, 5.1), first_point="condition",
-/// scale="max-abs", n_init=None, max_iter=100, tol=1e-6, seed=None, outputs=None)``
+/// scale="max-abs", n_init=None, max_iter=100, tol=1e-6, seed=None, outputs=None, fix=None,
+/// tie=None, prior="default")``
 ///
 /// - ``n_states``: number of hidden states K (primitives).
 /// - ``n_forces``: latent forces Q per state.
@@ -354,6 +439,13 @@ fn write_atomic(path: &Path, text: &str) -> Result<()> {
 /// - ``max_iter``, ``tol``: EM iteration limit and relative-improvement tolerance.
 /// - ``seed``: seed of every random choice (``None`` means 0: fits are reproducible).
 /// - ``outputs``: names of the D columns (default ``y0 … y{D-1}``).
+/// - ``fix``: parameters held at a value while fitting, a dict such as ``{"sensitivity": 1.0}``
+///   or ``{"states[0].noise_var[2]": 0.01}`` (a missing index or ``*`` means every one; values
+///   in the data's units, a noise variance squared). Fixed parameters do not count in AIC/BIC.
+/// - ``tie``: groups of parameters that share one value within each state, e.g.
+///   ``["lengthscale"]`` (one lengthscale for all forces) or ``["spring[0],spring[1]"]``.
+/// - ``prior``: ``"default"`` (weak priors set from the data and ``times``; MAP-EM) or
+///   ``"none"`` (maximum likelihood).
 ///
 /// Every invalid input raises ``HmmLfmError`` (a ValueError) naming the argument. Fitting,
 /// decoding and sampling release the GIL. Parameters are in model units (data divided by
@@ -425,11 +517,13 @@ impl PyHmmLfm {
     #[pyo3(
         signature = (
             n_states, n_forces = None, segment_len = None, times = None, first_point = None,
-            scale = None, n_init = None, max_iter = None, tol = None, seed = None, outputs = None
+            scale = None, n_init = None, max_iter = None, tol = None, seed = None, outputs = None,
+            fix = None, tie = None, prior = None
         ),
         text_signature = "(n_states, n_forces=1, segment_len=20, times=(0.1, 5.1), \
                           first_point='condition', scale='max-abs', n_init=None, max_iter=100, \
-                          tol=1e-06, seed=None, outputs=None)"
+                          tol=1e-06, seed=None, outputs=None, fix=None, tie=None, \
+                          prior='default')"
     )]
     #[allow(clippy::too_many_arguments)]
     fn new<'py>(
@@ -444,6 +538,9 @@ impl PyHmmLfm {
         tol: Option<&Bound<'py, PyAny>>,
         seed: Option<&Bound<'py, PyAny>>,
         outputs: Option<&Bound<'py, PyAny>>,
+        fix: Option<&Bound<'py, PyAny>>,
+        tie: Option<&Bound<'py, PyAny>>,
+        prior: Option<&Bound<'py, PyAny>>,
     ) -> Result<Self> {
         let default = FitOptions::new();
         let given = |o: Option<&Bound<'py, PyAny>>| o.filter(|x| !x.is_none()).cloned();
@@ -469,6 +566,17 @@ impl PyHmmLfm {
             tol,
             seed: given(seed).map_or(Ok(default.get_seed()), |x| integer(&x, "seed", 0))?,
             outputs: given(outputs).map(|x| outputs_of(&x)).transpose()?,
+            constraints: Constraints {
+                fixed: given(fix)
+                    .map(|x| fix_of(&x))
+                    .transpose()?
+                    .unwrap_or_default(),
+                tied: given(tie)
+                    .map(|x| tie_of(&x))
+                    .transpose()?
+                    .unwrap_or_default(),
+            },
+            prior: given(prior).map_or(Ok(default.get_priors().clone()), |x| prior_of(&x))?,
         };
         settings.fit_options().check()?;
         Ok(Self {
@@ -747,6 +855,26 @@ impl PyHmmLfm {
                 s.tol.into_pyobject(py)?.into_any(),
                 s.seed.into_pyobject(py)?.into_any(),
                 s.outputs.clone().into_pyobject(py)?.into_any(),
+                {
+                    let fix = PyDict::new(py);
+                    for f in &s.constraints.fixed {
+                        fix.set_item(f.parameter.to_string(), f.value)?;
+                    }
+                    fix.into_any()
+                },
+                s.constraints
+                    .tied
+                    .iter()
+                    .map(|g| g.iter().map(ToString::to_string).collect::<Vec<_>>())
+                    .collect::<Vec<_>>()
+                    .into_pyobject(py)?
+                    .into_any(),
+                match s.prior {
+                    PriorChoice::None => "none",
+                    _ => "default",
+                }
+                .into_pyobject(py)?
+                .into_any(),
             ],
         )?;
         let state = me.current().map(|m| m.to_json());

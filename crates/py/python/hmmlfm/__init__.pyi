@@ -1,7 +1,7 @@
 """Type stubs of hmmlfm (the native module ``hmmlfm._hmmlfm``, re-exported here)."""
 
 import os
-from typing import Any, Callable, Literal, Optional, Sequence, Tuple, TypedDict, Union, final
+from typing import Any, Callable, Literal, Mapping, Optional, Sequence, Tuple, TypedDict, Union, final
 
 import numpy as np
 import numpy.typing as npt
@@ -114,6 +114,9 @@ class HmmLfm:
         tol: float = 1e-6,
         seed: Optional[int] = None,
         outputs: Optional[Sequence[str]] = None,
+        fix: Optional[Mapping[str, float]] = None,
+        tie: Optional[Sequence[Union[str, Sequence[str]]]] = None,
+        prior: Literal["default", "none"] = "default",
     ) -> "HmmLfm": ...
     def fit(
         self,
