@@ -52,8 +52,12 @@ def test_the_callback_sees_every_iteration_and_nothing_is_printed(thesis_model, 
     assert set(calls[0]) == {"restart", "iteration", "log_likelihood", "objective",
                              "relative_improvement"}
     assert calls[0]["iteration"] == 0 and calls[0]["relative_improvement"] is None
-    assert [c["restart"] for c in calls].count(0) >= 2 and calls[-1]["restart"] == 1
+    # restarts run in parallel: their reports interleave, each restart's in order
+    for r, summary in enumerate(report["restarts"]):
+        mine = [c["iteration"] for c in calls if c["restart"] == r]
+        assert mine == list(range(summary["iterations"] + 1))
     assert len(calls) == sum(r["iterations"] + 1 for r in report["restarts"])
+    assert report["restarts"][report["restart"]]["agreement"] == 1.0
     kept = [c for c in calls if c["restart"] == report["restart"]]
     assert [c["log_likelihood"] for c in kept] == report["history"]
     # every restart's expected segments per state add up to the training segments
@@ -80,9 +84,13 @@ def test_a_callback_returning_false_stops_the_fit(thesis_model, capfd):
 
     model = hmmlfm.HmmLfm(3, n_init=3, max_iter=50, tol=0.0, seed=1)
     report = model.fit(train, callback=callback)
-    assert seen == [(0, 0), (0, 1), (0, 2)]  # stopped at once, not after 3 × 50 iterations
+    # restarts run in parallel and report interleaved; nothing is reported after the False,
+    # so no restart is seen past iteration 2 (not 3 × 50 iterations)
+    assert seen[-1][1] == 2 and max(i for _, i in seen) == 2
+    for r in {r for r, _ in seen}:
+        assert [i for q, i in seen if q == r] == list(range(len([1 for q, _ in seen if q == r])))
     assert report["termination"] == "stopped"
-    assert report["iterations"] == 2 and len(report["restarts"]) == 1
+    assert report["iterations"] < 50 and 1 <= len(report["restarts"]) <= 3
     assert model.is_fitted and model.fit_info["termination"] == "stopped"
     # the kept model is the last one evaluated: its score is the report's
     assert sum(model.score(y) for y in train) == pytest.approx(report["log_likelihood"], rel=1e-12)
@@ -106,7 +114,8 @@ def test_an_exception_in_the_callback_stops_the_fit_and_propagates(thesis_model,
     model = hmmlfm.HmmLfm(3, n_init=3, max_iter=50, tol=0.0, seed=1)
     with pytest.raises(Stop, match="enough"):
         model.fit(train, callback=callback)
-    assert seen == [0, 1, 2]  # stopped at once, not after 3 restarts × 50 iterations
+    # stopped at once (nothing reported after the exception), not after 3 restarts × 50
+    assert seen[-1] == 2 and max(seen) == 2
     # the fit ended like a stop: the stopped model is kept, then the exception propagated
     assert model.is_fitted and model.fit_info["termination"] == "stopped"
     assert np.isfinite(model.score(train[0]))

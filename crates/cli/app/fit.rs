@@ -225,7 +225,7 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
         for (i, r) in report.restarts.iter().enumerate() {
             let used = r.state_weights.iter().filter(|&&w| w >= 0.5).count();
             note(format!(
-                "restart {}: objective {:.6}, states used {used} of {k}, {} iterations, {}{}",
+                "restart {}: objective {:.6}, states used {used} of {k}, {} iterations, {}{}{}",
                 i + 1,
                 r.objective,
                 r.iterations,
@@ -237,6 +237,11 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
                     0 => String::new(),
                     1 => ", 1 repair".to_string(),
                     n => format!(", {n} repairs"),
+                },
+                if i == report.restart {
+                    ", kept".to_string()
+                } else {
+                    format!(", segments agree {:.2} with the kept", r.agreement)
                 }
             ));
         }

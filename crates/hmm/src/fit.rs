@@ -1,6 +1,9 @@
 //! Baum–Welch (generalised EM) over many sequences.
 
 use std::borrow::Borrow;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Mutex, PoisonError, mpsc};
+use std::time::Duration;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -383,6 +386,10 @@ pub struct RestartSummary {
     pub state_weights: Vec<f64>,
     /// Repairs done (see [`BaumWelch`], *Repairs*).
     pub repairs: Vec<Repair>,
+    /// The share of training steps whose Viterbi state equals the kept restart's after the
+    /// best relabelling ([`agreement`](crate::agreement); 1 for the kept restart): how stable
+    /// the answer is across restarts.
+    pub agreement: f64,
 }
 
 /// One repair of a collapsed state (see [`BaumWelch`], *Repairs*).
@@ -446,6 +453,9 @@ pub struct FitReport {
 /// The M-step outcome of one state (`None`: dead, not called).
 type StateUpdate<E> =
     Option<Result<MStep<<E as LearnEmission>::StateParams>, <E as crate::Emission>::Error>>;
+
+/// Where a parallel restart leaves its result (`None`: not started after a stop).
+type Slot<E> = Mutex<Option<Result<Run<E>, HmmError>>>;
 
 /// Expected counts of one E-step.
 struct Counts<S> {
@@ -517,7 +527,7 @@ impl BaumWelch {
         }
         let mut observe = |p: &Progress| observer(p).stop();
         let run = self.run(model, &seqs, 0, &mut observe)?;
-        Ok(Self::finish(vec![run], 0))
+        Self::finish(vec![run], 0, &seqs)
     }
 
     /// Fits from `n_init` seeded initialisations and keeps the best final objective (ties to
@@ -526,6 +536,20 @@ impl BaumWelch {
     /// Restart `r` draws, from a [`ChaCha8Rng`] seeded with `seed` on stream `r`: the emission
     /// ([`LearnEmission::initialize`] with `options`), then `A`, whose row `j` is
     /// `0.5·e_j + 0.5·d_j` with `d_j ~ Dirichlet(1, …, 1)`; `π` is uniform.
+    ///
+    /// The restarts run in parallel on the current rayon pool (started in order); the result
+    /// does not depend on the number of threads. `observer` is called on the calling thread
+    /// only, with the progress of the restarts interleaved as they report it
+    /// ([`Progress::restart`] says which), and not after it asked to stop. Called from outside
+    /// the pool (the usual case), each restart waits for the observer's answer, so the restart
+    /// that reported ends at once ([`Termination::Stopped`]), the other running ones at their
+    /// next evaluation, and later ones do not start. Called from a worker of the pool (e.g.
+    /// inside `ThreadPool::install`), the caller helps run the restarts, progress is relayed
+    /// without waiting, and a stop reaches the restarts a little later (a fast restart may do
+    /// a few more iterations first). Either way a stopped fit depends on timing; one that is not
+    /// stopped does not.
+    /// Each restart's Viterbi agreement with the kept one is in
+    /// [`RestartSummary::agreement`].
     ///
     /// # Errors
     /// As [`BaumWelch::fit`], plus [`HmmError::NoStates`] for `n_states = 0` and
@@ -550,22 +574,86 @@ impl BaumWelch {
         if seqs.is_empty() {
             return Err(HmmError::NoSequences);
         }
-        let mut runs: Vec<Run<E>> = Vec::with_capacity(self.params.n_init);
-        for r in 0..self.params.n_init {
-            let mut rng = ChaCha8Rng::seed_from_u64(self.params.seed);
-            rng.set_stream(r as u64);
-            let emission = E::initialize(options, &seqs, n_states, &mut rng)
-                .map_err(|e| HmmError::emission(EmissionStage::Initialize, e))?;
-            let transition = random_transition(n_states, &mut rng);
-            let initial = vec![1.0 / n_states as f64; n_states];
-            let model = Hmm::new(initial, transition, emission)?;
-            let mut observe = |p: &Progress| observer(p).stop();
-            let run = self.run(model, &seqs, r, &mut observe)?;
-            let stopped = run.termination == Termination::Stopped;
-            runs.push(run);
-            if stopped {
-                break;
+        // The restarts run in parallel on the current thread pool, started in order, each
+        // deterministic given its stream; their progress comes to this thread, which alone
+        // calls the observer (so a callback that must run on the caller's thread can). A stop
+        // ends every restart at its next evaluation and keeps the ones not yet started from
+        // starting.
+        let n_init = self.params.n_init;
+        let stop = AtomicBool::new(false);
+        let results: Vec<Slot<E>> = (0..n_init).map(|_| Mutex::new(None)).collect();
+        // From a thread outside the pool (the usual case) the caller only relays progress and
+        // every restart waits for the observer's answer, so a stop is immediate. From inside
+        // the pool (a worker that must also run restarts, which cannot wait for itself) the
+        // progress is relayed without waiting and a stop reaches the restarts a little later.
+        let wait_for_answer = rayon::current_thread_index().is_none();
+        let (tx, rx) = mpsc::channel::<(Progress, Option<mpsc::Sender<bool>>)>();
+        rayon::in_place_scope_fifo(|scope| {
+            for r in 0..n_init {
+                let (tx, stop, results, seqs) = (tx.clone(), &stop, &results, &seqs);
+                scope.spawn_fifo(move |_| {
+                    if stop.load(Ordering::Relaxed) {
+                        return;
+                    }
+                    let result = self.restart(options, n_states, seqs, r, &mut |p: &Progress| {
+                        if stop.load(Ordering::Relaxed) {
+                            return true;
+                        }
+                        if wait_for_answer {
+                            let (answer, get) = mpsc::channel();
+                            // a closed channel means the fit is over: stop
+                            tx.send((*p, Some(answer))).is_err() || get.recv().unwrap_or(true)
+                        } else {
+                            tx.send((*p, None)).is_err() || stop.load(Ordering::Relaxed)
+                        }
+                    });
+                    if result.is_err() {
+                        stop.store(true, Ordering::Relaxed);
+                    }
+                    *results[r].lock().unwrap_or_else(PoisonError::into_inner) = Some(result);
+                });
             }
+            drop(tx);
+            // nothing reaches the observer after it asked to stop
+            let mut deliver = |(p, answer): (Progress, Option<mpsc::Sender<bool>>)| {
+                if !stop.load(Ordering::Relaxed) && observer(&p).stop() {
+                    stop.store(true, Ordering::Relaxed);
+                }
+                if let Some(a) = answer {
+                    // the restart may have ended meanwhile; nothing to tell it then
+                    let _ = a.send(stop.load(Ordering::Relaxed));
+                }
+            };
+            loop {
+                match rx.try_recv() {
+                    Ok(m) => deliver(m),
+                    Err(mpsc::TryRecvError::Disconnected) => break,
+                    Err(mpsc::TryRecvError::Empty) => {
+                        // a worker of the pool helps with the restarts; another thread waits
+                        if !matches!(rayon::yield_now(), Some(rayon::Yield::Executed)) {
+                            match rx.recv_timeout(Duration::from_millis(20)) {
+                                Ok(m) => deliver(m),
+                                Err(mpsc::RecvTimeoutError::Disconnected) => break,
+                                Err(mpsc::RecvTimeoutError::Timeout) => {}
+                            }
+                        }
+                    }
+                }
+            }
+        });
+        let mut runs: Vec<Run<E>> = Vec::with_capacity(n_init);
+        for slot in results {
+            match slot.into_inner().unwrap_or_else(PoisonError::into_inner) {
+                Some(Ok(run)) => runs.push(run),
+                Some(Err(e)) => return Err(e),
+                // not started after a stop: the restarts before it are the fit
+                None => break,
+            }
+        }
+        if runs.is_empty() {
+            // stopped before any restart ran (an observer that stops at once): run the first
+            // so that there is a model to return
+            runs.push(self.restart(options, n_states, &seqs, 0, &mut |_| true)?);
         }
         // Strictly better replaces: ties go to the earliest restart.
         let best = (1..runs.len()).fold(0, |b, i| {
@@ -575,20 +663,58 @@ impl BaumWelch {
                 b
             }
         });
-        Ok(Self::finish(runs, best))
+        Self::finish(runs, best, &seqs)
     }
 
-    fn finish<E: LearnEmission>(runs: Vec<Run<E>>, best: usize) -> (Hmm<E>, FitReport) {
-        let restarts = runs
-            .iter()
-            .map(|r| RestartSummary {
+    /// Restart `r`: its initialisation (see [`BaumWelch::fit_from_data`]) and its run.
+    fn restart<E: LearnEmission>(
+        &self,
+        options: &E::InitOptions,
+        n_states: usize,
+        seqs: &[&E::Sequence],
+        r: usize,
+        observer: &mut dyn FnMut(&Progress) -> bool,
+    ) -> Result<Run<E>, HmmError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(self.params.seed);
+        rng.set_stream(r as u64);
+        let emission = E::initialize(options, seqs, n_states, &mut rng)
+            .map_err(|e| HmmError::emission(EmissionStage::Initialize, e))?;
+        let transition = random_transition(n_states, &mut rng);
+        let initial = vec![1.0 / n_states as f64; n_states];
+        let model = Hmm::new(initial, transition, emission)?;
+        self.run(model, seqs, r, observer)
+    }
+
+    fn finish<E: LearnEmission>(
+        runs: Vec<Run<E>>,
+        best: usize,
+        seqs: &[&E::Sequence],
+    ) -> Result<(Hmm<E>, FitReport), HmmError> {
+        // every restart's Viterbi paths on the training data, concatenated
+        let paths = |model: &Hmm<E>| -> Result<Vec<usize>, HmmError> {
+            let per: Vec<Result<Vec<usize>, HmmError>> = seqs
+                .par_iter()
+                .map(|&q| model.viterbi(q).map(|v| v.states))
+                .collect();
+            Ok(per.into_iter().collect::<Result<Vec<_>, _>>()?.concat())
+        };
+        let kept = paths(&runs[best].model)?;
+        let mut restarts = Vec::with_capacity(runs.len());
+        for (i, r) in runs.iter().enumerate() {
+            let agreement = if i == best || runs.len() == 1 {
+                1.0
+            } else {
+                crate::agreement(&kept, &paths(&r.model)?).unwrap_or(1.0)
+            };
+            restarts.push(RestartSummary {
                 termination: r.termination,
                 iterations: r.history.len() - 1,
                 objective: r.objective(),
                 state_weights: r.state_weights.clone(),
                 repairs: r.repairs.clone(),
-            })
-            .collect();
+                agreement,
+            });
+        }
         let stopped = runs.iter().any(|r| r.termination == Termination::Stopped);
         let run = runs.into_iter().nth(best).expect("best is a valid restart");
         let log_likelihood = *run.history.last().expect("at least the starting model");
@@ -613,7 +739,7 @@ impl BaumWelch {
             aic: run.model.aic(log_likelihood),
             bic: run.model.bic(log_likelihood, run.n_observations),
         };
-        (run.model, report)
+        Ok((run.model, report))
     }
 
     fn run<E: LearnEmission>(

@@ -68,6 +68,7 @@
 //! # }
 //! ```
 
+mod compare;
 mod emission;
 mod error;
 mod fit;
@@ -76,6 +77,7 @@ pub mod inference;
 mod matrix;
 mod model;
 
+pub use compare::agreement;
 pub use emission::{Emission, LearnEmission, MStep};
 pub use error::{EmissionStage, GaussianParameter, HmmError, Operand, Setting};
 pub use fit::{

@@ -49,14 +49,33 @@ fn an_observer_stops_the_fit_and_the_report_says_so() {
     let s: f64 = fitted.score_sequences(&seqs).unwrap().iter().sum();
     assert_eq!(s, report.log_likelihood);
 
-    // `false` stops too, at the starting model; later restarts do not run
-    let fitter = BaumWelchParams::new().n_init(3).build().unwrap();
-    let (_, report) = fitter
-        .fit_from_data::<ArEmission, _, _, _>(&(), 2, &seqs, |p| p.restart == 0)
-        .unwrap();
-    assert_eq!(report.termination, Termination::Stopped);
-    assert_eq!(report.restarts.len(), 2);
-    assert_eq!(report.restarts[1].iterations, 0);
+    // `false` stops too. Restarts run in parallel and a stop reaches them asynchronously:
+    // the restart that reported is stopped, nothing reaches the observer after the stop, and
+    // restarts that had not started do not run
+    for n_init in [3, 8] {
+        let fitter = BaumWelchParams::new()
+            .n_init(n_init)
+            .tol(0.0)
+            .max_iter(100_000)
+            .build()
+            .unwrap();
+        let mut after_stop = 0;
+        let mut stopped = false;
+        let (_, report) = fitter
+            .fit_from_data::<ArEmission, _, _, _>(&(), 2, &seqs, |p| {
+                if stopped {
+                    after_stop += 1;
+                }
+                stopped |= p.restart == 1;
+                p.restart != 1
+            })
+            .unwrap();
+        assert_eq!(after_stop, 0);
+        assert_eq!(report.termination, Termination::Stopped);
+        assert!(report.restarts.len() >= 2);
+        assert_eq!(report.restarts[1].termination, Termination::Stopped);
+        assert!(report.restarts[1].iterations < 100_000);
+    }
 }
 
 #[test]

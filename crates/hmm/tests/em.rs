@@ -255,11 +255,21 @@ fn restarts_keep_the_best() {
         .fold(f64::NEG_INFINITY, f64::max);
     assert_eq!(report.restarts[report.restart].objective, best);
     assert_eq!(*report.objective_history.last().unwrap(), best);
-    // The observer saw every evaluation of every restart, in order.
+    // The observer saw every evaluation of every restart, each restart's in order (restarts
+    // run in parallel, so their reports interleave).
     let total: usize = report.restarts.iter().map(|r| r.iterations + 1).sum();
     assert_eq!(seen.len(), total);
-    assert_eq!(seen[0], (0, 0));
-    assert!(seen.windows(2).all(|w| w[1] > w[0]));
+    for (r, summary) in report.restarts.iter().enumerate() {
+        let mine: Vec<usize> = seen.iter().filter(|s| s.0 == r).map(|s| s.1).collect();
+        assert_eq!(mine, (0..=summary.iterations).collect::<Vec<_>>());
+    }
+    // the kept restart agrees with itself; the others' agreement is a share
+    for (r, summary) in report.restarts.iter().enumerate() {
+        if r == report.restart {
+            assert_eq!(summary.agreement, 1.0);
+        }
+        assert!((0.0..=1.0).contains(&summary.agreement));
+    }
 }
 
 #[test]

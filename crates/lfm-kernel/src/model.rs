@@ -130,6 +130,9 @@ pub struct RestartReport {
     pub state_weights: Vec<f64>,
     /// Its repairs of collapsed states, in order.
     pub repairs: Vec<hmm::Repair>,
+    /// Share of training segments whose Viterbi state equals the kept restart's, after the
+    /// best relabelling of the states (1 for the kept restart; `hmm::agreement`).
+    pub agreement: f64,
 }
 
 /// The report of [`HmmLfm::fit`] (of the kept restart, except [`FitReport::restarts`]).
@@ -395,6 +398,7 @@ impl HmmLfm {
                     objective: r.objective + shift,
                     state_weights: r.state_weights.clone(),
                     repairs: in_user_units(&r.repairs),
+                    agreement: r.agreement,
                 })
                 .collect(),
             n_free_params: report.n_free_params,

@@ -476,8 +476,8 @@ fn path(s: &str) -> lfm_kernel::ParamPath {
 
 #[test]
 fn fixed_and_tied_parameters_hold_in_user_units_and_map_em_is_monotone() {
-    use lfm_kernel::constraints::Fixed;
     use lfm_kernel::Constraints;
+    use lfm_kernel::constraints::Fixed;
     let truth = generating_model();
     let (train, _) = sample_set(&truth, 6, 20, 1001);
     // values in the user's units: the data are scaled by 2 before fitting, so a sensitivity

@@ -337,6 +337,7 @@ fn report_dict<'py>(
         rd.set_item("iterations", r.iterations)?;
         rd.set_item("objective", r.objective)?;
         rd.set_item("state_weights", r.state_weights.clone())?;
+        rd.set_item("agreement", r.agreement)?;
         rd.set_item("repairs", r.repairs.len())?;
         restarts.append(rd)?;
     }
@@ -601,9 +602,13 @@ impl PyHmmLfm {
     /// (``"converged"``, ``"max-iter"``, ``"stopped"``, ``"objective-decreased"`` or
     /// ``"m-step-failed"``), ``history`` (log-likelihood after every iteration, the first entry
     /// being the starting model), ``aic``, ``bic``, ``n_free_params``, ``n_segments``,
-    /// ``log_prior``, ``objective_history``, ``restart`` (the kept one), ``restarts`` (each
-    /// with ``termination``, ``iterations``, ``objective``, ``state_weights`` — the expected
-    /// segments per state — and its number of ``repairs``), ``repairs`` (of the kept restart:
+    /// ``log_prior`` (of the parameters, MAP-EM), ``objective_history`` (log-likelihood plus
+    /// log prior, never decreasing), ``restart`` (the kept one), ``restarts`` (each with
+    /// ``termination``, ``iterations``, ``objective``, ``agreement`` — the share of training
+    /// segments whose Viterbi state equals the kept restart's after the best relabelling —,
+    /// ``state_weights`` — the expected segments per state — and its number of ``repairs``;
+    /// restarts run in parallel, and the callback sees their iterations interleaved),
+    /// ``repairs`` (of the kept restart:
     /// ``iteration``, ``state``, ``responsibility``, ``donor``, ``segments``, ``moved``,
     /// ``objective_before``, ``objective_after``), ``warnings`` and ``seed``.
     #[pyo3(signature = (list_of_arrays, callback = None))]

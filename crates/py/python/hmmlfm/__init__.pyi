@@ -34,6 +34,7 @@ class _RestartSummary(TypedDict):
     iterations: int
     objective: float
     state_weights: list[float]
+    agreement: float
     repairs: int
 
 class _Repair(TypedDict):
