@@ -24,9 +24,13 @@ def test_fit_then_segment_recovers_the_sampled_states(thesis_model):
     report = model.fit(train)
     assert report["termination"] in ("converged", "max-iter")
     assert len(report["history"]) == report["iterations"] + 1
-    # MAP-EM: the log-likelihood plus the log prior never decreases
+    # MAP-EM: the log-likelihood plus the log prior never decreases between repairs (a repair
+    # or a kept split trial may lower it at the M-step it precedes)
     obj = report["objective_history"]
-    assert all(b >= a - 1e-9 * abs(a) for a, b in zip(obj, obj[1:]))
+    cuts = [0] + [r["iteration"] for r in report["repairs"]] + [len(obj)]
+    for a0, a1 in zip(cuts, cuts[1:]):
+        part = obj[a0:a1]
+        assert all(b >= a - 1e-9 * abs(a) for a, b in zip(part, part[1:]))
     assert report["log_prior"] < 0
     assert abs(obj[-1] - report["history"][-1] - report["log_prior"]) < 1e-6 * abs(obj[-1])
     assert np.isfinite(report["aic"]) and np.isfinite(report["bic"])

@@ -437,6 +437,12 @@ pub struct FitArgs {
     /// Repairs per restart, at most, e.g. `--max-repairs 3`.
     #[arg(long, value_name = "N", default_value_t = defaults::MAX_REPAIRS, help_heading = "Fitting")]
     pub max_repairs: usize,
+    /// When EM has converged with every state used, re-seed the least-used state from the
+    /// worst-explained half of the largest one's segments, converge again, and keep the result
+    /// only if the objective rose; at most N rejected trials per restart, e.g.
+    /// `--split-trials 0` (none) or `--split-trials 2`.
+    #[arg(long, value_name = "N", default_value_t = defaults::SPLIT_TRIALS, help_heading = "Fitting")]
+    pub split_trials: usize,
     /// Hold parameters at a value while fitting (repeatable), e.g. `--fix sensitivity=1` (the
     /// thesis' synthetic setting) or `--fix 'states[0].noise_var[2]=0.01'`.
     ///
@@ -583,6 +589,7 @@ mod tests {
         assert_eq!(a.pseudo_count, d.get_pseudo_count());
         assert_eq!(a.repair_share, d.get_repair_share());
         assert_eq!(a.max_repairs, d.get_max_repairs());
+        assert_eq!(a.split_trials, d.get_split_trials());
     }
 
     #[test]

@@ -39,6 +39,7 @@ impl Config {
             .pseudo_count(a.pseudo_count)
             .repair_share(a.repair_share)
             .max_repairs(a.max_repairs)
+            .split_trials(a.split_trials)
             .constraints(Constraints {
                 fixed: a.fix,
                 tied: a.tie,
@@ -233,10 +234,21 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
                     Termination::MaxIterations => "reached --max-iter".to_string(),
                     other => other.to_string(),
                 },
-                match r.repairs.len() {
-                    0 => String::new(),
-                    1 => ", 1 repair".to_string(),
-                    n => format!(", {n} repairs"),
+                {
+                    let splits = r.repairs.iter().filter(|x| x.split).count();
+                    let mut t = match r.repairs.len() - splits {
+                        0 => String::new(),
+                        1 => ", 1 repair".to_string(),
+                        n => format!(", {n} repairs"),
+                    };
+                    let tried = splits + r.rejected_splits;
+                    if tried > 0 {
+                        t.push_str(&format!(
+                            ", {splits} of {tried} split trial{} kept",
+                            if tried == 1 { "" } else { "s" }
+                        ));
+                    }
+                    t
                 },
                 if i == report.restart {
                     ", kept".to_string()
@@ -248,8 +260,13 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
     }
     for r in &report.repairs {
         note(format!(
-            "repair before M-step {}: state {} ({:.1} expected segments) refitted to {} segments \
+            "{} before M-step {}: state {} ({:.1} expected segments) refitted to {} segments \
              of state {}{}",
+            if r.split {
+                "split trial (kept)"
+            } else {
+                "repair"
+            },
             r.iteration,
             r.state,
             r.responsibility,

@@ -37,6 +37,7 @@ pub struct BaumWelchParams {
     min_responsibility: f64,
     repair_share: f64,
     max_repairs: usize,
+    split_trials: usize,
 }
 
 impl Default for BaumWelchParams {
@@ -50,6 +51,7 @@ impl Default for BaumWelchParams {
             min_responsibility: DEFAULT_MIN_RESPONSIBILITY,
             repair_share: 0.0,
             max_repairs: DEFAULT_MAX_REPAIRS,
+            split_trials: 0,
         }
     }
 }
@@ -128,6 +130,18 @@ impl BaumWelchParams {
     #[must_use]
     pub fn max_repairs(mut self, max_repairs: usize) -> Self {
         self.max_repairs = max_repairs;
+        self
+    }
+
+    /// Split trials: when EM has converged with every state in use, re-seed the least-used
+    /// state from the worst-explained half of the largest one's steps (the re-seeding of a
+    /// repair), let EM converge again, and keep the result only if the objective rose —
+    /// otherwise go back to the converged model. At most this many rejected trials per restart
+    /// (default 0: none); an accepted trial does not use one up. See [`BaumWelch`],
+    /// *Split trials*.
+    #[must_use]
+    pub fn split_trials(mut self, split_trials: usize) -> Self {
+        self.split_trials = split_trials;
         self
     }
 
@@ -384,8 +398,10 @@ pub struct RestartSummary {
     pub objective: f64,
     /// `N_k`, the expected number of steps of every state under the final model.
     pub state_weights: Vec<f64>,
-    /// Repairs done (see [`BaumWelch`], *Repairs*).
+    /// Repairs done (see [`BaumWelch`], *Repairs*), accepted split trials included.
     pub repairs: Vec<Repair>,
+    /// Split trials tried and rejected (the restart went back to its converged model).
+    pub rejected_splits: usize,
     /// The share of training steps whose Viterbi state equals the kept restart's after the
     /// best relabelling ([`agreement`](crate::agreement); 1 for the kept restart): how stable
     /// the answer is across restarts.
@@ -412,6 +428,10 @@ pub struct Repair {
     pub objective_before: f64,
     /// See `objective_before`.
     pub objective_after: f64,
+    /// Whether this was an accepted split trial ([`BaumWelchParams::split_trials`]) rather
+    /// than the repair of a collapsed state; `objective_after` is then the objective right
+    /// after the re-seeding, and the trial was kept because EM then converged higher.
+    pub split: bool,
 }
 
 /// The report of a fit (of the kept restart, except [`FitReport::restarts`]).
@@ -474,9 +494,20 @@ struct Run<E> {
     objective_history: Vec<f64>,
     warnings: Vec<FitWarning>,
     repairs: Vec<Repair>,
+    rejected_splits: usize,
     state_weights: Vec<f64>,
     log_prior: f64,
     n_observations: usize,
+}
+
+/// A converged restart saved before a split trial, to go back to if the trial does not pay.
+struct Snapshot<E> {
+    model: Hmm<E>,
+    objective: f64,
+    log_prior: f64,
+    history: usize,
+    repairs: usize,
+    warnings: usize,
 }
 
 impl<E> Run<E> {
@@ -712,6 +743,7 @@ impl BaumWelch {
                 objective: r.objective(),
                 state_weights: r.state_weights.clone(),
                 repairs: r.repairs.clone(),
+                rejected_splits: r.rejected_splits,
                 agreement,
             });
         }
@@ -755,8 +787,10 @@ impl BaumWelch {
         let mut history = vec![counts.log_likelihood];
         let mut objective_history = vec![objective];
         let mut warnings = Vec::new();
-        let mut repairs = Vec::new();
+        let mut repairs: Vec<Repair> = Vec::new();
         let mut pending_repair = None;
+        let mut trial: Option<Snapshot<E>> = None;
+        let mut rejected_splits = 0;
         let stop = observer(&Progress {
             restart,
             iteration: 0,
@@ -781,6 +815,7 @@ impl BaumWelch {
                 objective = counts.log_likelihood + log_prior;
                 repairs.push(Repair {
                     objective_after: objective,
+                    split: trial.is_some(),
                     ..repair
                 });
             }
@@ -820,12 +855,58 @@ impl BaumWelch {
                 termination = Termination::MStepFailed;
             } else if rel < self.params.tol || rel <= 0.0 {
                 // converged; with a collapsed state and repairs left, repair it and go on
+                let collapsed_repairs = repairs.iter().filter(|r| !r.split).count();
                 pending_repair = self
                     .collapsed(&counts.n)
-                    .filter(|_| repairs.len() < self.params.max_repairs);
+                    .filter(|_| collapsed_repairs < self.params.max_repairs);
                 if pending_repair.is_none() {
-                    termination = Termination::Converged;
+                    // a split trial that has converged is judged; then perhaps another
+                    if let Some(t) = trial.take()
+                        && !self.improves(objective, t.objective)
+                    {
+                        rejected_splits += 1;
+                        model = t.model;
+                        counts = e_step(&model, seqs)?;
+                        (objective, log_prior) = (t.objective, t.log_prior);
+                        history.truncate(t.history);
+                        objective_history.truncate(t.history);
+                        repairs.truncate(t.repairs);
+                        warnings.truncate(t.warnings);
+                    }
+                    if rejected_splits < self.params.split_trials && model.n_states() > 1 {
+                        // the least-used state first; after a rejection the next one
+                        let mut order: Vec<usize> = (0..counts.n.len()).collect();
+                        order.sort_by(|&a, &b| counts.n[a].total_cmp(&counts.n[b]));
+                        let smallest = order[rejected_splits % (order.len() - 1)];
+                        trial = Some(Snapshot {
+                            model: model.clone(),
+                            objective,
+                            log_prior,
+                            history: history.len(),
+                            repairs: repairs.len(),
+                            warnings: warnings.len(),
+                        });
+                        pending_repair = Some(smallest);
+                    } else {
+                        termination = Termination::Converged;
+                    }
                 }
+            }
+        }
+        // a trial cut short (iteration limit, stop, failure) is kept only if it already pays
+        if let Some(t) = trial.take()
+            && !self.improves(objective, t.objective)
+        {
+            rejected_splits += 1;
+            model = t.model;
+            counts = e_step(&model, seqs)?;
+            log_prior = t.log_prior;
+            history.truncate(t.history);
+            objective_history.truncate(t.history);
+            repairs.truncate(t.repairs);
+            warnings.truncate(t.warnings);
+            if termination != Termination::Stopped {
+                termination = Termination::Converged;
             }
         }
         Ok(Run {
@@ -835,10 +916,17 @@ impl BaumWelch {
             objective_history,
             warnings,
             repairs,
+            rejected_splits,
             state_weights: counts.n,
             log_prior,
             n_observations: counts.n_observations,
         })
+    }
+
+    /// Whether a split trial's objective `new` beats the converged `old` by more than the
+    /// convergence tolerance.
+    fn improves(&self, new: f64, old: f64) -> bool {
+        relative(new, old) > self.params.tol.max(1e-12)
     }
 
     /// The collapsed state with the smallest `N_k`, if any (see
@@ -882,6 +970,7 @@ impl BaumWelch {
             moved: false,
             objective_before: objective,
             objective_after: objective,
+            split: false,
         };
         let per_sequence: Vec<Result<(RowMatrix, RowMatrix), HmmError>> = seqs
             .par_iter()

@@ -576,3 +576,83 @@ fn repairs_stop_at_the_budget_and_bad_shares_are_refused() {
         ));
     }
 }
+
+/// Three clusters (0, 6, 12); a start with one wide state over the first two and two states
+/// sharing the third: every state is used, so only a split trial can fix it.
+fn split_start() -> (Hmm<GaussianEmission>, Vec<Vec<Vec<f64>>>) {
+    let one = |v: f64| RowMatrix::from_rows(&[vec![v]]).unwrap();
+    let (truth, seqs) = collapsed_start();
+    let start = Hmm::new(
+        vec![0.4, 0.3, 0.3],
+        RowMatrix::from_rows(&[
+            vec![0.8, 0.1, 0.1],
+            vec![0.1, 0.8, 0.1],
+            vec![0.1, 0.1, 0.8],
+        ])
+        .unwrap(),
+        GaussianEmission::new(
+            &RowMatrix::from_rows(&[vec![3.0], vec![11.5], vec![12.5]]).unwrap(),
+            &[one(16.0), one(1.0), one(1.0)],
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    drop(truth);
+    (start, seqs)
+}
+
+#[test]
+fn a_split_trial_is_kept_only_when_the_objective_rises() {
+    let (start, seqs) = split_start();
+    let fit = |trials: usize, start: &Hmm<GaussianEmission>| {
+        BaumWelchParams::new()
+            .max_iter(500)
+            .split_trials(trials)
+            .build()
+            .unwrap()
+            .fit(start.clone(), &seqs, |_| {})
+            .unwrap()
+    };
+    let (plain_model, plain) = fit(0, &start);
+    assert_eq!(plain.restarts[0].rejected_splits, 0);
+    // the wide state covers two clusters, the other two share the third: all in use
+    assert!(plain.restarts[0].state_weights.iter().all(|&w| w > 20.0));
+    assert!(plain.restarts[0].state_weights[0] > 400.0);
+    let (model, report) = fit(1, &start);
+    let splits: Vec<_> = report.repairs.iter().filter(|r| r.split).collect();
+    assert_eq!(splits.len(), 1, "{:?}", report.repairs);
+    assert_eq!(splits[0].donor, 0, "the wide state gives its worst half");
+    // the trial after the accepted one finds nothing better and is undone
+    assert_eq!(report.restarts[0].rejected_splits, 1);
+    assert_eq!(report.termination, hmm::Termination::Converged);
+    let mut means: Vec<f64> = (0..3).map(|k| model.emission().mean(k)[0]).collect();
+    means.sort_by(f64::total_cmp);
+    for (m, want) in means.iter().zip([0.0, 6.0, 12.0]) {
+        assert!((m - want).abs() < 0.3, "means {means:?}");
+    }
+    assert!(report.log_likelihood > plain.log_likelihood + 100.0);
+    // up to the trial, the same path as without; monotone between the trial's re-seeding and
+    // the end
+    let at = splits[0].iteration;
+    assert_eq!(
+        report.objective_history[..at],
+        plain.objective_history[..at]
+    );
+    assert!(
+        report.objective_history[at..]
+            .windows(2)
+            .all(|w| w[1] >= w[0] - 1e-9 * w[0].abs())
+    );
+    // from the truth, every trial is undone: the same model and history as without trials
+    let (good, _) = fit(0, &model);
+    let (again, r2) = fit(2, &model);
+    assert_eq!(r2.restarts[0].rejected_splits, 2);
+    assert!(r2.repairs.is_empty());
+    let (_, r0) = fit(0, &model);
+    assert_eq!(r2.history, r0.history);
+    for k in 0..3 {
+        assert_eq!(again.emission().mean(k), good.emission().mean(k));
+    }
+    assert_eq!(again.transition_matrix(), good.transition_matrix());
+    drop(plain_model);
+}

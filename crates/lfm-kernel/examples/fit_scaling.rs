@@ -7,7 +7,7 @@
 //! cargo run --release -p hmmlfm-lfm-kernel --example fit_scaling -- \
 //!     [--frames N] [--outputs D] [--states K] [--forces Q] [--segment-len S] \
 //!     [--n-init R] [--max-iter I] [--threads T] [--seed SEED] [--trace 1] [--cold 1] \
-//!     [--m-step-iter N]
+//!     [--m-step-iter N] [--split-trials N] [--repair-share-pct P] [--prior 0|1]
 //! ```
 //! Prints one line: the shape, the wall time, the iterations and how the fit ended, and the
 //! time per EM iteration. `--trace 1` also prints every restart's log-likelihood at iterations
@@ -36,6 +36,12 @@ fn main() -> Result<(), LfmError> {
         ("--trace", 0),
         ("--cold", 0),
         ("--m-step-iter", 25),
+        ("--split-trials", lfm_kernel::defaults::SPLIT_TRIALS),
+        (
+            "--repair-share-pct",
+            (lfm_kernel::defaults::REPAIR_SHARE * 100.0) as usize,
+        ),
+        ("--prior", 1),
     ];
     let args: Vec<String> = std::env::args().skip(1).collect();
     for pair in args.chunks(2) {
@@ -106,7 +112,14 @@ fn main() -> Result<(), LfmError> {
         .segment_len(s)
         .n_init(get("--n-init"))
         .max_iter(get("--max-iter"))
-        .seed(get("--seed") as u64);
+        .seed(get("--seed") as u64)
+        .split_trials(get("--split-trials"))
+        .repair_share(get("--repair-share-pct") as f64 / 100.0)
+        .priors(if get("--prior") == 0 {
+            lfm_kernel::PriorChoice::None
+        } else {
+            lfm_kernel::PriorChoice::Default
+        });
     let threads = get("--threads");
     let start = Instant::now();
     let options = options.m_step(lfm_kernel::MStepOptions {

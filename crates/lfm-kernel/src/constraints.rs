@@ -575,6 +575,13 @@ pub struct Prior {
     pub location: f64,
     /// Scale: the standard deviation of `ln x` or `x`, `> 0`.
     pub scale: f64,
+    /// The prior's support starts here (springs, dampers and lengthscales only): the fit keeps
+    /// the parameter at or above it. `None`: the kernel's range alone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lower: Option<f64>,
+    /// The prior's support ends here (springs, dampers and lengthscales only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub upper: Option<f64>,
 }
 
 impl Prior {
@@ -605,7 +612,34 @@ impl Prior {
         if !(self.scale > 0.0 && self.scale.is_finite()) {
             return Err(format!("scale {} is not a positive number", self.scale));
         }
+        if self.lower.is_some() || self.upper.is_some() {
+            if matches!(
+                self.parameter.kind,
+                ParamKind::Sensitivity | ParamKind::NoiseVar
+            ) {
+                return Err(format!(
+                    "bounds are for springs, dampers and lengthscales, not {}",
+                    self.parameter.kind.name()
+                ));
+            }
+            let (lo, hi) = self.bounds();
+            if !(lo > 0.0 && lo < hi && hi.is_finite()) {
+                return Err(format!(
+                    "bounds [{lo:e}, {hi:e}] are not an interval within [{PARAM_MIN:e}, \
+                     {PARAM_MAX:e}]"
+                ));
+            }
+        }
         Ok(())
+    }
+
+    /// The range the fit keeps the parameter in: the prior's bounds within the kernel's
+    /// `[PARAM_MIN, PARAM_MAX]`.
+    pub fn bounds(&self) -> (f64, f64) {
+        (
+            self.lower.map_or(PARAM_MIN, |l| l.max(PARAM_MIN)),
+            self.upper.map_or(PARAM_MAX, |u| u.min(PARAM_MAX)),
+        )
     }
 
     /// `ln N(u; location, scale²)` and its derivative in `u`, where `u` is `ln x` (log-normal)
@@ -814,6 +848,8 @@ mod tests {
             family,
             location,
             scale: 2.0,
+            lower: None,
+            upper: None,
         };
         assert!(
             p("spring", PriorFamily::Normal, 0.0)

@@ -643,6 +643,14 @@ impl MStepProblem<'_> {
                 out.theta[i] = x;
                 out.chain[i] = 1.0;
             } else {
+                // the kernel's range, narrowed by the prior's support
+                let (lo, hi) = match &self.priors[i] {
+                    Some(p) if p.lower.is_some() || p.upper.is_some() => {
+                        let (a, b) = p.bounds();
+                        (a.ln(), b.ln())
+                    }
+                    _ => (lo, hi),
+                };
                 let c = x.clamp(lo, hi);
                 out.penalty += (x - c) * (x - c);
                 out.pgrad[i] = 2.0 * (x - c);
@@ -929,71 +937,57 @@ fn random_state<R: Rng + ?Sized>(
 
 /// Scale (standard deviation of `ln x`) of the default log-normal priors.
 pub const DEFAULT_PRIOR_LOG_SCALE: f64 = 2.0;
-/// Scale of the default sensitivity prior, in multiples of the sensitivity that gives the
-/// prior's central dynamics the data's variance at the segment end.
-pub const DEFAULT_PRIOR_SENSITIVITY_SCALE: f64 = 3.0;
 /// The default noise prior is centred on this share of each output's variance at the segment
 /// end.
 pub const DEFAULT_PRIOR_NOISE_SHARE: f64 = 0.01;
 
 /// The weak default priors (`docs/model.md`, "Priors"), in model units, for sample locations
-/// `chi` spanning `T` and per-output residual variances `end_var` at the segment end:
-/// log-normal springs around `(2π/T)²` (one period per segment), dampers around `4π/T`
-/// (critical damping there), lengthscales around `T/2`, noise variances around
-/// [`DEFAULT_PRIOR_NOISE_SHARE`] of `end_var`, each with log-scale
-/// [`DEFAULT_PRIOR_LOG_SCALE`]; normal sensitivities around 0 whose scale is
-/// [`DEFAULT_PRIOR_SENSITIVITY_SCALE`] times the sensitivity that gives those central dynamics
-/// the variance `end_var` at the segment end.
+/// `chi` spanning `T` with smallest spacing `Δ` and per-output residual variances `end_var` at
+/// the segment end: log-normal springs around `(2π/T)²` (one period per segment) up to the
+/// Nyquist limit `(π/Δ)²`, dampers around `4π/T` (critical damping there), lengthscales
+/// around `T/2` from `Δ` up, noise variances around [`DEFAULT_PRIOR_NOISE_SHARE`] of
+/// `end_var`, each with log-scale [`DEFAULT_PRIOR_LOG_SCALE`]. Sensitivities have no prior:
+/// their scale goes with the dynamics.
 ///
 /// # Errors
-/// The kernel's, for bad sample locations.
-pub fn default_priors(
-    chi: &[f64],
-    end_var: &[f64],
-    floor: f64,
-    q: usize,
-) -> Result<Vec<Prior>, LfmError> {
-    let d = end_var.len();
+/// None at present (sample locations are validated by the emission).
+pub fn default_priors(chi: &[f64], end_var: &[f64], floor: f64) -> Result<Vec<Prior>, LfmError> {
     let span = chi[chi.len() - 1] - chi[0];
+    let delta = chi
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .fold(f64::INFINITY, f64::min);
     let omega = 2.0 * std::f64::consts::PI / span;
     let (b0, c0, l0) = (omega * omega, 2.0 * omega, 0.5 * span);
-    let unit = vec![1.0 / (q as f64).sqrt(); d * q];
-    let central = LfmParams::from_flat(vec![b0; d], vec![c0; d], unit, vec![l0; q])?;
-    let layout = Layout::grid(d, chi)?;
-    let k = crate::kernel::KernelEval::new(&central, &layout, false)?.matrix();
-    let s = chi.len();
-    let log_normal = |kind, location: f64| Prior {
+    let nyquist = std::f64::consts::PI / delta;
+    let log_normal = |kind, location: f64, lower, upper| Prior {
         parameter: ParamPath::every(kind),
         family: PriorFamily::LogNormal,
         location,
         scale: DEFAULT_PRIOR_LOG_SCALE,
+        lower,
+        upper,
     };
     let mut priors = vec![
-        log_normal(ParamKind::Spring, b0.ln()),
-        log_normal(ParamKind::Damper, c0.ln()),
-        log_normal(ParamKind::Lengthscale, l0.ln()),
+        log_normal(ParamKind::Spring, b0.ln(), None, Some(nyquist * nyquist)),
+        log_normal(ParamKind::Damper, c0.ln(), None, None),
+        log_normal(ParamKind::Lengthscale, l0.ln(), Some(delta), None),
     ];
     for (o, &v) in end_var.iter().enumerate() {
-        let v = v.max(floor);
-        let output = crate::constraints::Index::At(o);
-        let prior_var = k[((s - 1) * d + o, (s - 1) * d + o)].max(f64::MIN_POSITIVE);
         priors.push(Prior {
             parameter: ParamPath {
-                index: [output, crate::constraints::Index::All],
-                ..ParamPath::every(ParamKind::Sensitivity)
-            },
-            family: PriorFamily::Normal,
-            location: 0.0,
-            scale: DEFAULT_PRIOR_SENSITIVITY_SCALE * (v / prior_var).sqrt() / (q as f64).sqrt(),
-        });
-        priors.push(Prior {
-            parameter: ParamPath {
-                index: [output, crate::constraints::Index::All],
+                index: [
+                    crate::constraints::Index::At(o),
+                    crate::constraints::Index::All,
+                ],
                 ..ParamPath::every(ParamKind::NoiseVar)
             },
-            family: PriorFamily::LogNormal,
-            location: (DEFAULT_PRIOR_NOISE_SHARE * v).ln(),
-            scale: DEFAULT_PRIOR_LOG_SCALE,
+            ..log_normal(
+                ParamKind::NoiseVar,
+                (DEFAULT_PRIOR_NOISE_SHARE * v.max(floor)).ln(),
+                None,
+                None,
+            )
         });
     }
     Ok(priors)
@@ -1051,7 +1045,7 @@ impl LearnEmission for LfmEmission {
             states.push(random_state(rng, &chi, d, q, &end_var, floor)?);
         }
         let priors = match &options.priors {
-            PriorChoice::Default => default_priors(&chi, &end_var, floor, q)?,
+            PriorChoice::Default => default_priors(&chi, &end_var, floor)?,
             PriorChoice::None => Vec::new(),
             PriorChoice::Given(p) => p.clone(),
         };
@@ -1241,7 +1235,7 @@ mod tests {
     /// and the default priors, and the statistics of a few segments drawn from it.
     fn setup() -> (LfmEmission, f64, Mat<f64>) {
         let chi = crate::model::linspace(0.1, 2.1, 5);
-        let (d, q) = (2, 2);
+        let d = 2;
         let params = LfmParams::from_flat(
             vec![2.0, 0.7],
             vec![1.5, 3.0],
@@ -1261,7 +1255,7 @@ mod tests {
                 vec!["noise_var".parse().unwrap()],
             ],
         };
-        let priors = default_priors(&chi, &[0.5, 0.2], 1e-8, q).unwrap();
+        let priors = default_priors(&chi, &[0.5, 0.2], 1e-8).unwrap();
         let mut em = LfmEmission::new(chi, FirstPoint::Condition, vec![state])
             .unwrap()
             .with_priors(priors)
@@ -1332,6 +1326,43 @@ mod tests {
                 g[j]
             );
         }
+    }
+
+    #[test]
+    fn the_default_priors_keep_springs_below_nyquist_and_lengthscales_above_the_spacing() {
+        let (em, n, scatter) = setup();
+        // χ = 0.1, 0.6, …, 2.1: Δ = 0.5, Nyquist spring (π/Δ)²
+        let nyquist = (std::f64::consts::PI / 0.5).powi(2);
+        let pr = problem(&em, n, &scatter);
+        let mut z = em.to_free(0, &em.states[0]);
+        z[0] = (10.0 * nyquist).ln();
+        let l = em.maps[0].slots[2 * 2 + 2 * 2];
+        let Slot::Free(jl) = l else {
+            panic!("lengthscale free")
+        };
+        z[jl] = (0.01f64).ln();
+        let dec = pr.decode(&z);
+        assert!(
+            (dec.theta[0] - nyquist).abs() < 1e-9 * nyquist,
+            "{}",
+            dec.theta[0]
+        );
+        assert!((dec.theta[2 * 2 + 2 * 2] - 0.5).abs() < 1e-12);
+        assert_eq!(dec.chain[0], 0.0);
+        // the two tied lengthscales each pull back
+        let want = (10f64).ln().powi(2) + 2.0 * (0.5f64 / 0.01).ln().powi(2);
+        assert!(
+            (dec.penalty - want).abs() < 1e-9,
+            "{} vs {want}",
+            dec.penalty
+        );
+        // without priors only the kernel's range applies
+        let plain =
+            LfmEmission::new(em.chi.clone(), FirstPoint::Condition, em.states.clone()).unwrap();
+        let pr = problem(&plain, n, &scatter);
+        let mut z = plain.to_free(0, &plain.states[0]);
+        z[0] = (10.0 * nyquist).ln();
+        assert!((pr.decode(&z).theta[0] - 10.0 * nyquist).abs() < 1e-9 * nyquist);
     }
 
     #[test]

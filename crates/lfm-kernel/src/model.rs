@@ -128,8 +128,10 @@ pub struct RestartReport {
     pub objective: f64,
     /// Expected number of segments of every state under the restart's final model.
     pub state_weights: Vec<f64>,
-    /// Its repairs of collapsed states, in order.
+    /// Its repairs of collapsed states and accepted split trials, in order.
     pub repairs: Vec<hmm::Repair>,
+    /// Split trials it tried and rejected.
+    pub rejected_splits: usize,
     /// Share of training segments whose Viterbi state equals the kept restart's, after the
     /// best relabelling of the states (1 for the kept restart; `hmm::agreement`).
     pub agreement: f64,
@@ -333,6 +335,7 @@ impl HmmLfm {
             .pseudo_count(options.pseudo_count)
             .repair_share(options.repair_share)
             .max_repairs(options.max_repairs)
+            .split_trials(options.split_trials)
             .build()?;
         let n_segments: usize = trajectories.iter().map(|t| t.n_segments(s)).sum();
         let n_values = n_segments * values_per_segment(options.first_point, s, d);
@@ -398,6 +401,7 @@ impl HmmLfm {
                     objective: r.objective + shift,
                     state_weights: r.state_weights.clone(),
                     repairs: in_user_units(&r.repairs),
+                    rejected_splits: r.rejected_splits,
                     agreement: r.agreement,
                 })
                 .collect(),

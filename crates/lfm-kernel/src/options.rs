@@ -49,6 +49,8 @@ pub mod defaults {
     pub const REPAIR_SHARE: f64 = 0.25;
     /// Repairs per restart, at most.
     pub const MAX_REPAIRS: usize = 10;
+    /// Rejected split trials per restart, at most (0 turns them off).
+    pub const SPLIT_TRIALS: usize = 1;
 }
 
 /// An option of a fit or of a model call, for messages.
@@ -77,6 +79,8 @@ pub enum FitOption {
     RepairShare,
     /// `max_repairs` / `--max-repairs`.
     MaxRepairs,
+    /// `split_trials` / `--split-trials`.
+    SplitTrials,
     /// `fix` / `--fix` (fixed parameters).
     Fix,
     /// `tie` / `--tie` (tied parameters).
@@ -114,6 +118,7 @@ impl FitOption {
             Self::PseudoCount => "pseudo_count",
             Self::RepairShare => "repair_share",
             Self::MaxRepairs => "max_repairs",
+            Self::SplitTrials => "split_trials",
             Self::Fix => "fix",
             Self::Tie => "tie",
             Self::Prior => "prior",
@@ -141,6 +146,7 @@ impl FitOption {
             Self::PseudoCount => "--pseudo-count",
             Self::RepairShare => "--repair-share",
             Self::MaxRepairs => "--max-repairs",
+            Self::SplitTrials => "--split-trials",
             Self::Fix => "--fix",
             Self::Tie => "--tie",
             Self::Prior => "--prior",
@@ -228,6 +234,7 @@ pub struct FitOptions {
     pub(crate) pseudo_count: f64,
     pub(crate) repair_share: f64,
     pub(crate) max_repairs: usize,
+    pub(crate) split_trials: usize,
     pub(crate) constraints: Constraints,
     pub(crate) priors: PriorChoice,
     pub(crate) outputs: Option<Vec<String>>,
@@ -251,6 +258,7 @@ impl Default for FitOptions {
             pseudo_count: defaults::PSEUDO_COUNT,
             repair_share: defaults::REPAIR_SHARE,
             max_repairs: defaults::MAX_REPAIRS,
+            split_trials: defaults::SPLIT_TRIALS,
             constraints: Constraints::default(),
             priors: PriorChoice::Default,
             outputs: None,
@@ -316,6 +324,12 @@ impl FitOptions {
         repair_share: f64;
         /// Repairs per restart, at most (default [`defaults::MAX_REPAIRS`]).
         max_repairs: usize;
+        /// Split trials: when EM has converged with every state used, the least-used state is
+        /// re-seeded from the worst-explained half of the largest state's segments (as in a
+        /// repair), EM converges again, and the result is kept only if the objective rose;
+        /// at most this many rejected trials per restart, 0 turns them off (default
+        /// [`defaults::SPLIT_TRIALS`]; `docs/model.md`, *Split trials*).
+        split_trials: usize;
         /// Fixed and tied parameters, values in the user's units (a sensitivity as for
         /// `input_scale` 1, a noise variance in squared data units; `docs/model.md`,
         /// "Constraints"; default none). The model stores them in model units.
@@ -392,6 +406,10 @@ impl FitOptions {
     /// Repairs per restart, at most.
     pub fn get_max_repairs(&self) -> usize {
         self.max_repairs
+    }
+    /// Rejected split trials per restart, at most.
+    pub fn get_split_trials(&self) -> usize {
+        self.split_trials
     }
     /// Fixed and tied parameters (user units).
     pub fn get_constraints(&self) -> &Constraints {

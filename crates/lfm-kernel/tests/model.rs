@@ -17,6 +17,19 @@ fn monotone(history: &[f64]) -> bool {
     history.windows(2).all(|w| w[1] >= w[0] - 1e-9 * w[0].abs())
 }
 
+/// MAP-EM's objective never decreases between repairs (a repair or a kept split trial may
+/// lower it at the M-step it precedes).
+fn monotone_between_repairs(report: &lfm_kernel::FitReport) -> bool {
+    let mut cuts: Vec<usize> = report.repairs.iter().map(|r| r.iteration).collect();
+    cuts.push(report.objective_history.len());
+    let mut from = 0;
+    cuts.iter().all(|&to| {
+        let ok = monotone(&report.objective_history[from..to]);
+        from = to;
+        ok
+    })
+}
+
 #[test]
 fn recovers_the_thesis_primitives_from_scratch() {
     let truth = generating_model();
@@ -26,7 +39,7 @@ fn recovers_the_thesis_primitives_from_scratch() {
     let (model, report) = HmmLfm::fit(&train, &opts, |_| {}).expect("fit");
     // MAP-EM: the log-likelihood plus the log prior never decreases
     assert!(
-        monotone(&report.objective_history),
+        monotone_between_repairs(&report),
         "EM decreased: {:?}",
         report.objective_history
     );
@@ -75,7 +88,7 @@ fn warm_started_m_steps_save_em_iterations() {
         cold.log_likelihood
     );
     assert!(
-        monotone(&warm.objective_history),
+        monotone_between_repairs(&warm),
         "EM decreased: {:?}",
         warm.objective_history
     );
@@ -112,7 +125,7 @@ fn em_is_monotone_and_finite_in_both_modes_and_with_restarts() {
             .priors(prior.clone());
         let (model, report) = HmmLfm::fit(&train, &opts, |_| {}).expect("fit");
         assert!(
-            monotone(&report.objective_history),
+            monotone_between_repairs(&report),
             "{fp}: {:?}",
             report.objective_history
         );
@@ -437,7 +450,10 @@ fn a_fit_stops_when_the_observer_says_so() {
     })
     .unwrap();
     assert_eq!(report.termination, lfm_kernel::Termination::Stopped);
-    assert_eq!(report.restarts.len(), 2);
+    // restarts run in parallel: restart 1 stopped, nothing was reported after the stop, and
+    // restarts not started by then never ran
+    assert!((2..=3).contains(&report.restarts.len()));
+    assert_eq!(report.restarts[1].termination, lfm_kernel::Termination::Stopped);
     assert_eq!(*seen.last().unwrap(), (1, 2));
     let info = model.fit_info().unwrap();
     assert_eq!(info.termination, lfm_kernel::Termination::Stopped);
@@ -517,7 +533,7 @@ fn fixed_and_tied_parameters_hold_in_user_units_and_map_em_is_monotone() {
     assert_eq!(report.n_free_params, 59 - 12 - 1 - 1);
     // MAP-EM: the objective (log-likelihood + log prior) never decreases
     assert!(
-        monotone(&report.objective_history),
+        monotone_between_repairs(&report),
         "{:?}",
         report.objective_history
     );

@@ -339,6 +339,7 @@ fn report_dict<'py>(
         rd.set_item("state_weights", r.state_weights.clone())?;
         rd.set_item("agreement", r.agreement)?;
         rd.set_item("repairs", r.repairs.len())?;
+        rd.set_item("rejected_splits", r.rejected_splits)?;
         restarts.append(rd)?;
     }
     d.set_item("restarts", restarts)?;
@@ -351,6 +352,7 @@ fn report_dict<'py>(
         rd.set_item("donor", r.donor)?;
         rd.set_item("segments", r.steps)?;
         rd.set_item("moved", r.moved)?;
+        rd.set_item("split", r.split)?;
         rd.set_item("objective_before", r.objective_before)?;
         rd.set_item("objective_after", r.objective_after)?;
         repairs.append(rd)?;
@@ -606,11 +608,13 @@ impl PyHmmLfm {
     /// log prior, never decreasing), ``restart`` (the kept one), ``restarts`` (each with
     /// ``termination``, ``iterations``, ``objective``, ``agreement`` — the share of training
     /// segments whose Viterbi state equals the kept restart's after the best relabelling —,
-    /// ``state_weights`` — the expected segments per state — and its number of ``repairs``;
-    /// restarts run in parallel, and the callback sees their iterations interleaved),
+    /// ``state_weights`` — the expected segments per state —, its number of ``repairs`` and of
+    /// ``rejected_splits``; restarts run in parallel, and the callback sees their iterations
+    /// interleaved),
     /// ``repairs`` (of the kept restart:
     /// ``iteration``, ``state``, ``responsibility``, ``donor``, ``segments``, ``moved``,
-    /// ``objective_before``, ``objective_after``), ``warnings`` and ``seed``.
+    /// ``objective_before``, ``objective_after``, ``split`` — an accepted split trial rather
+    /// than the repair of a collapsed state), ``warnings`` and ``seed``.
     #[pyo3(signature = (list_of_arrays, callback = None))]
     fn fit<'py>(
         &self,

@@ -36,9 +36,10 @@ class _RestartSummary(TypedDict):
     state_weights: list[float]
     agreement: float
     repairs: int
+    rejected_splits: int
 
 class _Repair(TypedDict):
-    """One repair of a collapsed state (see the fitting guide, *Repairs*)."""
+    """One repair of a collapsed state, or an accepted split trial (``split``)."""
 
     iteration: int
     state: int
@@ -48,6 +49,7 @@ class _Repair(TypedDict):
     moved: bool
     objective_before: float
     objective_after: float
+    split: bool
 
 class _FitReport(TypedDict):
     """What ``HmmLfm.fit`` returns (a plain dict at run time)."""
