@@ -296,8 +296,8 @@ fn fix_tie_and_prior_flags_reach_the_model_and_bad_ones_exit_two() {
         .expect("run");
     assert!(o.status.success(), "{}", stderr(&o));
     // 59 free parameters, minus 12 sensitivities, one damper and 3 tied noise variances
-    // per state
-    assert!(stderr(&o).contains("(37 free parameters"), "{}", stderr(&o));
+    // per state, plus 8 per state for the learned start
+    assert!(stderr(&o).contains("(61 free parameters"), "{}", stderr(&o));
     let json = std::fs::read_to_string(&model).expect("read");
     let m = HmmLfm::from_json(&json).expect("json");
     for s in m.emission().states() {
@@ -324,14 +324,23 @@ fn fix_tie_and_prior_flags_reach_the_model_and_bad_ones_exit_two() {
             "-o".as_ref(),
             model.as_os_str(),
         ])
-        .args(["--n-init", "1", "--max-iter", "2", "--prior", "none"])
+        .args([
+            "--n-init",
+            "1",
+            "--max-iter",
+            "2",
+            "--prior",
+            "none",
+            "--start",
+            "none",
+        ])
         .output()
         .expect("run");
     assert!(o.status.success(), "{}", stderr(&o));
+    let json = std::fs::read_to_string(&model).expect("read");
     assert!(
-        !std::fs::read_to_string(&model)
-            .expect("read")
-            .contains("priors")
+        !json.contains("priors") && !json.contains("\"start\""),
+        "{json}"
     );
     for (flag, value, expected) in [
         ("--fix", "spring=-1", "a spring must be positive"),
@@ -340,6 +349,7 @@ fn fix_tie_and_prior_flags_reach_the_model_and_bad_ones_exit_two() {
         ("--fix", "spring[9]=1", "output index 9 is out of range"),
         ("--tie", "lengthscale", "nothing to tie"),
         ("--prior", "flat", "expected default"),
+        ("--start", "zero", "expected learned or none"),
     ] {
         let o = hmmlfm()
             .args([

@@ -352,9 +352,9 @@ def test_fixed_and_tied_parameters_and_maximum_likelihood(thesis_model):
     assert np.all(model.sensitivity == 1.0)
     assert model.damper[0, 1] == 2.5
     assert np.all(model.noise_var == model.noise_var[:, :1])
-    # 59 free parameters without constraints: 12 sensitivities, one damper and 3 noise
-    # variances per state fewer
-    assert report["n_free_params"] == 59 - 12 - 1 - 9
+    # 59 free parameters without constraints (plus 8 per state for the learned start): 12
+    # sensitivities, one damper and 3 noise variances per state fewer
+    assert report["n_free_params"] == 59 + 24 - 12 - 1 - 9
     # the constraints survive pickling and the model file
     again = pickle.loads(pickle.dumps(model))
     assert json.loads(again.to_json())["constraints"] == json.loads(model.to_json())["constraints"]

@@ -128,13 +128,15 @@ Writes CSV `sequence,segments,frames,values,log_likelihood,per_frame`, or with -
 {\"sequences\": [{\"sequence\", \"segments\", \"frames\", \"values\", \"log_likelihood\",
 \"per_frame\"}], \"total\": {\"log_likelihood\", \"values\", \"frames\"}}. With --per segment, one
 CSV row per segment `sequence,segment,start_frame,end_frame,state,log_likelihood` (the Viterbi
-state, and log p(segment | the segments before it); they sum to the sequence's figure), or a
-\"per_segment\" list in each JSON sequence.
+state, and log p(segment | the segments before it), the first segment's including the first
+frame under a learned start; they sum to the sequence's figure), or a \"per_segment\" list in
+each JSON sequence.
 
 Log-likelihoods are the log density of the data in the units of the files (the model's
 input_scale is accounted for), so models fitted with any --scale compare. `values` is the number
-of values the density covers; `frames` the frames scored, N(S-1) in condition mode and N*S in
-joint mode (docs/model.md), and `per_frame` = log_likelihood / frames. The model's first-point
+of values the density covers; `frames` the frames scored, N(S-1) in condition mode (plus the
+first frame with a learned start) and N*S in joint mode (docs/model.md), and `per_frame` =
+log_likelihood / frames. The model's first-point
 mode is used unless --first-point overrides it. The total is also printed on stderr.";
 
 const SCORE_EXAMPLES: &str = "\
@@ -348,6 +350,15 @@ fn parse_tie(s: &str) -> Result<Vec<ParamPath>, String> {
     s.split(',').map(str::parse).collect()
 }
 
+/// `learned` or `none` of `--start`.
+fn parse_start(s: &str) -> Result<bool, String> {
+    match s {
+        "learned" => Ok(true),
+        "none" => Ok(false),
+        _ => Err(format!("{s:?}: expected learned or none")),
+    }
+}
+
 /// `default` or `none` of `--prior`.
 fn parse_prior(s: &str) -> Result<PriorChoice, String> {
     match s {
@@ -443,6 +454,12 @@ pub struct FitArgs {
     /// `--split-trials 0` (none) or `--split-trials 2`.
     #[arg(long, value_name = "N", default_value_t = defaults::SPLIT_TRIALS, help_heading = "Fitting")]
     pub split_trials: usize,
+    /// Model a trajectory's first frame: `learned` (each state's mean and variance of it are
+    /// learned, and samples start from it) or `none` (the first frame is not modelled and
+    /// samples start at 0), e.g. `--start none`. Condition mode only (docs/model.md,
+    /// *Learned start*).
+    #[arg(long, value_name = "learned|none", default_value = "learned", value_parser = parse_start, action = clap::ArgAction::Set, help_heading = "Model")]
+    pub start: bool,
     /// Hold parameters at a value while fitting (repeatable), e.g. `--fix sensitivity=1` (the
     /// thesis' synthetic setting) or `--fix 'states[0].noise_var[2]=0.01'`.
     ///
@@ -590,6 +607,7 @@ mod tests {
         assert_eq!(a.repair_share, d.get_repair_share());
         assert_eq!(a.max_repairs, d.get_max_repairs());
         assert_eq!(a.split_trials, d.get_split_trials());
+        assert_eq!(a.start, d.get_learn_start());
     }
 
     #[test]

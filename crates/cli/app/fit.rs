@@ -40,6 +40,7 @@ impl Config {
             .repair_share(a.repair_share)
             .max_repairs(a.max_repairs)
             .split_trials(a.split_trials)
+            .learn_start(a.start)
             .constraints(Constraints {
                 fixed: a.fix,
                 tied: a.tie,

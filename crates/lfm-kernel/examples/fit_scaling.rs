@@ -76,10 +76,7 @@ fn main() -> Result<(), LfmError> {
                     .collect(),
                 (0..q).map(|r| 1.0 + 0.5 * (1.0 + f(r + 200))).collect(),
             )?;
-            Ok(LfmState {
-                params,
-                noise: NoiseVar::new(vec![1e-3; d])?,
-            })
+            Ok(LfmState::new(params, NoiseVar::new(vec![1e-3; d])?))
         })
         .collect::<Result<Vec<_>, LfmError>>()?;
     let emission = LfmEmission::new(linspace(0.1, 5.1, s), FirstPoint::Condition, states)?;

@@ -70,19 +70,56 @@ impl std::str::FromStr for FirstPoint {
     }
 }
 
-/// The parameters of one state: an LFM and its per-output noise variances.
+/// The parameters of one state: an LFM, its per-output noise variances and, in a model with a
+/// learned start, the distribution of a trajectory's first frame when it starts in this state.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LfmState {
     /// The LFM parameters `B, C, S, l`.
     pub params: LfmParams,
     /// Noise variances `σ²_d`.
     pub noise: NoiseVar,
+    /// The learned start (`docs/model.md`, *Learned start*); `None` leaves a trajectory's
+    /// first frame unmodelled (and sampling starts at 0). Either every state of an emission has
+    /// one or none has.
+    pub start: Option<StartDist>,
+}
+
+/// The distribution of a trajectory's first frame under a state: independent normals per
+/// output (model units).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StartDist {
+    /// Mean per output.
+    pub mean: Vec<f64>,
+    /// Variance per output, `> 0`.
+    pub var: Vec<f64>,
+}
+
+impl StartDist {
+    /// `Σ_d ln N(y_d; mean_d, var_d)`.
+    pub fn log_density(&self, y: &[f64]) -> f64 {
+        y.iter()
+            .zip(&self.mean)
+            .zip(&self.var)
+            .map(|((&y, &m), &v)| -0.5 * ((y - m) * (y - m) / v + v.ln() + LN_2PI))
+            .sum()
+    }
 }
 
 impl LfmState {
-    /// Number of free parameters, `2D + DQ + Q + D`.
+    /// A state without a learned start.
+    pub fn new(params: LfmParams, noise: NoiseVar) -> Self {
+        Self {
+            params,
+            noise,
+            start: None,
+        }
+    }
+
+    /// Number of free parameters, `2D + DQ + Q + D` (plus `2D` with a learned start).
     pub fn n_free_params(&self) -> usize {
-        self.params.n_params() + self.noise.len()
+        self.params.n_params()
+            + self.noise.len()
+            + self.start.as_ref().map_or(0, |s| 2 * s.mean.len())
     }
 }
 
@@ -173,6 +210,8 @@ pub struct LfmInit {
     pub constraints: Constraints,
     /// The priors of MAP-EM.
     pub priors: PriorChoice,
+    /// Learn each state's start distribution (`docs/model.md`, *Learned start*).
+    pub learn_start: bool,
 }
 
 /// The autoregressive LFM emission: each step is one segment of a trajectory; state `k` models
@@ -198,6 +237,9 @@ pub struct LfmEmission {
     /// The priors as given, and per state and coordinate, the prior that applies.
     priors: Vec<Prior>,
     coordinate_priors: Vec<Vec<Option<Prior>>>,
+    /// The inverse-gamma prior `IG(1, β_d)` on the start variances (`β_d` per output, model
+    /// units), or `None`: maximum likelihood with the variances kept above the noise floor.
+    start_prior: Option<Vec<f64>>,
 }
 
 /// Posterior-weighted sufficient statistics of every state: `N_k = Σ γ` and
@@ -208,6 +250,9 @@ pub struct LfmStats {
     pub weights: Vec<f64>,
     /// `Σ_k` per state.
     pub scatter: Vec<Mat<f64>>,
+    /// Per state: `Σ_s γ^s_0(k)`, and per output `Σ_s γ^s_0(k) y^s_0` and
+    /// `Σ_s γ^s_0(k) (y^s_0)²` (first frames; zero without a learned start).
+    pub start: Vec<(f64, Vec<f64>, Vec<f64>)>,
 }
 
 impl LfmEmission {
@@ -244,6 +289,41 @@ impl LfmEmission {
             }
         }
         for s in &states {
+            if s.start.is_some() != first.start.is_some() {
+                return Err(KernelError::ShapeMismatch {
+                    name: "states with a start",
+                    expected: if first.start.is_some() {
+                        states.len()
+                    } else {
+                        0
+                    },
+                    found: states.iter().filter(|t| t.start.is_some()).count(),
+                }
+                .into());
+            }
+            if let Some(st) = &s.start {
+                if st.mean.len() != d || st.var.len() != d {
+                    return Err(KernelError::ShapeMismatch {
+                        name: "start outputs",
+                        expected: d,
+                        found: st.mean.len().min(st.var.len()),
+                    }
+                    .into());
+                }
+                if let Some((i, &v)) = st
+                    .var
+                    .iter()
+                    .enumerate()
+                    .find(|(_, v)| !(**v > 0.0 && v.is_finite()))
+                {
+                    return Err(KernelError::NonPositive {
+                        name: "start variance",
+                        index: i,
+                        value: v,
+                    }
+                    .into());
+                }
+            }
             if s.params.n_outputs() != d || s.noise.len() != d {
                 return Err(KernelError::ShapeMismatch {
                     name: "state outputs",
@@ -280,7 +360,22 @@ impl LfmEmission {
             noise_floor: 0.0,
             constraints: Constraints::default(),
             priors: Vec::new(),
+            start_prior: None,
         })
+    }
+
+    /// Whether the states have a learned start.
+    pub fn has_start(&self) -> bool {
+        self.states[0].start.is_some()
+    }
+
+    /// Values the start covers per trajectory: `D` with a learned start, else 0.
+    pub fn start_values(&self) -> usize {
+        if self.has_start() {
+            self.n_outputs()
+        } else {
+            0
+        }
     }
 
     /// The same emission with fixed and tied parameters (model units; `docs/model.md`,
@@ -357,6 +452,10 @@ impl LfmEmission {
         if map.is_identity() {
             return Ok(state.clone());
         }
+        let keep_start = |mut st: LfmState| {
+            st.start.clone_from(&state.start);
+            st
+        };
         let (d, q) = (self.n_outputs(), self.n_forces());
         let theta = natural(state);
         let mut sum = vec![0.0; map.n_free];
@@ -392,7 +491,7 @@ impl LfmEmission {
                 }
             })
             .collect();
-        of_natural(d, q, &out)
+        of_natural(d, q, &out).map(keep_start)
     }
 
     /// The same emission with other M-step settings.
@@ -478,6 +577,11 @@ impl LfmEmission {
             for (n, v) in ll.iter().enumerate() {
                 out.row_mut(n)[k] = v + extra;
             }
+            if let Some(st) = &self.states[k].start
+                && !ll.is_empty()
+            {
+                out.row_mut(0)[k] += st.log_density(&seq.as_slice()[..d]);
+            }
         }
         Ok(())
     }
@@ -508,6 +612,57 @@ impl LfmEmission {
     }
 }
 
+/// Per-output mean and variance over every frame of the sequences.
+fn frame_moments(seqs: &[&Trajectory], d: usize) -> (Vec<f64>, Vec<f64>) {
+    let (mut n, mut s1, mut s2) = (0usize, vec![0.0; d], vec![0.0; d]);
+    for t in seqs {
+        for frame in t.as_slice().chunks(d) {
+            n += 1;
+            for (o, &y) in frame.iter().enumerate() {
+                s1[o] += y;
+                s2[o] += y * y;
+            }
+        }
+    }
+    let n = n.max(1) as f64;
+    let mean: Vec<f64> = s1.iter().map(|v| v / n).collect();
+    let var = (0..d)
+        .map(|o| (s2[o] / n - mean[o] * mean[o]).max(0.0))
+        .collect();
+    (mean, var)
+}
+
+/// `ln IG(v; α = 1, β) = ln β − 2 ln v − β / v`, the prior of a start variance.
+fn log_inverse_gamma_1(v: f64, beta: f64) -> f64 {
+    beta.ln() - 2.0 * v.ln() - beta / v
+}
+
+impl LfmEmission {
+    /// The start of `state` that maximises its term of the objective given the first-frame
+    /// statistics `(w, Σ w y, Σ w y²)`: the weighted mean, and the variance
+    /// `(Σ w (y − μ)² + 2β) / (w + 4)` under the prior `IG(1, β)` (maximum likelihood, kept above
+    /// the noise floor, without priors). `None` without a learned start or with no weight.
+    fn start_update(&self, state: usize, stats: &(f64, Vec<f64>, Vec<f64>)) -> Option<StartDist> {
+        let old = self.states[state].start.as_ref()?;
+        let (w, s1, s2) = stats;
+        if *w < 1e-8 {
+            return None;
+        }
+        let mean: Vec<f64> = s1.iter().map(|v| v / w).collect();
+        let var = (0..mean.len())
+            .map(|o| {
+                let ss = (s2[o] - s1[o] * mean[o]).max(0.0);
+                match &self.start_prior {
+                    Some(beta) => (ss + 2.0 * beta[o]) / (w + 4.0),
+                    None => (ss / w).max(self.noise_floor.max(f64::MIN_POSITIVE)),
+                }
+            })
+            .collect();
+        let new = StartDist { mean, var };
+        (new != *old).then_some(new)
+    }
+}
+
 /// A state's coordinates ([`crate::constraints::coordinate`] order): `B, C, S, l, σ²`.
 fn natural(s: &LfmState) -> Vec<f64> {
     let mut v = s.params.to_vec();
@@ -521,6 +676,7 @@ fn of_natural(d: usize, q: usize, v: &[f64]) -> Result<LfmState, LfmError> {
     Ok(LfmState {
         params: LfmParams::from_vec(d, q, &v[..np])?,
         noise: NoiseVar::new(v[np..].to_vec())?,
+        start: None,
     })
 }
 
@@ -554,9 +710,15 @@ impl Emission for LfmEmission {
         rng: &mut R,
     ) -> Result<Vec<f64>, LfmError> {
         let d = self.n_outputs();
-        let start: Vec<f64> = match previous {
-            Some(p) => p[p.len() - d..].to_vec(),
-            None => vec![0.0; d],
+        let start: Vec<f64> = match (previous, &self.states[state].start) {
+            (Some(p), _) => p[p.len() - d..].to_vec(),
+            (None, Some(st)) => st
+                .mean
+                .iter()
+                .zip(&st.var)
+                .map(|(&m, &v)| m + v.sqrt() * rng.sample::<f64, _>(StandardNormal))
+                .collect(),
+            (None, None) => vec![0.0; d],
         };
         let mut r = self.sample_residual(state, rng);
         for (i, v) in r.iter_mut().enumerate() {
@@ -578,7 +740,8 @@ impl Emission for LfmEmission {
     /// Free parameters after the constraints ([`LfmEmission::with_constraints`]): without
     /// them `K (2D + DQ + Q + D)`.
     fn n_free_params(&self) -> usize {
-        self.maps.iter().map(|m| m.n_free).sum()
+        self.maps.iter().map(|m| m.n_free).sum::<usize>()
+            + self.n_states() * 2 * self.start_values()
     }
 }
 
@@ -932,7 +1095,7 @@ fn random_state<R: Rng + ?Sized>(
             .map(|&v| floor + 0.02 * v.max(floor) * log_uniform(rng, 0.5, 2.0))
             .collect(),
     )?;
-    Ok(LfmState { params, noise })
+    Ok(LfmState::new(params, noise))
 }
 
 /// Scale (standard deviation of `ln x`) of the default log-normal priors.
@@ -1049,10 +1212,24 @@ impl LearnEmission for LfmEmission {
             PriorChoice::None => Vec::new(),
             PriorChoice::Given(p) => p.clone(),
         };
+        // the learned start begins at the mean and variance of all frames
+        let learn_start = options.learn_start && options.first_point == FirstPoint::Condition;
+        let frames = frame_moments(sequences, d);
+        if learn_start {
+            for st in &mut states {
+                st.start = Some(StartDist {
+                    mean: frames.0.clone(),
+                    var: frames.1.iter().map(|&v| v.max(floor)).collect(),
+                });
+            }
+        }
         let mut em = Self::new(chi, options.first_point, states)?
             .with_m_step(options.m_step)
             .with_priors(priors)?;
         em.noise_floor = floor;
+        if learn_start && options.priors != PriorChoice::None {
+            em.start_prior = Some(frames.1.iter().map(|&v| v.max(floor)).collect());
+        }
         let (k, dd, qq) = (n_states, d, q);
         em.maps = options
             .constraints
@@ -1128,9 +1305,11 @@ impl LearnEmission for LfmEmission {
 
     fn new_stats(&self) -> LfmStats {
         let p = self.segment_len() * self.n_outputs();
+        let d = self.n_outputs();
         LfmStats {
             weights: vec![0.0; self.n_states()],
             scatter: vec![Mat::zeros(p, p); self.n_states()],
+            start: vec![(0.0, vec![0.0; d], vec![0.0; d]); self.n_states()],
         }
     }
 
@@ -1142,9 +1321,18 @@ impl LearnEmission for LfmEmission {
         _log_likelihoods: &RowMatrix,
     ) -> Result<(), LfmError> {
         let r = sequence.residuals(self.segment_len());
+        let y0 = &sequence.as_slice()[..self.n_outputs()];
         for k in 0..self.n_states() {
             let g: Vec<f64> = (0..r.ncols()).map(|n| gamma.row(n)[k]).collect();
             stats.weights[k] += g.iter().sum::<f64>();
+            if self.has_start() && !g.is_empty() {
+                let (w, s1, s2) = &mut stats.start[k];
+                *w += g[0];
+                for (o, &y) in y0.iter().enumerate() {
+                    s1[o] += g[0] * y;
+                    s2[o] += g[0] * y * y;
+                }
+            }
             let rw = Mat::<f64>::from_fn(r.nrows(), r.ncols(), |i, n| r[(i, n)] * g[n]);
             stats.scatter[k] += &rw * r.transpose();
         }
@@ -1155,6 +1343,13 @@ impl LearnEmission for LfmEmission {
         for k in 0..total.weights.len() {
             total.weights[k] += part.weights[k];
             total.scatter[k] += &part.scatter[k];
+            let (w, s1, s2) = &mut total.start[k];
+            let (pw, p1, p2) = &part.start[k];
+            *w += pw;
+            for o in 0..s1.len() {
+                s1[o] += p1[o];
+                s2[o] += p2[o];
+            }
         }
     }
 
@@ -1168,13 +1363,31 @@ impl LearnEmission for LfmEmission {
                 scatter[(j, i)] = v;
             }
         }
-        self.optimise(
+        let step = self.optimise(
             state,
             &self.states[state],
             stats.weights[state],
             &scatter,
             self.warm.0.get(state),
-        )
+        )?;
+        // the start's closed-form update maximises its own term of the objective
+        let Some(new_start) = self.start_update(state, &stats.start[state]) else {
+            return Ok(step);
+        };
+        let with_start = |mut p: LfmState| {
+            p.start = Some(new_start.clone());
+            p
+        };
+        Ok(match step {
+            MStep::Update(p) => MStep::Update(with_start(p)),
+            MStep::Keep => MStep::Update(with_start(self.states[state].clone())),
+            MStep::SolverFailed { params, reason } => MStep::SolverFailed {
+                params: Some(with_start(
+                    params.unwrap_or_else(|| self.states[state].clone()),
+                )),
+                reason,
+            },
+        })
     }
 
     fn state_params(&self, state: usize) -> Option<LfmState> {
@@ -1210,14 +1423,27 @@ impl LearnEmission for LfmEmission {
                 };
                 total += p.log_density(u).0;
             }
+            if let (Some(st), Some(beta)) = (&state.start, &self.start_prior) {
+                total += st
+                    .var
+                    .iter()
+                    .zip(beta)
+                    .map(|(&v, &b)| log_inverse_gamma_1(v, b))
+                    .sum::<f64>();
+            }
         }
         total
     }
 
     /// Installs `params`, moved onto the state's constraints first (a repair's copy of
-    /// another state may differ in what is fixed).
+    /// another state may differ in what is fixed); `params` without a start keep the state's
+    /// start.
     fn set_state(&mut self, state: usize, params: LfmState) -> Result<(), LfmError> {
-        let params = self.project(state, &params)?;
+        let mut params = self.project(state, &params)?;
+        // parameters from an optimiser of the LFM part alone keep the state's start
+        if params.start.is_none() {
+            params.start.clone_from(&self.states[state].start);
+        }
         let f = factor(&params, &self.layout)?;
         self.states[state] = params;
         self.factors[state] = f;
@@ -1244,7 +1470,7 @@ mod tests {
         )
         .unwrap();
         let noise = NoiseVar::new(vec![0.01, 0.01]).unwrap();
-        let state = LfmState { params, noise };
+        let state = LfmState::new(params, noise);
         let constraints = Constraints {
             fixed: vec![Fixed {
                 parameter: "sensitivity[0][1]".parse().unwrap(),
@@ -1371,6 +1597,7 @@ mod tests {
         let stats = LfmStats {
             weights: vec![n],
             scatter: vec![scatter.clone()],
+            start: vec![(0.0, vec![0.0; 2], vec![0.0; 2])],
         };
         let before = problem(&em, n, &scatter)
             .eval(&em.to_free(0, &em.states[0]))

@@ -326,6 +326,7 @@ impl HmmLfm {
             m_step: options.m_step,
             constraints: options.constraints.to_model_units(input_scale),
             priors: options.priors.clone(),
+            learn_start: options.learn_start,
         };
         let fitter = BaumWelchParams::new()
             .max_iter(options.max_iter)
@@ -338,7 +339,13 @@ impl HmmLfm {
             .split_trials(options.split_trials)
             .build()?;
         let n_segments: usize = trajectories.iter().map(|t| t.n_segments(s)).sum();
-        let n_values = n_segments * values_per_segment(options.first_point, s, d);
+        let learns_start = options.learn_start && options.first_point == FirstPoint::Condition;
+        let n_values = n_segments * values_per_segment(options.first_point, s, d)
+            + if learns_start {
+                d * trajectories.len()
+            } else {
+                0
+            };
         let shift = -(n_values as f64) * input_scale.ln();
         let (hmm, report) = fitter.fit_from_data::<LfmEmission, _, _, _>(
             &init,
@@ -527,11 +534,18 @@ impl HmmLfm {
     /// # Errors
     /// A trajectory of the wrong width or shorter than one segment.
     pub fn emission_log_densities(&self, t: &Trajectory) -> Result<RowMatrix, LfmError> {
-        let shift = self.values_per_segment() as f64 * self.log_jacobian_per_value();
-        Ok(self
+        let per_value = self.log_jacobian_per_value();
+        let shift = self.values_per_segment() as f64 * per_value;
+        let mut m = self
             .hmm
             .log_likelihoods(&self.to_model_units(t)?)?
-            .map(|v| v + shift))
+            .map(|v| v + shift);
+        // the first segment's density also covers the first frame under a learned start
+        let start = self.emission().start_values() as f64 * per_value;
+        for v in m.row_mut(0) {
+            *v += start;
+        }
+        Ok(m)
     }
 
     /// The Viterbi path: one state per segment.
@@ -544,7 +558,7 @@ impl HmmLfm {
         let start_frames = (0..v.states.len())
             .map(|n| Trajectory::segment_start(n, s))
             .collect();
-        let n_values = v.states.len() * self.values_per_segment();
+        let n_values = v.states.len() * self.values_per_segment() + self.emission().start_values();
         Ok(Segmentation {
             log_probability: v.log_probability + n_values as f64 * self.log_jacobian_per_value(),
             states: v.states,
@@ -581,7 +595,8 @@ impl HmmLfm {
     /// As [`HmmLfm::emission_log_densities`].
     pub fn score(&self, t: &Trajectory) -> Result<f64, LfmError> {
         let model = self.to_model_units(t)?;
-        let n_values = model.n_segments(self.emission().segment_len()) * self.values_per_segment();
+        let n_values = model.n_segments(self.emission().segment_len()) * self.values_per_segment()
+            + self.emission().start_values();
         Ok(self.hmm.score(&model)? + n_values as f64 * self.log_jacobian_per_value())
     }
 
@@ -596,13 +611,15 @@ impl HmmLfm {
         let n_segments = model.n_segments(em.segment_len());
         let per_value = self.log_jacobian_per_value();
         let seg_values = self.values_per_segment();
+        let start = em.start_values();
         let per_segment: Vec<f64> = self
             .hmm
             .step_scores(&model)?
             .into_iter()
-            .map(|v| v + seg_values as f64 * per_value)
+            .enumerate()
+            .map(|(n, v)| v + (seg_values + if n == 0 { start } else { 0 }) as f64 * per_value)
             .collect();
-        let n_values = n_segments * seg_values;
+        let n_values = n_segments * seg_values + start;
         Ok(ScoreDetails {
             log_likelihood: self.hmm.score(&model)? + n_values as f64 * per_value,
             n_segments,
@@ -739,7 +756,21 @@ impl HmmLfm {
                     }
                 })
                 .collect(),
-            start: None,
+            start: em
+                .has_start()
+                .then(|| StartFile {
+                    mean: em
+                        .states()
+                        .iter()
+                        .map(|s| s.start.as_ref().map_or_else(Vec::new, |t| t.mean.clone()))
+                        .collect(),
+                    var: em
+                        .states()
+                        .iter()
+                        .map(|s| s.start.as_ref().map_or_else(Vec::new, |t| t.var.clone()))
+                        .collect(),
+                })
+                .map(|f| serde_json::to_value(f).expect("a start serialises")),
             priors: (!em.priors().is_empty() || self.pseudo_count > 0.0).then(|| PriorsFile {
                 transition_pseudo_count: self.pseudo_count,
                 parameters: em.priors().to_vec(),
@@ -790,8 +821,8 @@ impl HmmLfm {
                     .into(),
             ))
         };
-        reserved("start", file.start.is_some())?;
         if file.version < 2 {
+            reserved("start", file.start.is_some())?;
             reserved("priors", file.priors.is_some())?;
             reserved("constraints", file.constraints.is_some())?;
         }
@@ -837,6 +868,61 @@ impl HmmLfm {
         let mut states = Vec::with_capacity(k);
         for (si, st) in file.states.iter().enumerate() {
             states.push(state_of_file(si, st, d, q)?);
+        }
+        let start: Option<StartFile> = file
+            .start
+            .clone()
+            .map(serde_json::from_value)
+            .transpose()
+            .map_err(|e| {
+            bad(
+                "start".into(),
+                format!("{e}; expected {{\"mean\": [K][D], \"var\": [K][D]}}"),
+            )
+        })?;
+        if let Some(start) = &start {
+            for (name, rows) in [("mean", &start.mean), ("var", &start.var)] {
+                if rows.len() != k {
+                    return Err(bad(
+                        format!("start.{name}"),
+                        format!("has {} rows, expected {k} (one per state)", rows.len()),
+                    ));
+                }
+                for (si, row) in rows.iter().enumerate() {
+                    if row.len() != d {
+                        return Err(bad(
+                            format!("start.{name}[{si}]"),
+                            format!("has {} entries, expected {d} (one per output)", row.len()),
+                        ));
+                    }
+                    for (o, &x) in row.iter().enumerate() {
+                        let ok = if name == "var" {
+                            x > 0.0 && x.is_finite()
+                        } else {
+                            x.is_finite()
+                        };
+                        if !ok {
+                            return Err(bad(
+                                format!("start.{name}[{si}][{o}]"),
+                                format!(
+                                    "{x}; expected a {}",
+                                    if name == "var" {
+                                        "positive number"
+                                    } else {
+                                        "finite number"
+                                    }
+                                ),
+                            ));
+                        }
+                    }
+                }
+            }
+            for (si, st) in states.iter_mut().enumerate() {
+                st.start = Some(crate::emission::StartDist {
+                    mean: start.mean[si].clone(),
+                    var: start.var[si].clone(),
+                });
+            }
         }
         let mut emission = LfmEmission::new(chi.clone(), file.first_point, states)
             .map_err(|e| bad("states".into(), format!("covariance cannot be used: {e}")))?;
@@ -1003,7 +1089,7 @@ fn state_of_file(si: usize, st: &StateFile, d: usize, q: usize) -> Result<LfmSta
     .map_err(|e| bad(f("params"), e.to_string()))?;
     let noise =
         NoiseVar::new(st.noise_var.clone()).map_err(|e| bad(f("noise_var"), e.to_string()))?;
-    Ok(LfmState { params, noise })
+    Ok(LfmState::new(params, noise))
 }
 
 /// The model JSON, versions 1 and 2 (`docs/format.md`). The optional fields of version 2 are
@@ -1020,6 +1106,8 @@ struct ModelFile {
     initial_probs: Vec<f64>,
     transition_matrix: Vec<Vec<f64>>,
     states: Vec<StateFile>,
+    /// Kept raw so that a version-1 file with the field is named as such (see
+    /// [`HmmLfm::from_json`]); its shape is [`StartFile`].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     start: Option<serde_json::Value>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -1028,6 +1116,14 @@ struct ModelFile {
     constraints: Option<Constraints>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     fit: Option<FitInfo>,
+}
+
+/// The `start` field of a model file: per state, the mean and variance of the first frame.
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StartFile {
+    mean: Vec<Vec<f64>>,
+    var: Vec<Vec<f64>>,
 }
 
 /// The `priors` field of a model file.

@@ -51,6 +51,8 @@ pub mod defaults {
     pub const MAX_REPAIRS: usize = 10;
     /// Rejected split trials per restart, at most (0 turns them off).
     pub const SPLIT_TRIALS: usize = 1;
+    /// Learn each state's distribution of a trajectory's first frame (condition mode).
+    pub const LEARN_START: bool = true;
 }
 
 /// An option of a fit or of a model call, for messages.
@@ -235,6 +237,7 @@ pub struct FitOptions {
     pub(crate) repair_share: f64,
     pub(crate) max_repairs: usize,
     pub(crate) split_trials: usize,
+    pub(crate) learn_start: bool,
     pub(crate) constraints: Constraints,
     pub(crate) priors: PriorChoice,
     pub(crate) outputs: Option<Vec<String>>,
@@ -259,6 +262,7 @@ impl Default for FitOptions {
             repair_share: defaults::REPAIR_SHARE,
             max_repairs: defaults::MAX_REPAIRS,
             split_trials: defaults::SPLIT_TRIALS,
+            learn_start: defaults::LEARN_START,
             constraints: Constraints::default(),
             priors: PriorChoice::Default,
             outputs: None,
@@ -330,6 +334,11 @@ impl FitOptions {
         /// at most this many rejected trials per restart, 0 turns them off (default
         /// [`defaults::SPLIT_TRIALS`]; `docs/model.md`, *Split trials*).
         split_trials: usize;
+        /// Learn each state's distribution (mean and variance per output) of a trajectory's
+        /// first frame, so that the first frame is modelled and sampling starts from it
+        /// (`docs/model.md`, *Learned start*; condition mode only; default
+        /// [`defaults::LEARN_START`]).
+        learn_start: bool;
         /// Fixed and tied parameters, values in the user's units (a sensitivity as for
         /// `input_scale` 1, a noise variance in squared data units; `docs/model.md`,
         /// "Constraints"; default none). The model stores them in model units.
@@ -406,6 +415,10 @@ impl FitOptions {
     /// Repairs per restart, at most.
     pub fn get_max_repairs(&self) -> usize {
         self.max_repairs
+    }
+    /// Whether the start is learned.
+    pub fn get_learn_start(&self) -> bool {
+        self.learn_start
     }
     /// Rejected split trials per restart, at most.
     pub fn get_split_trials(&self) -> usize {

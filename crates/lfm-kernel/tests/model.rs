@@ -353,7 +353,9 @@ fn log_likelihoods_are_in_the_users_units() {
     let (m0, r0) = HmmLfm::fit(&ys, &opts.clone().scale(Scale::Value(2.0)), |_| {}).unwrap();
     let (m1, r1) = HmmLfm::fit(&scaled, &opts.scale(Scale::Value(2.0 * c)), |_| {}).unwrap();
     let n = r0.n_values;
-    assert_eq!(n, 2 * 7 * 19 * 4);
+    // 2 trajectories of 7 segments, 19 values per output each, plus each first frame (the
+    // learned start)
+    assert_eq!(n, 2 * 7 * 19 * 4 + 2 * 4);
     let shift = -(n as f64) * c.ln();
     close(
         r1.log_likelihood,
@@ -453,7 +455,10 @@ fn a_fit_stops_when_the_observer_says_so() {
     // restarts run in parallel: restart 1 stopped, nothing was reported after the stop, and
     // restarts not started by then never ran
     assert!((2..=3).contains(&report.restarts.len()));
-    assert_eq!(report.restarts[1].termination, lfm_kernel::Termination::Stopped);
+    assert_eq!(
+        report.restarts[1].termination,
+        lfm_kernel::Termination::Stopped
+    );
     assert_eq!(*seen.last().unwrap(), (1, 2));
     let info = model.fit_info().unwrap();
     assert_eq!(info.termination, lfm_kernel::Termination::Stopped);
@@ -528,9 +533,9 @@ fn fixed_and_tied_parameters_hold_in_user_units_and_map_em_is_monotone() {
     assert_eq!(states[1].noise.as_slice()[3], 1e-3);
     assert_eq!(states[0].params.spring()[0], states[0].params.spring()[1]);
     assert_ne!(states[1].params.spring()[0], states[1].params.spring()[1]);
-    // free parameters: 3 states × (4 + 4 + 4 + 1 + 4) + 2 + 6 = 59, minus 12 sensitivities,
-    // one noise variance and one tied spring
-    assert_eq!(report.n_free_params, 59 - 12 - 1 - 1);
+    // free parameters: 3 states × (4 + 4 + 4 + 1 + 4 + 8 for the start) + 2 + 6 = 83, minus
+    // 12 sensitivities, one noise variance and one tied spring
+    assert_eq!(report.n_free_params, 83 - 12 - 1 - 1);
     // MAP-EM: the objective (log-likelihood + log prior) never decreases
     assert!(
         monotone_between_repairs(&report),
@@ -603,5 +608,116 @@ fn constraints_that_do_not_fit_the_model_are_refused_before_any_work() {
         assert!(matches!(e, LfmError::InvalidSpec { .. }), "{e:?}");
         assert!(e.to_string().starts_with(message), "{e}");
         assert!(e.is_input_error());
+    }
+}
+
+#[test]
+fn the_learned_start_models_the_first_frame_and_starts_samples() {
+    let truth = generating_model();
+    let (ys, _) = sample_set(&truth, 4, 6, 31);
+    // trajectories that start away from 0
+    let ys: Vec<Trajectory> = ys
+        .iter()
+        .enumerate()
+        .map(|(i, y)| {
+            let d = y.n_outputs();
+            let v: Vec<f64> = y
+                .as_slice()
+                .iter()
+                .enumerate()
+                .map(|(j, x)| x + 0.3 * (i as f64 + 1.0) + 0.1 * (j % d) as f64)
+                .collect();
+            Trajectory::new(d, v).unwrap()
+        })
+        .collect();
+    let c = 2.0;
+    let opts = FitOptions::new()
+        .n_init(1)
+        .max_iter(10)
+        .seed(3)
+        .scale(Scale::Value(c));
+    let (model, report) = HmmLfm::fit(&ys, &opts, |_| {}).expect("fit");
+    assert!(model.emission().has_start());
+    // every frame is covered: the first one of each trajectory too
+    assert_eq!(report.n_values, 4 * 6 * 19 * 4 + 4 * 4);
+    let details = model.score_details(&ys[0]).unwrap();
+    assert_eq!(details.n_frames, ys[0].n_frames());
+    close(
+        details.per_segment.iter().sum::<f64>(),
+        details.log_likelihood,
+        "per-segment sum",
+    );
+    // the first segment's density is the model without a start plus the start's normal
+    // density of the first frame (user units: minus D ln c)
+    let json: serde_json::Value = serde_json::from_str(&model.to_json()).unwrap();
+    let mut without = json.clone();
+    without.as_object_mut().unwrap().remove("start");
+    let without = HmmLfm::from_json(&without.to_string()).unwrap();
+    assert!(!without.emission().has_start());
+    let (e1, e0) = (
+        model.emission_log_densities(&ys[0]).unwrap(),
+        without.emission_log_densities(&ys[0]).unwrap(),
+    );
+    let y0: Vec<f64> = ys[0].as_slice()[..4].iter().map(|v| v / c).collect();
+    for k in 0..3 {
+        let mean = json["start"]["mean"][k].as_array().unwrap();
+        let var = json["start"]["var"][k].as_array().unwrap();
+        let by_hand: f64 = (0..4)
+            .map(|o| {
+                let (m, v) = (mean[o].as_f64().unwrap(), var[o].as_f64().unwrap());
+                -0.5 * ((y0[o] - m).powi(2) / v + (2.0 * std::f64::consts::PI * v).ln())
+            })
+            .sum::<f64>()
+            - 4.0 * c.ln();
+        close(e1.row(0)[k] - e0.row(0)[k], by_hand, "start density");
+        for n in 1..e1.rows() {
+            assert_eq!(e1.row(n)[k], e0.row(n)[k]);
+        }
+    }
+    // the start means sit among the first frames (model units)
+    for o in 0..4 {
+        let firsts: Vec<f64> = ys.iter().map(|y| y.as_slice()[o] / c).collect();
+        let (lo, hi) = firsts
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                (a.min(x), b.max(x))
+            });
+        for k in 0..3 {
+            let m = json["start"]["mean"][k][o].as_f64().unwrap();
+            assert!(m >= lo - 1e-9 && m <= hi + 1e-9, "{m} not in [{lo}, {hi}]");
+        }
+    }
+    // samples start from it: a start pinned at 5 (model units) with a tiny variance
+    let mut pinned = json.clone();
+    for k in 0..3 {
+        pinned["start"]["mean"][k] = serde_json::json!([5.0, 5.0, 5.0, 5.0]);
+        pinned["start"]["var"][k] = serde_json::json!([1e-10, 1e-10, 1e-10, 1e-10]);
+    }
+    let pinned = HmmLfm::from_json(&pinned.to_string()).unwrap();
+    let (y, _) = pinned.sample(3, 9).unwrap();
+    for &v in &y.as_slice()[..4] {
+        assert!((v - 5.0 * c).abs() < 1e-3, "{v}");
+    }
+    // a bad start is refused, naming the field
+    let mut bad = json.clone();
+    bad["start"]["var"][1] = serde_json::json!([1.0, -1.0, 1.0, 1.0]);
+    let e = HmmLfm::from_json(&bad.to_string()).unwrap_err().to_string();
+    assert!(
+        e.contains("start.var[1][1]: -1; expected a positive number"),
+        "{e}"
+    );
+    // off: the first frame is not modelled; joint mode never learns it
+    for opts in [
+        opts.clone().learn_start(false),
+        opts.clone().first_point(FirstPoint::Joint),
+    ] {
+        let (m, r) = HmmLfm::fit(&ys, &opts, |_| {}).expect("fit");
+        assert!(!m.emission().has_start());
+        assert!(!m.to_json().contains("\"start\""));
+        let per_segment = match opts.get_first_point() {
+            FirstPoint::Condition => 19 * 4,
+            FirstPoint::Joint => 20 * 4,
+        };
+        assert_eq!(r.n_values, 4 * 6 * per_segment);
     }
 }

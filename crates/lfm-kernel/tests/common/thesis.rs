@@ -31,6 +31,7 @@ pub fn generating_model() -> HmmLfm {
             )
             .expect("valid"),
             noise: NoiseVar::new(noise.clone()).expect("valid"),
+            start: None,
         })
         .collect();
     let em =
@@ -156,6 +157,7 @@ pub fn walking_model(shared: &std::path::Path, fp: FirstPoint) -> HmmLfm {
             )
             .expect("valid"),
             noise: NoiseVar::new(noise.clone()).expect("noise"),
+            start: None,
         })
         .collect();
     let em = LfmEmission::new(linspace(0.1, 5.1, 20), fp, states).expect("emission");
