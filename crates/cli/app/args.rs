@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use lfm_kernel::constraints::Fixed;
+use lfm_kernel::constraints::{Fixed, parse_group};
 use lfm_kernel::io::SkipFrames;
 use lfm_kernel::{FirstPoint, InitStrategy, ParamPath, PriorChoice, Scale, defaults};
 
@@ -332,41 +332,12 @@ fn repair_share(s: &str) -> Result<f64, String> {
     }
 }
 
-/// `PARAM=VALUE` of `--fix`.
-fn parse_fix(s: &str) -> Result<Fixed, String> {
-    let (path, value) = s.rsplit_once('=').ok_or_else(|| {
-        format!("{s:?}: expected PARAM=VALUE, e.g. sensitivity=1 or 'states[0].spring[1]=2.5'")
-    })?;
-    let parameter: ParamPath = path.parse()?;
-    let value: f64 = value
-        .trim()
-        .parse()
-        .map_err(|_| format!("{s:?}: the value {:?} is not a number", value.trim()))?;
-    Ok(Fixed { parameter, value })
-}
-
-/// `PARAM,PARAM,…` of `--tie`.
-fn parse_tie(s: &str) -> Result<Vec<ParamPath>, String> {
-    s.split(',').map(str::parse).collect()
-}
-
 /// `learned` or `none` of `--start`.
 fn parse_start(s: &str) -> Result<bool, String> {
     match s {
         "learned" => Ok(true),
         "none" => Ok(false),
         _ => Err(format!("{s:?}: expected learned or none")),
-    }
-}
-
-/// `default` or `none` of `--prior`.
-fn parse_prior(s: &str) -> Result<PriorChoice, String> {
-    match s {
-        "default" => Ok(PriorChoice::Default),
-        "none" => Ok(PriorChoice::None),
-        _ => Err(format!(
-            "{s:?}: expected default (the weak default priors) or none (maximum likelihood)"
-        )),
     }
 }
 
@@ -468,7 +439,7 @@ pub struct FitArgs {
     /// missing index or `*` means every one. Values are in your units: a noise variance in
     /// squared data units, a sensitivity as at --scale none. Fixed parameters do not count in
     /// the model's AIC and BIC (docs/model.md, *Constraints*).
-    #[arg(long, value_name = "PARAM=VALUE", value_parser = parse_fix, allow_hyphen_values = true, help_heading = "Constraints and priors")]
+    #[arg(long, value_name = "PARAM=VALUE", value_parser = str::parse::<Fixed>, allow_hyphen_values = true, help_heading = "Constraints and priors")]
     pub fix: Vec<Fixed>,
     /// Make parameters share one value within each state (repeatable), e.g. `--tie lengthscale`
     /// (one lengthscale for all forces) or `--tie noise_var` (one noise variance for all
@@ -476,12 +447,12 @@ pub struct FitArgs {
     ///
     /// A comma-separated list ties the parameters it names, e.g. `--tie 'spring[0],spring[1]'`.
     /// Ties never link two states: each state's M-step is separate.
-    #[arg(long, value_name = "PARAM,…", value_parser = parse_tie, help_heading = "Constraints and priors")]
+    #[arg(long, value_name = "PARAM,…", value_parser = parse_group, help_heading = "Constraints and priors")]
     pub tie: Vec<Vec<ParamPath>>,
     /// Priors on the parameters: `default` (weak priors set from the data and --times, which
     /// keep states from explaining an output as white noise) or `none` (maximum likelihood),
     /// e.g. `--prior none` (docs/model.md, *Priors*).
-    #[arg(long, value_name = "default|none", default_value = "default", value_parser = parse_prior, help_heading = "Constraints and priors")]
+    #[arg(long, value_name = "default|none", default_value = "default", value_parser = str::parse::<PriorChoice>, help_heading = "Constraints and priors")]
     pub prior: PriorChoice,
     /// Worker threads (default: one per core); results do not depend on it, e.g. `--threads 2`.
     #[arg(long, value_name = "N", value_parser = positive, help_heading = "Fitting")]

@@ -312,6 +312,15 @@ impl<'de> Deserialize<'de> for ParamPath {
     }
 }
 
+/// A tie group as the command line and Python write it: paths separated by commas, e.g.
+/// `lengthscale` or `spring[0],spring[1]`.
+///
+/// # Errors
+/// The first path that does not parse, as a sentence.
+pub fn parse_group(s: &str) -> Result<Vec<ParamPath>, String> {
+    s.split(',').map(str::parse).collect()
+}
+
 /// A parameter held at a value during fitting.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -320,6 +329,22 @@ pub struct Fixed {
     pub parameter: ParamPath,
     /// Their value (model units).
     pub value: f64,
+}
+
+impl FromStr for Fixed {
+    type Err = String;
+    /// `PARAM=VALUE`, e.g. `sensitivity=1` or `states[0].spring[1]=2.5`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (path, value) = s.rsplit_once('=').ok_or_else(|| {
+            format!("{s:?}: expected PARAM=VALUE, e.g. sensitivity=1 or 'states[0].spring[1]=2.5'")
+        })?;
+        let parameter: ParamPath = path.parse()?;
+        let value: f64 = value
+            .trim()
+            .parse()
+            .map_err(|_| format!("{s:?}: the value {:?} is not a number", value.trim()))?;
+        Ok(Self { parameter, value })
+    }
 }
 
 /// Fixed and tied parameters. A tie group makes the parameters it names **within each state**
@@ -667,6 +692,20 @@ pub enum PriorChoice {
     Given(Vec<Prior>),
 }
 
+impl FromStr for PriorChoice {
+    type Err = String;
+    /// `default` or `none`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "default" => Ok(Self::Default),
+            "none" => Ok(Self::None),
+            _ => Err(format!(
+                "{s:?}: expected default (the weak default priors) or none (maximum likelihood)"
+            )),
+        }
+    }
+}
+
 impl fmt::Display for PriorChoice {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
@@ -880,6 +919,37 @@ mod tests {
         let (v, g) = pr.log_density(2.0);
         let want = -0.5 * 0.25 - 2f64.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln();
         assert!((v - want).abs() < 1e-14 && (g + 0.25).abs() < 1e-14);
+    }
+
+    #[test]
+    fn the_command_line_spellings_parse() {
+        let f: Fixed = "states[0].spring[1] = 2.5".parse().unwrap();
+        assert_eq!((f.parameter, f.value), (path("states[0].spring[1]"), 2.5));
+        assert!(
+            "sensitivity"
+                .parse::<Fixed>()
+                .unwrap_err()
+                .contains("PARAM=VALUE")
+        );
+        assert!(
+            "spring=x"
+                .parse::<Fixed>()
+                .unwrap_err()
+                .contains("not a number")
+        );
+        assert_eq!(
+            parse_group("spring[0],spring[1]").unwrap(),
+            vec![path("spring[0]"), path("spring[1]")]
+        );
+        assert!(parse_group("spring[0],springs").is_err());
+        assert_eq!("none".parse::<PriorChoice>(), Ok(PriorChoice::None));
+        assert_eq!("default".parse::<PriorChoice>(), Ok(PriorChoice::Default));
+        assert!(
+            "flat"
+                .parse::<PriorChoice>()
+                .unwrap_err()
+                .contains("expected default")
+        );
     }
 
     #[test]

@@ -388,14 +388,9 @@ impl LfmEmission {
     /// does not satisfy it (the parameter named).
     pub fn with_constraints(mut self, constraints: Constraints) -> Result<Self, LfmError> {
         let (k, d, q) = (self.n_states(), self.n_outputs(), self.n_forces());
-        let maps =
-            constraints
-                .resolve(k, d, q)
-                .map_err(|(item, reason)| LfmError::InvalidSpec {
-                    what: "constraint",
-                    item,
-                    reason,
-                })?;
+        let maps = constraints
+            .resolve(k, d, q)
+            .map_err(|e| LfmError::spec("constraint", e))?;
         for (s, (state, map)) in self.states.iter().zip(&maps).enumerate() {
             let theta = natural(state);
             let mut first: Vec<Option<f64>> = vec![None; map.n_free];
@@ -426,11 +421,7 @@ impl LfmEmission {
     pub fn with_priors(mut self, priors: Vec<Prior>) -> Result<Self, LfmError> {
         let (k, d, q) = (self.n_states(), self.n_outputs(), self.n_forces());
         self.coordinate_priors =
-            resolve_priors(&priors, k, d, q).map_err(|(item, reason)| LfmError::InvalidSpec {
-                what: "prior",
-                item,
-                reason,
-            })?;
+            resolve_priors(&priors, k, d, q).map_err(|e| LfmError::spec("prior", e))?;
         self.priors = priors;
         Ok(self)
     }
@@ -1234,11 +1225,7 @@ impl LearnEmission for LfmEmission {
         em.maps = options
             .constraints
             .resolve(k, dd, qq)
-            .map_err(|(item, reason)| LfmError::InvalidSpec {
-                what: "constraint",
-                item,
-                reason,
-            })?;
+            .map_err(|e| LfmError::spec("constraint", e))?;
         em.constraints = options.constraints.clone();
         for k in 0..n_states {
             let st = em.states[k].clone();

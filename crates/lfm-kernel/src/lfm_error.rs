@@ -66,6 +66,13 @@ impl From<hmm::HmmError> for LfmError {
 }
 
 impl LfmError {
+    /// [`LfmError::InvalidSpec`] from a `(item, reason)` pair (what
+    /// [`Constraints::resolve`](crate::Constraints::resolve) and
+    /// [`resolve_priors`](crate::constraints::resolve_priors) return).
+    pub fn spec(what: &'static str, (item, reason): (String, String)) -> Self {
+        Self::InvalidSpec { what, item, reason }
+    }
+
     /// Whether the error is the caller's (bad data, options, files), as opposed to a numerical
     /// failure on valid input (a covariance that cannot be factorised, an engine failure).
     pub fn is_input_error(&self) -> bool {

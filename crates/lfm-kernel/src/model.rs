@@ -309,14 +309,13 @@ impl HmmLfm {
             .collect();
         // constraints and priors checked against the model's shape before any work, the
         // constraints in the user's units (as given), then converted
-        let spec = |what, (item, reason)| LfmError::InvalidSpec { what, item, reason };
         options
             .constraints
             .resolve(options.n_states, d, options.n_forces)
-            .map_err(|e| spec("constraint", e))?;
+            .map_err(|e| LfmError::spec("constraint", e))?;
         if let PriorChoice::Given(p) = &options.priors {
             resolve_priors(p, options.n_states, d, options.n_forces)
-                .map_err(|e| spec("prior", e))?;
+                .map_err(|e| LfmError::spec("prior", e))?;
         }
         let init = LfmInit {
             n_forces: options.n_forces,

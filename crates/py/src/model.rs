@@ -4,7 +4,7 @@ use std::ops::ControlFlow;
 use std::path::Path;
 use std::sync::{Arc, Mutex, PoisonError};
 
-use lfm_kernel::constraints::Fixed;
+use lfm_kernel::constraints::{Fixed, parse_group};
 use lfm_kernel::{
     Constraints, FirstPoint, FitOptions, FitProgress, FitReport, FitWarning, HmmLfm, ParamPath,
     PriorChoice, Scale, Trajectory, linspace,
@@ -175,13 +175,8 @@ fn tie_of(obj: &Bound<'_, PyAny>) -> Result<Vec<Vec<ParamPath>>> {
         let item = item?;
         let name = format!("tie[{i}]");
         let group = if item.is_instance_of::<PyString>() {
-            string(&item, &name)?
-                .split(',')
-                .map(|p| {
-                    p.parse()
-                        .map_err(|e: String| Error::invalid(format!("{name}: {e}")))
-                })
-                .collect::<Result<Vec<_>>>()?
+            parse_group(&string(&item, &name)?)
+                .map_err(|e| Error::invalid(format!("{name}: {e}")))?
         } else {
             let mut g = Vec::new();
             for (j, p) in item.try_iter().map_err(|_| bad())?.enumerate() {
@@ -195,14 +190,13 @@ fn tie_of(obj: &Bound<'_, PyAny>) -> Result<Vec<Vec<ParamPath>>> {
 }
 
 fn prior_of(obj: &Bound<'_, PyAny>) -> Result<PriorChoice> {
-    match string(obj, "prior")?.as_str() {
-        "default" => Ok(PriorChoice::Default),
-        "none" => Ok(PriorChoice::None),
-        other => Err(Error::invalid(format!(
+    let s = string(obj, "prior")?;
+    s.parse().map_err(|_| {
+        Error::invalid(format!(
             "prior must be \"default\" (weak default priors) or \"none\" (maximum \
-             likelihood), got {other:?}"
-        ))),
-    }
+             likelihood), got {s:?}"
+        ))
+    })
 }
 
 fn outputs_of(obj: &Bound<'_, PyAny>) -> Result<Vec<String>> {
