@@ -1109,3 +1109,150 @@ fn scores_are_in_the_units_of_the_files() {
         );
     }
 }
+
+#[test]
+fn predict_writes_every_frame_as_the_library_does_and_refuses_bad_names() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let m = example("thesis_synthetic_model.json");
+    let data = example("synthetic.csv");
+    let model = HmmLfm::from_json(&std::fs::read_to_string(&m).expect("model")).expect("model");
+    let csv = run_ok([
+        "predict".as_ref(),
+        m.as_os_str(),
+        data.as_os_str(),
+        "--missing".as_ref(),
+        "y3".as_ref(),
+    ]);
+    let (header, rows) = read_csv(&csv);
+    assert_eq!(
+        header,
+        [
+            "sequence", "frame", "state", "y0_mean", "y0_sd", "y1_mean", "y1_sd", "y2_mean",
+            "y2_sd", "y3_mean", "y3_sd"
+        ]
+    );
+    // 6 sequences of 20 segments: 381 frames each
+    assert_eq!(rows.len(), 6 * 381);
+    // the first sequence, against the library on the same trajectory
+    let seqs = lfm_kernel::io::read_inputs(
+        std::slice::from_ref(&data),
+        &lfm_kernel::io::ReadOptions::default(),
+    )
+    .expect("read")
+    .sequences;
+    let p = model
+        .predict_outputs(&seqs[0].trajectory, &[3])
+        .expect("predict");
+    for (f, r) in rows.iter().take(381).enumerate() {
+        assert_eq!(r[0], format!("{}#0", data.display()));
+        assert_eq!(r[1], f.to_string());
+        assert_eq!(r[2], p.states[f].to_string());
+        for o in 0..4 {
+            assert_eq!(r[3 + 2 * o].parse::<f64>().unwrap(), p.mean_at(f, o));
+            assert_eq!(r[4 + 2 * o].parse::<f64>().unwrap(), p.sd_at(f, o));
+        }
+    }
+    // JSON by the extension, with the noise-free sd
+    let out = tmp.path().join("p.json");
+    run_ok([
+        "predict".as_ref(),
+        m.as_os_str(),
+        data.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ]);
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).expect("read")).expect("json");
+    assert_eq!(v["missing"].as_array().map(Vec::len), Some(0));
+    let s0 = &v["sequences"][0];
+    assert_eq!(s0["mean"].as_array().map(Vec::len), Some(381));
+    let (sd, nf) = (
+        s0["sd"][5][1].as_f64().unwrap(),
+        s0["sd_noise_free"][5][1].as_f64().unwrap(),
+    );
+    assert!(nf < sd && nf >= 0.0);
+    // bad names: exit 2, one line, no output
+    let out = tmp.path().join("bad.csv");
+    for (flags, expected) in [
+        (
+            vec!["--missing", "knee"],
+            vec!["--missing knee", "not an output", "y0, y1"],
+        ),
+        (
+            vec!["--missing", "y0,y1,y2,y3"],
+            vec!["every output", "at least one"],
+        ),
+        (vec!["--missing", "y1,y1"], vec!["y1", "twice"]),
+    ] {
+        let mut args: Vec<&std::ffi::OsStr> =
+            vec!["predict".as_ref(), m.as_os_str(), data.as_os_str()];
+        args.extend(flags.iter().map(std::ffi::OsStr::new));
+        args.extend(["-o".as_ref(), out.as_os_str()]);
+        bad_input(&args, &out, &expected);
+    }
+}
+
+#[test]
+fn covariance_writes_the_librarys_matrices() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let m = example("thesis_synthetic_model.json");
+    let model = HmmLfm::from_json(&std::fs::read_to_string(&m).expect("model")).expect("model");
+    let csv = run_ok([
+        "covariance".as_ref(),
+        m.as_os_str(),
+        "--state".as_ref(),
+        "1".as_ref(),
+        "--conditional".as_ref(),
+    ]);
+    let (header, rows) = read_csv(&csv);
+    assert_eq!(
+        header,
+        [
+            "state",
+            "row",
+            "row_time",
+            "row_output",
+            "col",
+            "col_time",
+            "col_output",
+            "value"
+        ]
+    );
+    let c = model.segment_covariance(1, true).expect("covariance");
+    assert_eq!(rows.len(), c.dim() * c.dim());
+    for r in &rows {
+        let (i, j): (usize, usize) = (r[1].parse().unwrap(), r[4].parse().unwrap());
+        assert_eq!(r[0], "1");
+        assert_eq!(r[7].parse::<f64>().unwrap(), c.at(i, j));
+        assert_eq!(r[2].parse::<f64>().unwrap(), c.times[i]);
+        assert_eq!(r[6], format!("y{}", c.outputs[j]));
+    }
+    // every state as correlations in JSON
+    let out = tmp.path().join("c.json");
+    run_ok([
+        "covariance".as_ref(),
+        m.as_os_str(),
+        "--correlation".as_ref(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ]);
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).expect("read")).expect("json");
+    assert_eq!(v["states"].as_array().map(Vec::len), Some(3));
+    let m2 = v["states"][2]["matrix"].as_array().expect("matrix");
+    assert_eq!(m2.len(), 80);
+    assert_eq!(m2[7][7].as_f64(), Some(1.0));
+    let out = tmp.path().join("bad.csv");
+    bad_input(
+        &[
+            "covariance".as_ref(),
+            m.as_os_str(),
+            "--state".as_ref(),
+            "3".as_ref(),
+            "-o".as_ref(),
+            out.as_os_str(),
+        ],
+        &out,
+        &["--state 3", "3 states"],
+    );
+}

@@ -353,3 +353,153 @@ pub fn samples_csv(
     });
     csv_bytes(&header, rows)
 }
+
+/// The predictions of one sequence.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PredictResult {
+    /// `FILE` or `FILE#ID`.
+    pub sequence: String,
+    /// What the library predicted (user units).
+    pub prediction: lfm_kernel::OutputPrediction,
+}
+
+/// Predictions CSV: `sequence,frame,state,` then `<output>_mean,<output>_sd` per output.
+pub fn predictions_csv(results: &[PredictResult], outputs: &[String]) -> Vec<u8> {
+    let mut header: Vec<String> = ["sequence", "frame", "state"].map(String::from).to_vec();
+    for o in outputs {
+        header.push(format!("{o}_mean"));
+        header.push(format!("{o}_sd"));
+    }
+    let d = outputs.len();
+    let rows = results.iter().flat_map(|r| {
+        let p = &r.prediction;
+        (0..p.n_frames()).map(move |f| {
+            let mut row = vec![r.sequence.clone(), f.to_string(), p.states[f].to_string()];
+            for o in 0..d {
+                row.push(num(p.mean[f * d + o]));
+                row.push(num(p.sd[f * d + o]));
+            }
+            row
+        })
+    });
+    csv_bytes(&header, rows)
+}
+
+/// Predictions JSON: `{"outputs", "missing", "sequences": [{"sequence", "states",
+/// "log_probability", "mean", "sd", "sd_noise_free"}]}`, matrices frames × outputs.
+pub fn predictions_json(
+    results: &[PredictResult],
+    outputs: &[String],
+    missing: &[String],
+) -> Vec<u8> {
+    #[derive(Serialize)]
+    struct Sequence<'a> {
+        sequence: &'a str,
+        states: &'a [usize],
+        log_probability: f64,
+        mean: Vec<&'a [f64]>,
+        sd: Vec<&'a [f64]>,
+        sd_noise_free: Vec<&'a [f64]>,
+    }
+    #[derive(Serialize)]
+    struct File<'a> {
+        outputs: &'a [String],
+        missing: &'a [String],
+        sequences: Vec<Sequence<'a>>,
+    }
+    let d = outputs.len();
+    let sequences = results
+        .iter()
+        .map(|r| {
+            let p = &r.prediction;
+            Sequence {
+                sequence: &r.sequence,
+                states: &p.states,
+                log_probability: p.log_probability,
+                mean: p.mean.chunks(d).collect(),
+                sd: p.sd.chunks(d).collect(),
+                sd_noise_free: p.sd_noise_free.chunks(d).collect(),
+            }
+        })
+        .collect();
+    json_bytes(&File {
+        outputs,
+        missing,
+        sequences,
+    })
+}
+
+/// Covariance CSV: `state,row,row_time,row_output,col,col_time,col_output,value`.
+pub fn covariances_csv(
+    mats: &[(usize, lfm_kernel::SegmentCovariance)],
+    outputs: &[String],
+) -> Vec<u8> {
+    let header: Vec<String> = [
+        "state",
+        "row",
+        "row_time",
+        "row_output",
+        "col",
+        "col_time",
+        "col_output",
+        "value",
+    ]
+    .map(String::from)
+    .to_vec();
+    let rows = mats.iter().flat_map(|(k, c)| {
+        let n = c.dim();
+        (0..n * n).map(move |ij| {
+            let (i, j) = (ij / n, ij % n);
+            vec![
+                k.to_string(),
+                i.to_string(),
+                num(c.times[i]),
+                outputs[c.outputs[i]].clone(),
+                j.to_string(),
+                num(c.times[j]),
+                outputs[c.outputs[j]].clone(),
+                num(c.at(i, j)),
+            ]
+        })
+    });
+    csv_bytes(&header, rows)
+}
+
+/// Covariance JSON: `{"outputs", "conditional", "correlation", "states": [{"state", "times",
+/// "outputs", "matrix"}]}`.
+pub fn covariances_json(
+    mats: &[(usize, lfm_kernel::SegmentCovariance)],
+    outputs: &[String],
+    conditional: bool,
+    correlation: bool,
+) -> Vec<u8> {
+    #[derive(Serialize)]
+    struct State<'a> {
+        state: usize,
+        times: &'a [f64],
+        outputs: Vec<&'a str>,
+        matrix: Vec<&'a [f64]>,
+    }
+    #[derive(Serialize)]
+    struct File<'a> {
+        outputs: &'a [String],
+        conditional: bool,
+        correlation: bool,
+        states: Vec<State<'a>>,
+    }
+    let states = mats
+        .iter()
+        .map(|(k, c)| State {
+            state: *k,
+            times: &c.times,
+            outputs: c.outputs.iter().map(|&o| outputs[o].as_str()).collect(),
+            matrix: c.matrix.chunks(c.dim()).collect(),
+        })
+        .collect();
+    json_bytes(&File {
+        outputs,
+        conditional,
+        correlation,
+        states,
+    })
+}

@@ -373,3 +373,76 @@ def test_fixed_and_tied_parameters_and_maximum_likelihood(thesis_model):
             hmmlfm.HmmLfm(3, **kwargs)
     with pytest.raises(hmmlfm.HmmLfmError, match="a spring must be positive"):
         hmmlfm.HmmLfm(3, fix={"spring": -1.0}).fit(train)
+
+
+def test_predict_outputs_fills_a_missing_output_with_calibrated_bands(thesis_model):
+    # many short trajectories: errors along one trajectory are correlated (a random walk)
+    inside = total = hits = 0
+    for seed in range(40):
+        y, z = thesis_model.sample(8, seed=200 + seed)
+        p = thesis_model.predict_outputs(y, missing=["y3"])
+        f = 8 * 19 + 1
+        assert set(p) == {"mean", "sd", "sd_noise_free", "states", "segment_states",
+                          "log_probability"}
+        for key in ("mean", "sd", "sd_noise_free"):
+            assert p[key].shape == (f, 4) and p[key].dtype == np.float64
+        assert p["states"].shape == (f,) and p["segment_states"].shape == (8,)
+        assert np.all(p["sd_noise_free"] <= p["sd"])
+        # the same by index; the path is the one on the three observed outputs
+        q = thesis_model.predict_outputs(y, missing=[3])
+        np.testing.assert_array_equal(p["mean"], q["mean"])
+        hits += int(np.sum(p["segment_states"] == z))
+        inside += int(np.sum(np.abs(y[1:, 3] - p["mean"][1:, 3]) <= 2 * p["sd"][1:, 3]))
+        total += f - 1
+    assert 0.90 <= inside / total <= 0.99, inside / total
+    assert hits / (40 * 8) > 0.9
+    # nothing missing: observed outputs sit within a few noise sds of the data
+    p = thesis_model.predict_outputs(y)
+    assert np.all(np.abs(p["mean"] - y) <= 5 * p["sd"])
+    with pytest.raises(hmmlfm.HmmLfmError, match="not an output"):
+        thesis_model.predict_outputs(y, missing=["knee"])
+    with pytest.raises(hmmlfm.HmmLfmError, match="at least one observed output"):
+        thesis_model.predict_outputs(y, missing=[0, 1, 2, 3])
+
+
+def test_covariance_is_symmetric_in_the_data_units_and_conditions_on_the_first_sample():
+    doc = thesis_model_dict()
+    doc["input_scale"] = 2.0
+    m = hmmlfm.HmmLfm.from_json(json.dumps(doc))
+    full = m.covariance(0)
+    cond = m.covariance(0, conditional=True)
+    assert full.shape == (80, 80) and cond.shape == (76, 76)
+    np.testing.assert_array_equal(full, full.T)
+    # the Schur complement of the first sample's block
+    k00, k0r, krr = full[:4, :4], full[:4, 4:], full[4:, 4:]
+    np.testing.assert_allclose(cond, krr - k0r.T @ np.linalg.solve(k00, k0r), rtol=1e-9, atol=1e-12)
+    np.linalg.cholesky(cond)
+    # four times the model-unit matrix
+    doc["input_scale"] = 1.0
+    one = hmmlfm.HmmLfm.from_json(json.dumps(doc)).covariance(0)
+    np.testing.assert_allclose(full, 4.0 * one, rtol=1e-14)
+    r = m.covariance(2, conditional=True, correlation=True)
+    np.testing.assert_allclose(np.diag(r), 1.0, rtol=1e-14)
+    with pytest.raises(hmmlfm.HmmLfmError, match="below 3"):
+        m.covariance(3)
+
+
+def test_repairs_split_trials_and_the_learned_start_are_constructor_arguments(thesis_model):
+    train, _ = sample_set(thesis_model, 3, 12, seed=5)
+    m = hmmlfm.HmmLfm(3, n_init=1, max_iter=5, learn_start=False, split_trials=0,
+                      repair_share=0.0)
+    report = m.fit(train)
+    assert report["repairs"] == [] and report["restarts"][0]["rejected_splits"] == 0
+    assert "start" not in json.loads(m.to_json())
+    with_start = hmmlfm.HmmLfm(3, n_init=1, max_iter=5)
+    with_start.fit(train)
+    assert "start" in json.loads(with_start.to_json())
+    # pickling keeps them
+    again = pickle.loads(pickle.dumps(m))
+    again.fit(train)
+    assert "start" not in json.loads(again.to_json())
+    for kwargs, match in [({"repair_share": 1.0}, "repair_share"),
+                          ({"split_trials": -1}, "split_trials"),
+                          ({"learn_start": 1}, "learn_start must be True or False")]:
+        with pytest.raises(hmmlfm.HmmLfmError, match=match):
+            hmmlfm.HmmLfm(2, **kwargs)

@@ -23,12 +23,15 @@ def test_signatures_are_those_of_the_spec():
     assert sig(hmmlfm.HmmLfm) == (
         "(n_states, n_forces=1, segment_len=20, times=(0.1, 5.1), first_point='condition', "
         "scale='max-abs', n_init=None, max_iter=100, tol=1e-06, seed=None, outputs=None, "
-        "fix=None, tie=None, prior='default')")
+        "fix=None, tie=None, prior='default', repair_share=0.25, split_trials=1, "
+        "learn_start=True)")
     assert sig(hmmlfm.lfm_covariance) == "(spring, damper, sensitivity, lengthscale, t, tp=None)"
     m = hmmlfm.HmmLfm
     assert sig(m.fit) == "(self, /, list_of_arrays, callback=None)"
     assert sig(m.segment) == sig(m.posteriors) == sig(m.score) == "(self, /, Y)"
     assert sig(m.sample) == "(self, /, n_segments, seed=None)"
+    assert sig(m.predict_outputs) == "(self, /, Y, missing=None)"
+    assert sig(m.covariance) == "(self, /, state, conditional=False, correlation=False)"
     assert sig(m.from_json) == "(s)" and sig(m.load) == "(path)"  # classmethods
     assert sig(m.save) == "(self, /, path)"
     assert m.from_json.__self__ is m and m.load.__self__ is m  # bound to the class

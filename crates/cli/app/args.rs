@@ -71,6 +71,12 @@ pub enum Command {
     /// Log-likelihood of every sequence under a model.
     #[command(long_about = SCORE_ABOUT, after_help = SCORE_EXAMPLES)]
     Score(ScoreArgs),
+    /// Predict every frame and output (mean and sd), optionally with outputs unobserved.
+    #[command(long_about = PREDICT_ABOUT, after_help = PREDICT_EXAMPLES)]
+    Predict(PredictArgs),
+    /// Each state's covariance of one segment (all outputs × sample locations).
+    #[command(long_about = COVARIANCE_ABOUT, after_help = COVARIANCE_EXAMPLES)]
+    Covariance(CovarianceArgs),
 }
 
 const FIT_ABOUT: &str = "\
@@ -105,6 +111,46 @@ Examples:
   hmmlfm segment model.json examples/synthetic.csv
   hmmlfm segment model.json walk.csv --posteriors -o segments.csv
   hmmlfm segment walking.json 07_10.amc --skip-frames 83 --format json --first-point joint";
+
+const PREDICT_ABOUT: &str = "\
+Predict every frame and output of trajectories: the predictive mean and standard deviation of an
+observation (noise included) after conditioning on the Viterbi path and every observed value.
+
+Writes CSV `sequence,frame,state,` then `<output>_mean,<output>_sd` for each output in model
+order, in the data's units; frames are 0-based after --skip-frames, like `segment`, and a frame
+shared by two segments has the later segment's state and prediction. With --format json:
+{\"outputs\", \"missing\", \"sequences\": [{\"sequence\", \"states\", \"log_probability\",
+\"mean\", \"sd\", \"sd_noise_free\"}]}, matrices frames × outputs. Frames after the last whole
+segment are not modelled and not written.
+
+Outputs named in --missing are unobserved in every frame: the Viterbi path uses the other outputs
+only, and a missing output's value at a segment's start is the previous segment's prediction
+(the first segment's comes from the model's learned start, or is 0 for a model without one), so
+its sd grows along the trajectory (docs/model.md, *Prediction*).";
+
+const PREDICT_EXAMPLES: &str = "\
+Examples:
+  hmmlfm predict model.json examples/synthetic.csv -o predictions.csv
+  hmmlfm predict walking.json 07_10.amc --missing rtibia.rx -o knee.json
+  hmmlfm predict model.json walk.csv --missing knee,elbow --format json";
+
+const COVARIANCE_ABOUT: &str = "\
+Each state's covariance of one segment over all outputs and sample locations, in the data's
+squared units: c² K_yy, entries time-major (output d at sample location i is entry i·D + d).
+
+With --conditional, the covariance of the samples after the first given the first ((S−1)·D
+entries): what a state's density uses in condition mode. The unconditioned matrix also carries
+how far a segment can drift from where it starts, so it is much larger at the end of a segment.
+With --correlation, correlations instead of covariances.
+
+Writes CSV `state,row,row_time,row_output,col,col_time,col_output,value` (one row per entry;
+times are sample locations), or with --format json {\"outputs\", \"conditional\",
+\"correlation\", \"states\": [{\"state\", \"times\", \"outputs\", \"matrix\"}]}.";
+
+const COVARIANCE_EXAMPLES: &str = "\
+Examples:
+  hmmlfm covariance examples/thesis_synthetic_model.json --state 0 -o k0.csv
+  hmmlfm covariance model.json --conditional --correlation -o corr.json";
 
 const SAMPLE_ABOUT: &str = "\
 Draw trajectories from a model.
@@ -515,6 +561,59 @@ pub struct ScoreArgs {
     pub threads: Option<usize>,
     #[command(flatten)]
     pub input: InputArgs,
+}
+
+/// `hmmlfm predict`.
+#[derive(Debug, Args)]
+pub struct PredictArgs {
+    /// The model JSON (written by `hmmlfm fit`).
+    #[arg(value_name = "MODEL.json")]
+    pub model: PathBuf,
+    /// Trajectories to predict: CSV or `.amc` files.
+    #[arg(required = true, value_name = "FILES")]
+    pub files: Vec<PathBuf>,
+    /// Outputs treated as unobserved in every frame (names from the model, comma-separated),
+    /// e.g. `--missing rtibia.rx` or `--missing knee,elbow`.
+    #[arg(long, value_name = "NAME,…", value_delimiter = ',')]
+    pub missing: Vec<String>,
+    /// Write the predictions here (default: stdout), e.g. `-o predictions.csv`.
+    #[arg(short, long, value_name = "FILE")]
+    pub output: Option<PathBuf>,
+    /// Output format (default: json when -o ends in .json, else csv), e.g. `--format json`.
+    #[arg(long, value_enum, value_name = "FORMAT")]
+    pub format: Option<FormatArg>,
+    /// Evaluate in this first-point mode instead of the model's, e.g. `--first-point joint`.
+    #[arg(long, value_enum, value_name = "MODE")]
+    pub first_point: Option<FirstPointArg>,
+    /// Worker threads (default: one per core); results do not depend on it, e.g. `--threads 2`.
+    #[arg(long, value_name = "N", value_parser = positive)]
+    pub threads: Option<usize>,
+    #[command(flatten)]
+    pub input: InputArgs,
+}
+
+/// `hmmlfm covariance`.
+#[derive(Debug, Args)]
+pub struct CovarianceArgs {
+    /// The model JSON (written by `hmmlfm fit`).
+    #[arg(value_name = "MODEL.json")]
+    pub model: PathBuf,
+    /// Only this state (0-based; default: every state), e.g. `--state 2`.
+    #[arg(long, value_name = "K")]
+    pub state: Option<usize>,
+    /// The covariance of the samples after the first given the first (what condition mode
+    /// uses), e.g. `--conditional`.
+    #[arg(long)]
+    pub conditional: bool,
+    /// Correlations instead of covariances, e.g. `--correlation`.
+    #[arg(long)]
+    pub correlation: bool,
+    /// Write the matrices here (default: stdout), e.g. `-o covariance.csv`.
+    #[arg(short, long, value_name = "FILE")]
+    pub output: Option<PathBuf>,
+    /// Output format (default: json when -o ends in .json, else csv), e.g. `--format json`.
+    #[arg(long, value_enum, value_name = "FORMAT")]
+    pub format: Option<FormatArg>,
 }
 
 /// What one row of `score` is about.

@@ -4,7 +4,9 @@
 
 mod args;
 mod common;
+mod covariance;
 mod fit;
+mod predict;
 mod progress;
 mod sample;
 mod score;
@@ -40,5 +42,7 @@ fn run(command: Command) -> Result<(), CliError> {
         Command::Segment(a) => segment::run(segment::Config::new(a)?),
         Command::Sample(a) => sample::run(sample::Config::new(a)?),
         Command::Score(a) => score::run(score::Config::new(a)?),
+        Command::Predict(a) => predict::run(predict::Config::new(a)?),
+        Command::Covariance(a) => covariance::run(a),
     }
 }

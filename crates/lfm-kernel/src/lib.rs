@@ -127,6 +127,8 @@ pub mod model;
 #[cfg(feature = "model")]
 mod options;
 #[cfg(feature = "model")]
+mod prediction;
+#[cfg(feature = "model")]
 mod trajectory;
 
 #[cfg(feature = "model")]
@@ -144,5 +146,7 @@ pub use model::{
 };
 #[cfg(feature = "model")]
 pub use options::{FitOption, FitOptions, OptionError, defaults};
+#[cfg(feature = "model")]
+pub use prediction::{OutputPrediction, SegmentCovariance};
 #[cfg(feature = "model")]
 pub use trajectory::Trajectory;

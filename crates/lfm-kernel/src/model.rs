@@ -503,6 +503,19 @@ impl HmmLfm {
         self.fit.as_ref()
     }
 
+    /// [`LfmError::InvalidOption`] (`state`) unless `state` is one of the model's.
+    pub(crate) fn check_state(&self, state: usize) -> Result<(), LfmError> {
+        if state < self.n_states() {
+            return Ok(());
+        }
+        Err(OptionError::new(
+            FitOption::State,
+            state,
+            format!("a state index below {}", self.n_states()),
+        )
+        .into())
+    }
+
     /// The same model evaluated in another first-point mode.
     pub fn with_first_point(self, first_point: FirstPoint) -> Self {
         let (pi, a, em) = self.hmm.into_parts();
@@ -661,14 +674,7 @@ impl HmmLfm {
     ) -> Result<(Vec<f64>, Vec<f64>), LfmError> {
         let em = self.emission();
         let d = em.n_outputs();
-        if state >= self.n_states() {
-            return Err(OptionError::new(
-                FitOption::State,
-                state,
-                format!("a state index below {}", self.n_states()),
-            )
-            .into());
-        }
+        self.check_state(state)?;
         if start.len() != d {
             return Err(KernelError::ShapeMismatch {
                 name: "start",

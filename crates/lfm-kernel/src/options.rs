@@ -103,6 +103,8 @@ pub enum FitOption {
     PredictTimes,
     /// `start` of a prediction.
     Start,
+    /// `missing` / `--missing` (outputs treated as unobserved).
+    Missing,
 }
 
 impl FitOption {
@@ -130,6 +132,7 @@ impl FitOption {
             Self::State => "state",
             Self::Segments => "segments",
             Self::Start => "start",
+            Self::Missing => "missing",
         }
     }
 
@@ -154,6 +157,7 @@ impl FitOption {
             Self::Prior => "--prior",
             Self::Outputs => "--columns/--joints",
             Self::Segments => "--segments",
+            Self::Missing => "--missing",
             other => other.name(),
         }
     }

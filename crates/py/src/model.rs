@@ -39,6 +39,9 @@ struct Settings {
     /// Fixed and tied parameters (user units).
     constraints: Constraints,
     prior: PriorChoice,
+    repair_share: f64,
+    split_trials: usize,
+    learn_start: bool,
 }
 
 impl Settings {
@@ -58,6 +61,9 @@ impl Settings {
             .outputs(self.outputs.clone())
             .constraints(self.constraints.clone())
             .priors(self.prior.clone())
+            .repair_share(self.repair_share)
+            .split_trials(self.split_trials)
+            .learn_start(self.learn_start)
     }
 
     /// The settings that describe a loaded model (fit settings at their defaults).
@@ -84,6 +90,9 @@ impl Settings {
             } else {
                 PriorChoice::Default
             },
+            repair_share: default.get_repair_share(),
+            split_trials: default.get_split_trials(),
+            learn_start: em.has_start(),
         }
     }
 }
@@ -199,6 +208,18 @@ fn prior_of(obj: &Bound<'_, PyAny>) -> Result<PriorChoice> {
     })
 }
 
+/// A Python `bool` (an int is not taken for one).
+fn boolean(obj: &Bound<'_, PyAny>, name: &str) -> Result<bool> {
+    obj.cast::<pyo3::types::PyBool>()
+        .map(|b| b.is_true())
+        .map_err(|_| {
+            Error::invalid(format!(
+                "{name} must be True or False, got {}",
+                convert::repr(obj)
+            ))
+        })
+}
+
 fn outputs_of(obj: &Bound<'_, PyAny>) -> Result<Vec<String>> {
     let bad = || {
         Error::invalid(format!(
@@ -219,6 +240,38 @@ fn outputs_of(obj: &Bound<'_, PyAny>) -> Result<Vec<String>> {
         ));
     }
     Ok(names)
+}
+
+/// The output indices of ``missing``: a list of output names or indices (or one name).
+fn missing_of(obj: &Bound<'_, PyAny>, outputs: &[String]) -> Result<Vec<usize>> {
+    let items: Vec<Bound<'_, PyAny>> = if obj.is_instance_of::<PyString>() {
+        vec![obj.clone()]
+    } else {
+        obj.try_iter()
+            .map_err(|_| {
+                Error::invalid(format!(
+                    "missing must be a list of output names or indices, got {}",
+                    convert::repr(obj)
+                ))
+            })?
+            .collect::<PyResult<Vec<_>>>()?
+    };
+    let mut idx = Vec::with_capacity(items.len());
+    for (i, item) in items.iter().enumerate() {
+        let o = if item.is_instance_of::<PyString>() {
+            let name = string(item, &format!("missing[{i}]"))?;
+            outputs.iter().position(|x| *x == name).ok_or_else(|| {
+                Error::invalid(format!(
+                    "missing[{i}] = {name:?} is not an output of the model (its outputs: {})",
+                    outputs.join(", ")
+                ))
+            })?
+        } else {
+            integer(item, &format!("missing[{i}]"), 0)? as usize
+        };
+        idx.push(o);
+    }
+    Ok(idx)
 }
 
 fn first_point_name(fp: FirstPoint) -> &'static str {
@@ -399,6 +452,9 @@ pub fn defaults_dict(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
     out.set_item("max_iter", d::MAX_ITER)?;
     out.set_item("tol", d::TOL)?;
     out.set_item("seed", d::SEED)?;
+    out.set_item("repair_share", d::REPAIR_SHARE)?;
+    out.set_item("split_trials", d::SPLIT_TRIALS)?;
+    out.set_item("learn_start", d::LEARN_START)?;
     Ok(out)
 }
 
@@ -420,7 +476,7 @@ fn write_atomic(path: &Path, text: &str) -> Result<()> {
 ///
 /// ``HmmLfm(n_states, n_forces=1, segment_len=20, times=(0.1, 5.1), first_point="condition",
 /// scale="max-abs", n_init=None, max_iter=100, tol=1e-6, seed=None, outputs=None, fix=None,
-/// tie=None, prior="default")``
+/// tie=None, prior="default", repair_share=0.25, split_trials=1, learn_start=True)``
 ///
 /// - ``n_states``: number of hidden states K (primitives).
 /// - ``n_forces``: latent forces Q per state.
@@ -443,6 +499,11 @@ fn write_atomic(path: &Path, text: &str) -> Result<()> {
 ///   ``["lengthscale"]`` (one lengthscale for all forces) or ``["spring[0],spring[1]"]``.
 /// - ``prior``: ``"default"`` (weak priors set from the data and ``times``; MAP-EM) or
 ///   ``"none"`` (maximum likelihood).
+/// - ``repair_share``: when EM converges with a state expecting fewer segments than this
+///   share of an even split, the state is re-seeded (``0`` turns repairs off; in [0, 1)).
+/// - ``split_trials``: rejected split trials per restart, at most (``0`` turns them off).
+/// - ``learn_start``: learn each state's distribution of a trajectory's first frame
+///   (condition mode), so the first frame is modelled and samples start from it.
 ///
 /// Every invalid input raises ``HmmLfmError`` (a ValueError) naming the argument. Fitting,
 /// decoding and sampling release the GIL. Parameters are in model units (data divided by
@@ -515,12 +576,13 @@ impl PyHmmLfm {
         signature = (
             n_states, n_forces = None, segment_len = None, times = None, first_point = None,
             scale = None, n_init = None, max_iter = None, tol = None, seed = None, outputs = None,
-            fix = None, tie = None, prior = None
+            fix = None, tie = None, prior = None, repair_share = None, split_trials = None,
+            learn_start = None
         ),
         text_signature = "(n_states, n_forces=1, segment_len=20, times=(0.1, 5.1), \
                           first_point='condition', scale='max-abs', n_init=None, max_iter=100, \
                           tol=1e-06, seed=None, outputs=None, fix=None, tie=None, \
-                          prior='default')"
+                          prior='default', repair_share=0.25, split_trials=1, learn_start=True)"
     )]
     #[allow(clippy::too_many_arguments)]
     fn new<'py>(
@@ -538,6 +600,9 @@ impl PyHmmLfm {
         fix: Option<&Bound<'py, PyAny>>,
         tie: Option<&Bound<'py, PyAny>>,
         prior: Option<&Bound<'py, PyAny>>,
+        repair_share: Option<&Bound<'py, PyAny>>,
+        split_trials: Option<&Bound<'py, PyAny>>,
+        learn_start: Option<&Bound<'py, PyAny>>,
     ) -> Result<Self> {
         let default = FitOptions::new();
         let given = |o: Option<&Bound<'py, PyAny>>| o.filter(|x| !x.is_none()).cloned();
@@ -574,6 +639,14 @@ impl PyHmmLfm {
                     .unwrap_or_default(),
             },
             prior: given(prior).map_or(Ok(default.get_priors().clone()), |x| prior_of(&x))?,
+            repair_share: given(repair_share)
+                .map_or(Ok(default.get_repair_share()), |x| real(&x, "repair_share"))?,
+            split_trials: given(split_trials).map_or(Ok(default.get_split_trials()), |x| {
+                count(&x, "split_trials", 0)
+            })?,
+            learn_start: given(learn_start).map_or(Ok(default.get_learn_start()), |x| {
+                boolean(&x, "learn_start")
+            })?,
         };
         settings.fit_options().check()?;
         Ok(Self {
@@ -762,6 +835,73 @@ impl PyHmmLfm {
         Ok(d)
     }
 
+    /// Predicts every frame and output of one (T, D) trajectory after conditioning on its
+    /// Viterbi path and every observed value; the outputs in ``missing`` (names or indices)
+    /// are treated as unobserved in every frame (``docs/model.md``, *Prediction*).
+    ///
+    /// Returns a dict: ``mean``, ``sd`` (of an observation, noise included) and
+    /// ``sd_noise_free``, float64 arrays of shape (F, D) in the data's units for the
+    /// F = N·(S−1)+1 frames the N segments cover; ``states`` (F,) int64, a frame shared by two
+    /// segments having the later one's state and prediction; ``segment_states`` (N,) the path
+    /// on the observed outputs; ``log_probability`` its log p(Y_observed, z*).
+    #[pyo3(signature = (Y, missing = None))]
+    #[allow(non_snake_case)]
+    fn predict_outputs<'py>(
+        &self,
+        py: Python<'py>,
+        Y: &Bound<'py, PyAny>,
+        missing: Option<&Bound<'py, PyAny>>,
+    ) -> Result<Bound<'py, PyDict>> {
+        let m = self.fitted()?;
+        let t = Self::trajectory_for(&m, Y, "Y")?;
+        let missing = match missing.filter(|x| !x.is_none()) {
+            Some(obj) => missing_of(obj, m.outputs())?,
+            None => Vec::new(),
+        };
+        let p = py.detach(|| m.predict_outputs(&t, &missing))?;
+        let (f, d) = (p.n_frames(), p.n_outputs);
+        let mat = |v: Vec<f64>| {
+            PyArray2::from_owned_array(
+                py,
+                Array2::from_shape_vec((f, d), v).expect("a row-major F × D buffer"),
+            )
+        };
+        let out = PyDict::new(py);
+        let states: Vec<i64> = p.states.iter().map(|&s| s as i64).collect();
+        let path: Vec<i64> = p.segment_states.iter().map(|&s| s as i64).collect();
+        out.set_item("mean", mat(p.mean))?;
+        out.set_item("sd", mat(p.sd))?;
+        out.set_item("sd_noise_free", mat(p.sd_noise_free))?;
+        out.set_item("states", PyArray1::from_vec(py, states))?;
+        out.set_item("segment_states", PyArray1::from_vec(py, path))?;
+        out.set_item("log_probability", p.log_probability)?;
+        Ok(out)
+    }
+
+    /// State ``state``'s covariance of one segment over every output and sample location,
+    /// ``c² K_yy`` in the data's squared units, as an (S·D, S·D) float64 array, entries
+    /// time-major (output d at sample location i is entry i·D + d). With ``conditional``, the
+    /// ((S−1)·D)² covariance of the samples after the first given the first (what condition
+    /// mode uses); with ``correlation``, correlations.
+    #[pyo3(signature = (state, conditional = false, correlation = false))]
+    fn covariance<'py>(
+        &self,
+        py: Python<'py>,
+        state: &Bound<'py, PyAny>,
+        conditional: bool,
+        correlation: bool,
+    ) -> Result<Bound<'py, PyArray2<f64>>> {
+        let m = self.fitted()?;
+        let k = integer(state, "state", 0)? as usize;
+        let c = m.segment_covariance(k, conditional)?;
+        let c = if correlation { c.to_correlation() } else { c };
+        let n = c.dim();
+        Ok(PyArray2::from_owned_array(
+            py,
+            Array2::from_shape_vec((n, n), c.matrix).expect("a row-major n × n buffer"),
+        ))
+    }
+
     /// Samples one trajectory of ``n_segments`` segments from the model, starting at 0.
     ///
     /// Returns ``(Y, states)``: Y of shape (n_segments·(S−1)+1, D) in the user's units (model
@@ -878,6 +1018,11 @@ impl PyHmmLfm {
                 }
                 .into_pyobject(py)?
                 .into_any(),
+                s.repair_share.into_pyobject(py)?.into_any(),
+                s.split_trials.into_pyobject(py)?.into_any(),
+                pyo3::types::PyBool::new(py, s.learn_start)
+                    .to_owned()
+                    .into_any(),
             ],
         )?;
         let state = me.current().map(|m| m.to_json());

@@ -95,6 +95,16 @@ class _ScoreDetails(TypedDict):
     per_frame: float
     per_segment: npt.NDArray[np.float64]
 
+class _OutputPrediction(TypedDict):
+    """What ``HmmLfm.predict_outputs`` returns (a plain dict at run time)."""
+
+    mean: npt.NDArray[np.float64]
+    sd: npt.NDArray[np.float64]
+    sd_noise_free: npt.NDArray[np.float64]
+    states: npt.NDArray[np.int64]
+    segment_states: npt.NDArray[np.int64]
+    log_probability: float
+
 @final
 class HmmLfm:
     """A hidden Markov model whose states are second-order latent force models.
@@ -120,6 +130,9 @@ class HmmLfm:
         fix: Optional[Mapping[str, float]] = None,
         tie: Optional[Sequence[Union[str, Sequence[str]]]] = None,
         prior: Literal["default", "none"] = "default",
+        repair_share: float = 0.25,
+        split_trials: int = 1,
+        learn_start: bool = True,
     ) -> "HmmLfm": ...
     def fit(
         self,
@@ -135,6 +148,14 @@ class HmmLfm:
         """log p(Y) of the data in their units, in the model's first_point mode."""
     def score_details(self, Y: _ArrayLike) -> _ScoreDetails:
         """score with the segments, frames and values it covers and per-segment figures."""
+    def predict_outputs(
+        self, Y: _ArrayLike, missing: Optional[Union[str, Sequence[Union[str, int]]]] = None
+    ) -> _OutputPrediction:
+        """Per-frame predictive mean and sd of every output, ``missing`` outputs unobserved."""
+    def covariance(
+        self, state: int, conditional: bool = False, correlation: bool = False
+    ) -> npt.NDArray[np.float64]:
+        """A state's covariance of one segment (time-major entries), the data's squared units."""
     def sample(
         self, n_segments: int, seed: Optional[int] = None
     ) -> Tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]:
