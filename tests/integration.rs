@@ -840,12 +840,18 @@ fn bad_input_fails_cleanly_with_one_line_naming_the_place() {
             "bone \"knee\", DOF rx: \"1.5x\" is not a number",
         ],
     );
-    let no_asf_dir = dir.join("noasf");
-    std::fs::create_dir(&no_asf_dir).expect("mkdir");
+    // no skeleton beside the file nor in its parent folder (`dir` has one, a level higher)
+    let no_asf_dir = dir.join("noasf").join("deeper");
+    std::fs::create_dir_all(&no_asf_dir).expect("mkdir");
     let lonely = write(&no_asf_dir, "lonely.amc", amc_text(40, |_, _| None));
     check(
         fit(&lonely, &["--joints", "knee"]),
-        &["lonely.amc: no ASF skeleton", "--asf"],
+        &[
+            "lonely.amc: no ASF skeleton",
+            "deeper or in its parent",
+            "noasf",
+            "--asf",
+        ],
     );
 
     // model JSON
@@ -1255,4 +1261,168 @@ fn covariance_writes_the_librarys_matrices() {
         &out,
         &["--state 3", "3 states"],
     );
+}
+
+#[test]
+fn classify_picks_the_generating_model_and_reports_the_confusion() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let orig = example("thesis_synthetic_model.json");
+    let mut json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&orig).expect("model")).expect("json");
+    for st in json["states"].as_array_mut().expect("states") {
+        for b in st["spring"].as_array_mut().expect("spring") {
+            *b = serde_json::json!(b.as_f64().expect("spring") * 4.0);
+        }
+    }
+    let stiff = tmp.path().join("stiff.json");
+    std::fs::write(&stiff, json.to_string()).expect("write");
+    let mut data = Vec::new();
+    for (name, model) in [("orig", &orig), ("stiff", &stiff)] {
+        let out = tmp.path().join(format!("{name}.csv"));
+        run_ok([
+            "sample".as_ref(),
+            model.as_os_str(),
+            "--segments".as_ref(),
+            "6".as_ref(),
+            "--sequences".as_ref(),
+            "4".as_ref(),
+            "--seed".as_ref(),
+            "3".as_ref(),
+            "-o".as_ref(),
+            out.as_os_str(),
+        ]);
+        data.push(out);
+    }
+    let labels = tmp.path().join("labels.csv");
+    let mut text = String::from("sequence,label\n");
+    for (f, name) in data.iter().zip(["orig", "stiff"]) {
+        for i in 0..4 {
+            text.push_str(&format!("{}#{i},{name}\n", f.display()));
+        }
+    }
+    std::fs::write(&labels, &text).expect("labels");
+    let out = tmp.path().join("classes.json");
+    let model_flag = |name: &str, p: &Path| format!("{name}={}", p.display());
+    let (mo, ms) = (model_flag("orig", &orig), model_flag("stiff", &stiff));
+    let o = hmmlfm()
+        .args(["classify", "--model", &mo, "--model", &ms])
+        .args(&data)
+        .arg("--labels")
+        .arg(&labels)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("accuracy 8 of 8"), "{}", stderr(&o));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).expect("read")).expect("json");
+    assert_eq!(v["models"], serde_json::json!(["orig", "stiff"]));
+    assert_eq!(v["accuracy"].as_f64(), Some(1.0));
+    assert_eq!(
+        v["confusion"]["counts"],
+        serde_json::json!([[4, 0], [0, 4]])
+    );
+    let results = v["results"].as_array().expect("results");
+    assert_eq!(results.len(), 8);
+    // the likelihoods are what `score` reports
+    let scores = run_ok([
+        "score".as_ref(),
+        stiff.as_os_str(),
+        data[1].as_os_str(),
+        "--format".as_ref(),
+        "json".as_ref(),
+    ]);
+    let scores: serde_json::Value = serde_json::from_str(&scores).expect("json");
+    for i in 0..4 {
+        let r = &results[4 + i];
+        assert_eq!(r["label"], "stiff");
+        assert_eq!(r["true_label"], "stiff");
+        assert_eq!(
+            r["log_likelihood"]["stiff"].as_f64(),
+            scores["sequences"][i]["log_likelihood"].as_f64()
+        );
+        let p: f64 = ["orig", "stiff"]
+            .iter()
+            .map(|n| r["posterior"][n].as_f64().expect("p"))
+            .sum();
+        assert!((p - 1.0).abs() < 1e-12);
+    }
+    // bad input: exit 2, one line, no output
+    let bad = tmp.path().join("bad.csv");
+    let joint = tmp.path().join("joint.json");
+    json["first_point"] = serde_json::json!("joint");
+    std::fs::write(&joint, json.to_string()).expect("write");
+    let mj = model_flag("joint", &joint);
+    let wrong_labels = tmp.path().join("wrong.csv");
+    std::fs::write(&wrong_labels, "sequence,label\nnowhere.csv,orig\n").expect("write");
+    let missing = format!("x={}", tmp.path().join("none.json").display());
+    let d0 = data[0].as_os_str();
+    let cases: Vec<(Vec<&std::ffi::OsStr>, Vec<&str>)> = vec![
+        (
+            vec![
+                "--model".as_ref(),
+                mo.as_ref(),
+                "--model".as_ref(),
+                mo.as_ref(),
+                d0,
+            ],
+            vec!["--model orig", "twice"],
+        ),
+        (
+            vec![
+                "--model".as_ref(),
+                mo.as_ref(),
+                "--model".as_ref(),
+                mj.as_ref(),
+                d0,
+            ],
+            vec!["--model joint", "first-point mode"],
+        ),
+        (
+            vec![
+                "--model".as_ref(),
+                mo.as_ref(),
+                "--model".as_ref(),
+                missing.as_ref(),
+                d0,
+            ],
+            vec!["none.json"],
+        ),
+        (
+            vec![
+                "--model".as_ref(),
+                mo.as_ref(),
+                "--model".as_ref(),
+                ms.as_ref(),
+                d0,
+                "--labels".as_ref(),
+                wrong_labels.as_os_str(),
+            ],
+            vec![
+                "wrong.csv",
+                "line 2",
+                "nowhere.csv",
+                "not one of the inputs",
+            ],
+        ),
+        (
+            vec![
+                "--model".as_ref(),
+                mo.as_ref(),
+                "--model".as_ref(),
+                ms.as_ref(),
+                d0,
+                "--class-prior".as_ref(),
+                "orig=0.5".as_ref(),
+            ],
+            vec!["--class-prior", "no prior for stiff"],
+        ),
+    ];
+    for (flags, expected) in cases {
+        let mut args: Vec<&std::ffi::OsStr> = vec!["classify".as_ref()];
+        args.extend(flags);
+        args.extend(["-o".as_ref(), bad.as_os_str()]);
+        bad_input(&args, &bad, &expected);
+    }
 }

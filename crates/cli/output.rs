@@ -503,3 +503,123 @@ pub fn covariances_json(
         states,
     })
 }
+
+/// The classification of one sequence.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClassifyResult {
+    /// `FILE` or `FILE#ID`.
+    pub sequence: String,
+    /// The index of its `--labels` label, if any.
+    pub true_label: Option<usize>,
+    /// What the library computed.
+    pub classification: lfm_kernel::Classification,
+}
+
+/// The confusion matrix of the labelled sequences.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Confusion {
+    /// `counts[true][chosen]`.
+    pub counts: Vec<Vec<usize>>,
+    /// Sequences whose chosen label is the true one.
+    pub right: usize,
+    /// Labelled sequences.
+    pub total: usize,
+    /// `right / total` (NaN without labelled sequences).
+    pub accuracy: f64,
+}
+
+impl Confusion {
+    /// Counts over the results that have a true label.
+    pub fn of(results: &[ClassifyResult], n_classes: usize) -> Self {
+        let mut counts = vec![vec![0; n_classes]; n_classes];
+        for r in results {
+            if let Some(t) = r.true_label {
+                counts[t][r.classification.label] += 1;
+            }
+        }
+        let right = (0..n_classes).map(|k| counts[k][k]).sum();
+        let total = counts.iter().flatten().sum();
+        Self {
+            counts,
+            right,
+            total,
+            accuracy: right as f64 / total as f64,
+        }
+    }
+}
+
+/// Classification CSV: `sequence,label,frames,` then per model `log_likelihood_<NAME>`,
+/// `per_frame_<NAME>`, `p_<NAME>`, and `true_label` with labels.
+pub fn classes_csv(results: &[ClassifyResult], names: &[String], labels: bool) -> Vec<u8> {
+    let mut header: Vec<String> = ["sequence", "label", "frames"].map(String::from).to_vec();
+    for n in names {
+        header.push(format!("log_likelihood_{n}"));
+        header.push(format!("per_frame_{n}"));
+        header.push(format!("p_{n}"));
+    }
+    if labels {
+        header.push("true_label".into());
+    }
+    let rows = results.iter().map(|r| {
+        let c = &r.classification;
+        let mut row = vec![
+            r.sequence.clone(),
+            names[c.label].clone(),
+            c.n_frames.to_string(),
+        ];
+        for k in 0..names.len() {
+            row.push(num(c.log_likelihood[k]));
+            row.push(num(c.per_frame[k]));
+            row.push(num(c.posterior[k]));
+        }
+        if labels {
+            row.push(r.true_label.map_or(String::new(), |t| names[t].clone()));
+        }
+        row
+    });
+    csv_bytes(&header, rows)
+}
+
+/// Classification JSON: `{"models", "results": [{"sequence", "label", "true_label"?,
+/// "frames", "log_likelihood": {NAME: …}, "per_frame": {…}, "posterior": {…}}],
+/// "confusion"?: {"labels", "counts"}, "accuracy"?}`.
+pub fn classes_json(
+    results: &[ClassifyResult],
+    names: &[String],
+    confusion: Option<&Confusion>,
+) -> Vec<u8> {
+    use serde_json::{Map, Value, json};
+    let by_name = |v: &[f64]| -> Value {
+        Value::Object(
+            names
+                .iter()
+                .zip(v)
+                .map(|(n, x)| (n.clone(), json!(x)))
+                .collect::<Map<String, Value>>(),
+        )
+    };
+    let res: Vec<Value> = results
+        .iter()
+        .map(|r| {
+            let c = &r.classification;
+            let mut o = json!({
+                "sequence": r.sequence,
+                "label": names[c.label],
+                "frames": c.n_frames,
+                "log_likelihood": by_name(&c.log_likelihood),
+                "per_frame": by_name(&c.per_frame),
+                "posterior": by_name(&c.posterior),
+            });
+            if let Some(t) = r.true_label {
+                o["true_label"] = json!(names[t]);
+            }
+            o
+        })
+        .collect();
+    let mut file = json!({"models": names, "results": res});
+    if let Some(c) = confusion {
+        file["confusion"] = json!({"labels": names, "counts": c.counts});
+        file["accuracy"] = json!(c.accuracy);
+    }
+    json_bytes(&file)
+}

@@ -109,16 +109,13 @@ def test_nan_position_is_reported(thesis_model):
 @pytest.mark.parametrize(
     "data, message",
     [
-        ([], "list_of_arrays must be a list of (T, D) arrays, got an empty sequence"),
-        (good(), "got a single 2-D array: pass [Y] to fit one trajectory"),
-        (3, "list_of_arrays must be a list of (T, D) arrays, got int"),
-        ("abc", "list_of_arrays must be a list of (T, D) arrays, got str"),
-        ([good(), good(40, 3)], "list_of_arrays[1] has 3 columns (outputs), expected 4 (like "
-                                "list_of_arrays[0])"),
-        ([good(), good(12)], "list_of_arrays[1] has 12 frames (rows), fewer than one segment of "
-                             "20 frames"),
-        ([good(), np.full((40, 4), np.nan)], "list_of_arrays[1] must contain finite numbers"),
-        ([good(), "x"], "list_of_arrays[1] must be a 2-D array of real numbers"),
+        ([], "X is empty: expected a (T, D) array or a list of them"),
+        (3, "X must be a 2-D array of real numbers"),
+        ("abc", "X must be a 2-D array of real numbers"),
+        ([good(), good(40, 3)], "X[1] has 3 columns (outputs), expected 4 (like X[0])"),
+        ([good(), good(12)], "X[1] has 12 frames (rows), fewer than one segment of 20 frames"),
+        ([good(), np.full((40, 4), np.nan)], "X[1] must contain finite numbers"),
+        ([good(), "x"], "X[1] must be a 2-D array of real numbers"),
         ([np.zeros((40, 4))], "zero variance"),
     ],
 )

@@ -21,7 +21,7 @@ def test_fit_then_segment_recovers_the_sampled_states(thesis_model):
     train, _ = sample_set(thesis_model, 6, 20, seed=101)
     test, truth = sample_set(thesis_model, 5, 20, seed=201)
     model = hmmlfm.HmmLfm(n_states=3, seed=0)  # library defaults otherwise
-    report = model.fit(train)
+    report = model.fit(train).fit_report_
     assert report["termination"] in ("converged", "max-iter")
     assert len(report["history"]) == report["iterations"] + 1
     # MAP-EM: the log-likelihood plus the log prior never decreases between repairs (a repair
@@ -52,7 +52,7 @@ def test_the_callback_sees_every_iteration_and_nothing_is_printed(thesis_model, 
     train, _ = sample_set(thesis_model, 2, 8, seed=5)
     calls = []
     model = hmmlfm.HmmLfm(3, n_init=2, max_iter=4, seed=1)
-    report = model.fit(train, callback=calls.append)
+    report = model.fit(train, callback=calls.append).fit_report_
     assert set(calls[0]) == {"restart", "iteration", "log_likelihood", "objective",
                              "relative_improvement"}
     assert calls[0]["iteration"] == 0 and calls[0]["relative_improvement"] is None
@@ -87,7 +87,7 @@ def test_a_callback_returning_false_stops_the_fit(thesis_model, capfd):
         return p["iteration"] < 2  # False at iteration 2
 
     model = hmmlfm.HmmLfm(3, n_init=3, max_iter=50, tol=0.0, seed=1)
-    report = model.fit(train, callback=callback)
+    report = model.fit(train, callback=callback).fit_report_
     # restarts run in parallel and report interleaved; nothing is reported after the False,
     # so no restart is seen past iteration 2 (not 3 × 50 iterations)
     assert seen[-1][1] == 2 and max(i for _, i in seen) == 2
@@ -102,7 +102,7 @@ def test_a_callback_returning_false_stops_the_fit(thesis_model, capfd):
     assert out == "" and err == "", "no panic text, nothing printed"
     # None (a callback without a return) and other values go on
     report = hmmlfm.HmmLfm(3, n_init=1, max_iter=2, tol=0.0, seed=1).fit(
-        train, callback=lambda p: None)
+        train, callback=lambda p: None).fit_report_
     assert report["termination"] == "max-iter"
 
 
@@ -348,7 +348,7 @@ def test_fixed_and_tied_parameters_and_maximum_likelihood(thesis_model):
     model = hmmlfm.HmmLfm(3, scale="none", n_init=1, max_iter=5, seed=2,
                           fix={"sensitivity": 1.0, "states[0].damper[1]": 2.5},
                           tie=["noise_var"])
-    report = model.fit(train)
+    report = model.fit(train).fit_report_
     assert np.all(model.sensitivity == 1.0)
     assert model.damper[0, 1] == 2.5
     assert np.all(model.noise_var == model.noise_var[:, :1])
@@ -359,7 +359,7 @@ def test_fixed_and_tied_parameters_and_maximum_likelihood(thesis_model):
     again = pickle.loads(pickle.dumps(model))
     assert json.loads(again.to_json())["constraints"] == json.loads(model.to_json())["constraints"]
     ml = hmmlfm.HmmLfm(3, n_init=1, max_iter=3, seed=2, prior="none")
-    r = ml.fit(train)
+    r = ml.fit(train).fit_report_
     assert r["log_prior"] == 0.0 and r["objective_history"] == r["history"]
     assert "priors" not in json.loads(ml.to_json())
     for kwargs, message in [
@@ -431,7 +431,7 @@ def test_repairs_split_trials_and_the_learned_start_are_constructor_arguments(th
     train, _ = sample_set(thesis_model, 3, 12, seed=5)
     m = hmmlfm.HmmLfm(3, n_init=1, max_iter=5, learn_start=False, split_trials=0,
                       repair_share=0.0)
-    report = m.fit(train)
+    report = m.fit(train).fit_report_
     assert report["repairs"] == [] and report["restarts"][0]["rejected_splits"] == 0
     assert "start" not in json.loads(m.to_json())
     with_start = hmmlfm.HmmLfm(3, n_init=1, max_iter=5)
@@ -446,3 +446,39 @@ def test_repairs_split_trials_and_the_learned_start_are_constructor_arguments(th
                           ({"learn_start": 1}, "learn_start must be True or False")]:
         with pytest.raises(hmmlfm.HmmLfmError, match=match):
             hmmlfm.HmmLfm(2, **kwargs)
+
+
+def test_classify_picks_the_generating_model_with_bayes_rule(thesis_model):
+    doc = thesis_model_dict()
+    for st in doc["states"]:
+        st["spring"] = [4.0 * b for b in st["spring"]]
+    stiff = hmmlfm.HmmLfm.from_json(json.dumps(doc))
+    models = {"orig": thesis_model, "stiff": stiff}
+    ys = [thesis_model.sample(6, seed=s)[0] for s in range(3)] + \
+         [stiff.sample(6, seed=s)[0] for s in range(3)]
+    out = hmmlfm.classify(models, ys)
+    assert [r["label"] for r in out] == ["orig"] * 3 + ["stiff"] * 3
+    for r, y in zip(out, ys):
+        assert r["log_likelihood"]["orig"] == thesis_model.score(y)
+        assert r["log_likelihood"]["stiff"] == stiff.score(y)
+        assert abs(sum(r["posterior"].values()) - 1.0) < 1e-12
+        assert r["n_frames"] == thesis_model.score_details(y)["n_frames"]
+    # one array, pairs instead of a dict, and a prior that decides a close call
+    close_doc = thesis_model_dict()
+    for st in close_doc["states"]:
+        st["spring"] = [1.02 * b for b in st["spring"]]
+    close = hmmlfm.HmmLfm.from_json(json.dumps(close_doc))
+    y = thesis_model.sample(1, seed=9)[0]
+    r = hmmlfm.classify([("a", thesis_model), ("b", close)], y)
+    assert len(r) == 1
+    lr = r[0]["log_likelihood"]["a"] - r[0]["log_likelihood"]["b"]
+    w = hmmlfm.classify([("a", thesis_model), ("b", close)], [y], class_prior={"a": 1.0, "b": 3.0})
+    odds = np.log(w[0]["posterior"]["a"] / w[0]["posterior"]["b"])
+    assert abs(odds - (lr - np.log(3.0))) < 1e-9
+    with pytest.raises(hmmlfm.HmmLfmError, match="no entry for"):
+        hmmlfm.classify(models, ys, class_prior={"orig": 1.0})
+    joint_doc = thesis_model_dict(first_point="joint")
+    with pytest.raises(hmmlfm.HmmLfmError, match="first-point mode"):
+        hmmlfm.classify({"a": thesis_model, "b": hmmlfm.HmmLfm.from_json(json.dumps(joint_doc))}, ys)
+    with pytest.raises(hmmlfm.HmmLfmError, match="not fitted"):
+        hmmlfm.classify({"a": thesis_model, "b": hmmlfm.HmmLfm(3)}, ys)

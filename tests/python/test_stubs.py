@@ -21,14 +21,18 @@ def test_the_package_ships_stubs_and_py_typed():
 def test_signatures_are_those_of_the_spec():
     sig = lambda f: str(inspect.signature(f))  # noqa: E731
     assert sig(hmmlfm.HmmLfm) == (
-        "(n_states, n_forces=1, segment_len=20, times=(0.1, 5.1), first_point='condition', "
+        "(n_states=None, n_forces=1, segment_len=20, times=(0.1, 5.1), first_point='condition', "
         "scale='max-abs', n_init=None, max_iter=100, tol=1e-06, seed=None, outputs=None, "
         "fix=None, tie=None, prior='default', repair_share=0.25, split_trials=1, "
-        "learn_start=True)")
+        "learn_start=True, n_components=None)")
     assert sig(hmmlfm.lfm_covariance) == "(spring, damper, sensitivity, lengthscale, t, tp=None)"
+    assert sig(hmmlfm.classify) == "(models, Ys, class_prior=None)"
     m = hmmlfm.HmmLfm
-    assert sig(m.fit) == "(self, /, list_of_arrays, callback=None)"
-    assert sig(m.segment) == sig(m.posteriors) == sig(m.score) == "(self, /, Y)"
+    assert sig(m.fit) == "(self, /, X, lengths=None, callback=None)"
+    assert sig(m.predict) == sig(m.predict_proba) == sig(m.score_samples) == "(self, /, X, lengths=None)"
+    assert sig(m.decode) == "(self, /, X, lengths=None, algorithm='viterbi')"
+    assert sig(m.segment) == sig(m.posteriors) == "(self, /, Y)"
+    assert sig(m.score) == "(self, /, Y, lengths=None)"
     assert sig(m.sample) == "(self, /, n_segments, seed=None)"
     assert sig(m.predict_outputs) == "(self, /, Y, missing=None)"
     assert sig(m.covariance) == "(self, /, state, conditional=False, correlation=False)"

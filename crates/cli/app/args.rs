@@ -77,6 +77,9 @@ pub enum Command {
     /// Each state's covariance of one segment (all outputs × sample locations).
     #[command(long_about = COVARIANCE_ABOUT, after_help = COVARIANCE_EXAMPLES)]
     Covariance(CovarianceArgs),
+    /// Classify trajectories: which of several models explains each one best.
+    #[command(long_about = CLASSIFY_ABOUT, after_help = CLASSIFY_EXAMPLES)]
+    Classify(ClassifyArgs),
 }
 
 const FIT_ABOUT: &str = "\
@@ -152,6 +155,30 @@ Examples:
   hmmlfm covariance examples/thesis_synthetic_model.json --state 0 -o k0.csv
   hmmlfm covariance model.json --conditional --correlation -o corr.json";
 
+const CLASSIFY_ABOUT: &str = "\
+Classify trajectories with one model per class: the log-likelihood of each sequence under each
+model in the data's units, per frame, the posterior over the models p(model | Y) ∝
+p(model) p(Y | model), and the label of largest posterior.
+
+The models must score the same values: the same outputs in the same order, segment length,
+first-point mode, and all or none with a learned start (fit them with the same flags apart from
+the data). Outputs default to the models' outputs.
+
+Writes CSV `sequence,label,frames,` then `log_likelihood_<NAME>`, `per_frame_<NAME>` and
+`p_<NAME>` for each model in the order given (with --labels also `true_label`), or with --format
+json {\"models\", \"results\": [{\"sequence\", \"label\", \"frames\", \"log_likelihood\": {NAME: …},
+\"per_frame\": {NAME: …}, \"posterior\": {NAME: …}}], \"confusion\", \"accuracy\"}. With --labels FILE
+(CSV `sequence,label`, sequences named as in the results: the path as given, `#name` for a CSV's
+sequences), the confusion matrix (rows: true label, columns: chosen) and the accuracy over the
+labelled sequences are printed and written to the JSON.";
+
+const CLASSIFY_EXAMPLES: &str = "\
+Examples:
+  hmmlfm classify --model walk=walk.json --model run=run.json 35_16.amc 35_28.amc
+  hmmlfm classify --model s07=07.json --model s35=35.json trials/*.amc --labels truth.csv \\
+      -o classes.json
+  hmmlfm classify --model a=a.json --model b=b.json data.csv --class-prior a=0.9,b=0.1";
+
 const SAMPLE_ABOUT: &str = "\
 Draw trajectories from a model.
 
@@ -219,7 +246,8 @@ pub struct InputArgs {
     pub joints: Option<Vec<String>>,
     /// The ASF skeleton of the AMC files, e.g. `--asf data/07/07.asf`.
     ///
-    /// Default: the single `*.asf` file in each AMC file's folder.
+    /// Default: the single `*.asf` file in each AMC file's folder, or in its parent folder when
+    /// there is none beside it (e.g. trials in a `trimmed/` subfolder).
     #[arg(long, value_name = "FILE")]
     pub asf: Option<PathBuf>,
     /// Leading frames to drop: N for every file, or N1,N2,… one per input file, e.g.
@@ -614,6 +642,61 @@ pub struct CovarianceArgs {
     /// Output format (default: json when -o ends in .json, else csv), e.g. `--format json`.
     #[arg(long, value_enum, value_name = "FORMAT")]
     pub format: Option<FormatArg>,
+}
+
+/// `hmmlfm classify`.
+#[derive(Debug, Args)]
+pub struct ClassifyArgs {
+    /// A class and its model (repeatable, at least two make a choice), e.g.
+    /// `--model walk=walk.json`.
+    #[arg(long = "model", value_name = "NAME=MODEL.json", required = true, value_parser = parse_named_model)]
+    pub models: Vec<(String, PathBuf)>,
+    /// Trajectories to classify: CSV or `.amc` files.
+    #[arg(required = true, value_name = "FILES")]
+    pub files: Vec<PathBuf>,
+    /// Prior probabilities of the classes, every model named once (normalised; default
+    /// uniform), e.g. `--class-prior walk=0.7,run=0.3`.
+    #[arg(long, value_name = "NAME=P,…", value_delimiter = ',', value_parser = parse_class_prior)]
+    pub class_prior: Vec<(String, f64)>,
+    /// True labels, CSV `sequence,label`, for the confusion matrix and accuracy, e.g.
+    /// `--labels truth.csv`.
+    #[arg(long, value_name = "FILE")]
+    pub labels: Option<PathBuf>,
+    /// Write the classification here (default: stdout), e.g. `-o classes.csv`.
+    #[arg(short, long, value_name = "FILE")]
+    pub output: Option<PathBuf>,
+    /// Output format (default: json when -o ends in .json, else csv), e.g. `--format json`.
+    #[arg(long, value_enum, value_name = "FORMAT")]
+    pub format: Option<FormatArg>,
+    /// Worker threads (default: one per core); results do not depend on it, e.g. `--threads 2`.
+    #[arg(long, value_name = "N", value_parser = positive)]
+    pub threads: Option<usize>,
+    #[command(flatten)]
+    pub input: InputArgs,
+}
+
+/// `NAME=PATH` of `--model`.
+fn parse_named_model(s: &str) -> Result<(String, PathBuf), String> {
+    match s.split_once('=') {
+        Some((name, path)) if !name.trim().is_empty() && !path.is_empty() => {
+            Ok((name.trim().to_string(), PathBuf::from(path)))
+        }
+        _ => Err(format!(
+            "{s:?}: expected NAME=MODEL.json, e.g. walk=walk.json"
+        )),
+    }
+}
+
+/// `NAME=P` of `--class-prior`.
+fn parse_class_prior(s: &str) -> Result<(String, f64), String> {
+    let bad = || format!("{s:?}: expected NAME=P with P a positive number, e.g. walk=0.7");
+    let (name, p) = s.split_once('=').ok_or_else(bad)?;
+    match p.trim().parse::<f64>() {
+        Ok(p) if p > 0.0 && p.is_finite() && !name.trim().is_empty() => {
+            Ok((name.trim().to_string(), p))
+        }
+        _ => Err(bad()),
+    }
 }
 
 /// What one row of `score` is about.

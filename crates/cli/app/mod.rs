@@ -3,6 +3,7 @@
 #![allow(clippy::print_stdout, clippy::print_stderr)]
 
 mod args;
+mod classify;
 mod common;
 mod covariance;
 mod fit;
@@ -44,5 +45,6 @@ fn run(command: Command) -> Result<(), CliError> {
         Command::Score(a) => score::run(score::Config::new(a)?),
         Command::Predict(a) => predict::run(predict::Config::new(a)?),
         Command::Covariance(a) => covariance::run(a),
+        Command::Classify(a) => classify::run(classify::Config::new(a)?),
     }
 }

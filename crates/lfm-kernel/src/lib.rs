@@ -115,6 +115,8 @@ pub use kernel::{KernelEval, Layout, grid_points, kff, kff_grid, kyy, kyy_grid, 
 pub use params::{LfmParams, NoiseVar};
 
 #[cfg(feature = "model")]
+pub mod classify;
+#[cfg(feature = "model")]
 pub mod constraints;
 #[cfg(feature = "model")]
 pub mod emission;
@@ -131,6 +133,8 @@ mod prediction;
 #[cfg(feature = "model")]
 mod trajectory;
 
+#[cfg(feature = "model")]
+pub use classify::{Classification, classify};
 #[cfg(feature = "model")]
 pub use constraints::{Constraints, ParamPath, Prior, PriorChoice};
 #[cfg(feature = "model")]

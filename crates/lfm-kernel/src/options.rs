@@ -105,6 +105,10 @@ pub enum FitOption {
     Start,
     /// `missing` / `--missing` (outputs treated as unobserved).
     Missing,
+    /// `models` / `--model` (the models compared by a classification).
+    Models,
+    /// `class_prior` / `--class-prior`.
+    ClassPrior,
 }
 
 impl FitOption {
@@ -133,6 +137,8 @@ impl FitOption {
             Self::Segments => "segments",
             Self::Start => "start",
             Self::Missing => "missing",
+            Self::Models => "models",
+            Self::ClassPrior => "class_prior",
         }
     }
 
@@ -158,6 +164,8 @@ impl FitOption {
             Self::Outputs => "--columns/--joints",
             Self::Segments => "--segments",
             Self::Missing => "--missing",
+            Self::Models => "--model",
+            Self::ClassPrior => "--class-prior",
             other => other.name(),
         }
     }

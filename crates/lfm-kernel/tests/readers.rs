@@ -154,3 +154,34 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn the_skeleton_is_found_beside_the_trial_or_in_its_parent_folder() {
+    use lfm_kernel::io::find_asf;
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let subject = tmp.path().join("35");
+    let trimmed = subject.join("trimmed");
+    std::fs::create_dir_all(&trimmed).unwrap();
+    let asf = subject.join("35.asf");
+    std::fs::write(&asf, "").unwrap();
+    let amc = trimmed.join("35_02.amc");
+    std::fs::write(&amc, "").unwrap();
+    // from the parent folder
+    assert_eq!(
+        find_asf(&amc, None).unwrap().canonicalize().unwrap(),
+        asf.canonicalize().unwrap()
+    );
+    // one beside the trial wins
+    let own = trimmed.join("own.asf");
+    std::fs::write(&own, "").unwrap();
+    assert_eq!(find_asf(&amc, None).unwrap(), own);
+    // several beside it: an error listing them, even with one in the parent
+    std::fs::write(trimmed.join("other.asf"), "").unwrap();
+    let e = find_asf(&amc, None).unwrap_err().to_string();
+    assert!(
+        e.contains("several ASF skeletons") && e.contains("own.asf"),
+        "{e}"
+    );
+    // an explicit one is taken as given
+    assert_eq!(find_asf(&amc, Some(&asf)).unwrap(), asf);
+}

@@ -104,6 +104,7 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 ///
 /// - ``HmmLfm``: fit, segment, posteriors, score, sample, save/load (model JSON), pickling.
 /// - ``lfm_covariance``: the noise-free LFM covariance K_ff on a time-major interleaved grid.
+/// - ``classify``: the model of each class that explains each trajectory best.
 /// - ``HmmLfmError``: raised for invalid inputs (a ValueError).
 ///
 /// The native part of the package: `python/hmmlfm/__init__.py` re-exports it as `hmmlfm`.
@@ -114,5 +115,6 @@ fn hmmlfm_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<model::PyHmmLfm>()?;
     m.add("DEFAULTS", model::defaults_dict(m.py())?)?;
     m.add_function(wrap_pyfunction!(kernel::lfm_covariance, m)?)?;
+    m.add_function(wrap_pyfunction!(model::classify, m)?)?;
     Ok(())
 }

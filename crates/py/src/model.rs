@@ -208,6 +208,107 @@ fn prior_of(obj: &Bound<'_, PyAny>) -> Result<PriorChoice> {
     })
 }
 
+/// The segment (of `n_segments` with `segment_len` frames) a frame belongs to: a frame
+/// shared by two segments to the later one, trailing frames to the last.
+fn frame_segment(frame: usize, n_segments: usize, segment_len: usize) -> usize {
+    (frame / (segment_len - 1)).min(n_segments - 1)
+}
+
+/// hmmlearn's `X, lengths`, or a list of arrays, as trajectories. `X` a (T, D) array is one
+/// trajectory, or with `lengths` (frame counts summing to T) several concatenated; `X` a list
+/// of (T_i, D) arrays is one trajectory each (then `lengths` must be None). Returns them and
+/// whether `X` was a list.
+fn sequences_of(
+    x: &Bound<'_, PyAny>,
+    name: &str,
+    lengths: Option<&Bound<'_, PyAny>>,
+    n_outputs: Option<(usize, &str)>,
+    segment_len: usize,
+) -> Result<(Vec<Trajectory>, bool)> {
+    let lengths = lengths.filter(|l| !l.is_none());
+    let is_2d = x.getattr("ndim").and_then(|n| n.extract::<usize>()).ok() == Some(2);
+    // a list of trajectories: a Python list or tuple whose first item is a 2-D array or a
+    // list of rows (not a row of numbers)
+    let seq_like = |o: &Bound<'_, PyAny>| {
+        o.is_instance_of::<pyo3::types::PyList>() || o.is_instance_of::<pyo3::types::PyTuple>()
+    };
+    let ndim = |o: &Bound<'_, PyAny>| o.getattr("ndim").and_then(|n| n.extract::<usize>()).ok();
+    let nested_2d = seq_like(x)
+        && x.get_item(0).ok().is_some_and(|first| {
+            ndim(&first) == Some(2)
+                || (seq_like(&first)
+                    && first
+                        .get_item(0)
+                        .ok()
+                        .is_some_and(|row| seq_like(&row) || ndim(&row).is_some_and(|n| n >= 1)))
+        });
+    let empty = !is_2d && !x.is_instance_of::<PyString>() && x.len().ok() == Some(0);
+    if empty {
+        return Err(Error::invalid(format!(
+            "{name} is empty: expected a (T, D) array or a list of them (at least one trajectory)"
+        )));
+    }
+    if !is_2d && nested_2d {
+        if lengths.is_some() {
+            return Err(Error::invalid(
+                "lengths goes with one (T, D) array of concatenated trajectories, not with a \
+                 list of arrays",
+            ));
+        }
+        let mut out: Vec<Trajectory> = Vec::new();
+        for (i, item) in x.try_iter()?.enumerate() {
+            let item = item?;
+            let first_like = format!("like {name}[0]");
+            let like = out
+                .first()
+                .map(|t: &Trajectory| (t.n_outputs(), first_like.as_str()))
+                .or(n_outputs);
+            out.push(trajectory(
+                &item,
+                &format!("{name}[{i}]"),
+                like,
+                segment_len,
+            )?);
+        }
+        return Ok((out, true));
+    }
+    let Some(lengths) = lengths else {
+        return Ok((vec![trajectory(x, name, n_outputs, segment_len)?], false));
+    };
+    let all = trajectory(x, name, n_outputs, 1)?;
+    let mut counts = Vec::new();
+    for (i, l) in lengths
+        .try_iter()
+        .map_err(|_| Error::invalid("lengths must be a list of frame counts or None"))?
+        .enumerate()
+    {
+        counts.push(count(&l?, &format!("lengths[{i}]"), 1)?);
+    }
+    let total: usize = counts.iter().sum();
+    if total != all.n_frames() {
+        return Err(Error::invalid(format!(
+            "lengths sum to {total} frames but {name} has {}",
+            all.n_frames()
+        )));
+    }
+    let d = all.n_outputs();
+    let mut out = Vec::with_capacity(counts.len());
+    let mut start = 0;
+    for (i, &n) in counts.iter().enumerate() {
+        if n < segment_len {
+            return Err(Error::invalid(format!(
+                "lengths[{i}] = {n} frames, fewer than one segment of {segment_len} frames"
+            )));
+        }
+        out.push(Trajectory::new(
+            d,
+            all.as_slice()[start * d..(start + n) * d].to_vec(),
+        )?);
+        start += n;
+    }
+    Ok((out, false))
+}
+
 /// A Python `bool` (an int is not taken for one).
 fn boolean(obj: &Bound<'_, PyAny>, name: &str) -> Result<bool> {
     obj.cast::<pyo3::types::PyBool>()
@@ -513,6 +614,8 @@ pub struct PyHmmLfm {
     settings: Settings,
     /// The fitted model (replaced whole by `fit` and `__setstate__`; read by everything else).
     model: Mutex<Option<Arc<HmmLfm>>>,
+    /// The report of the last `fit` (`fit_report_`).
+    report: Mutex<Option<Py<PyDict>>>,
 }
 
 impl PyHmmLfm {
@@ -520,6 +623,7 @@ impl PyHmmLfm {
         Self {
             settings: Settings::of_model(&model),
             model: Mutex::new(Some(Arc::new(model))),
+            report: Mutex::new(None),
         }
     }
 
@@ -556,6 +660,71 @@ impl PyHmmLfm {
         )
     }
 
+    /// `X, lengths` (or a list of arrays) as trajectories for the fitted `model`.
+    fn sequences_for(
+        &self,
+        model: &HmmLfm,
+        x: &Bound<'_, PyAny>,
+        name: &str,
+        lengths: Option<&Bound<'_, PyAny>>,
+    ) -> Result<Vec<Trajectory>> {
+        let like = format!("the model's outputs {}", model.outputs().join(", "));
+        Ok(sequences_of(
+            x,
+            name,
+            lengths,
+            Some((model.emission().n_outputs(), like.as_str())),
+            model.emission().segment_len(),
+        )?
+        .0)
+    }
+
+    /// The result of `f` for `y` (a (T, D) array), or the list of its results for a list of
+    /// them.
+    fn each<'py>(
+        &self,
+        py: Python<'py>,
+        y: &Bound<'py, PyAny>,
+        f: impl Fn(Python<'py>, &HmmLfm, &Trajectory) -> Result<Bound<'py, PyAny>>,
+    ) -> Result<Bound<'py, PyAny>> {
+        let m = self.fitted()?;
+        let (ts, listed) = {
+            let like = format!("the model's outputs {}", m.outputs().join(", "));
+            sequences_of(
+                y,
+                "Y",
+                None,
+                Some((m.emission().n_outputs(), like.as_str())),
+                m.emission().segment_len(),
+            )?
+        };
+        if listed {
+            let items = ts
+                .iter()
+                .map(|t| f(py, &m, t))
+                .collect::<Result<Vec<_>>>()?;
+            Ok(pyo3::types::PyList::new(py, items)?.into_any())
+        } else {
+            f(py, &m, &ts[0])
+        }
+    }
+
+    fn details_dict<'py>(
+        py: Python<'py>,
+        m: &HmmLfm,
+        t: &Trajectory,
+    ) -> Result<Bound<'py, PyDict>> {
+        let s = py.detach(|| m.score_details(t))?;
+        let d = PyDict::new(py);
+        d.set_item("log_likelihood", s.log_likelihood)?;
+        d.set_item("n_segments", s.n_segments)?;
+        d.set_item("n_frames", s.n_frames)?;
+        d.set_item("n_values", s.n_values)?;
+        d.set_item("per_frame", s.per_frame())?;
+        d.set_item("per_segment", PyArray1::from_vec(py, s.per_segment))?;
+        Ok(d)
+    }
+
     fn per_state<'py>(
         &self,
         py: Python<'py>,
@@ -574,19 +743,20 @@ impl PyHmmLfm {
     #[new]
     #[pyo3(
         signature = (
-            n_states, n_forces = None, segment_len = None, times = None, first_point = None,
+            n_states = None, n_forces = None, segment_len = None, times = None, first_point = None,
             scale = None, n_init = None, max_iter = None, tol = None, seed = None, outputs = None,
             fix = None, tie = None, prior = None, repair_share = None, split_trials = None,
-            learn_start = None
+            learn_start = None, n_components = None
         ),
-        text_signature = "(n_states, n_forces=1, segment_len=20, times=(0.1, 5.1), \
+        text_signature = "(n_states=None, n_forces=1, segment_len=20, times=(0.1, 5.1), \
                           first_point='condition', scale='max-abs', n_init=None, max_iter=100, \
                           tol=1e-06, seed=None, outputs=None, fix=None, tie=None, \
-                          prior='default', repair_share=0.25, split_trials=1, learn_start=True)"
+                          prior='default', repair_share=0.25, split_trials=1, learn_start=True, \
+                          n_components=None)"
     )]
     #[allow(clippy::too_many_arguments)]
     fn new<'py>(
-        n_states: &Bound<'py, PyAny>,
+        n_states: Option<&Bound<'py, PyAny>>,
         n_forces: Option<&Bound<'py, PyAny>>,
         segment_len: Option<&Bound<'py, PyAny>>,
         times: Option<&Bound<'py, PyAny>>,
@@ -603,16 +773,37 @@ impl PyHmmLfm {
         repair_share: Option<&Bound<'py, PyAny>>,
         split_trials: Option<&Bound<'py, PyAny>>,
         learn_start: Option<&Bound<'py, PyAny>>,
+        n_components: Option<&Bound<'py, PyAny>>,
     ) -> Result<Self> {
         let default = FitOptions::new();
         let given = |o: Option<&Bound<'py, PyAny>>| o.filter(|x| !x.is_none()).cloned();
+        // hmmlearn's name for the number of states is accepted too
+        let n_states = match (given(n_states), given(n_components)) {
+            (Some(a), None) => count(&a, "n_states", 0)?,
+            (None, Some(b)) => count(&b, "n_components", 0)?,
+            (Some(a), Some(b)) => {
+                let (a, b) = (count(&a, "n_states", 0)?, count(&b, "n_components", 0)?);
+                if a != b {
+                    return Err(Error::invalid(format!(
+                        "n_states={a} and n_components={b} disagree: give one of them"
+                    )));
+                }
+                a
+            }
+            (None, None) => {
+                return Err(Error::invalid(
+                    "the number of states is required: HmmLfm(n_states) or \
+                     HmmLfm(n_components=K)",
+                ));
+            }
+        };
         let tol = match given(tol) {
             Some(t) => real(&t, "tol")?,
             None => default.get_tol(),
         };
         let settings = Settings {
             // types here; ranges in FitOptions::check, below, with every other option
-            n_states: count(n_states, "n_states", 0)?,
+            n_states,
             n_forces: given(n_forces)
                 .map_or(Ok(default.get_n_forces()), |x| count(&x, "n_forces", 0))?,
             segment_len: given(segment_len).map_or(Ok(default.get_segment_len()), |x| {
@@ -652,11 +843,14 @@ impl PyHmmLfm {
         Ok(Self {
             settings,
             model: Mutex::new(None),
+            report: Mutex::new(None),
         })
     }
 
-    /// Fits the model to a list of trajectories, each a (T_i, D) array (T_i >= segment_len),
-    /// replacing any previous fit.
+    /// Fits the model to trajectories, replacing any previous fit, and returns the model
+    /// (hmmlearn's convention; the report is ``fit_report_``). ``X`` is a list of (T_i, D)
+    /// arrays, or one (T, D) array: one trajectory, or with ``lengths`` (frame counts summing
+    /// to T) several concatenated. Every trajectory needs at least ``segment_len`` frames.
     ///
     /// ``callback``, if given, is called after every EM iteration of every restart with a dict
     /// ``{"restart", "iteration", "log_likelihood", "objective", "relative_improvement"}``
@@ -666,7 +860,7 @@ impl PyHmmLfm {
     /// stopped model is kept (``fit_info["termination"] == "stopped"``) and the exception then
     /// propagates.
     ///
-    /// Returns the fit report: a dict with ``log_likelihood`` (of the data in their units),
+    /// The fit report (``fit_report_``) is a dict with ``log_likelihood`` (of the data in their units),
     /// ``n_values`` (values the density covers), ``iterations``, ``termination``
     /// (``"converged"``, ``"max-iter"``, ``"stopped"``, ``"objective-decreased"`` or
     /// ``"m-step-failed"``), ``history`` (log-likelihood after every iteration, the first entry
@@ -682,45 +876,18 @@ impl PyHmmLfm {
     /// ``iteration``, ``state``, ``responsibility``, ``donor``, ``segments``, ``moved``,
     /// ``objective_before``, ``objective_after``, ``split`` — an accepted split trial rather
     /// than the repair of a collapsed state), ``warnings`` and ``seed``.
-    #[pyo3(signature = (list_of_arrays, callback = None))]
+    #[pyo3(signature = (X, lengths = None, callback = None))]
+    #[allow(non_snake_case)]
     fn fit<'py>(
-        &self,
-        py: Python<'py>,
-        list_of_arrays: &Bound<'py, PyAny>,
+        slf: &Bound<'py, Self>,
+        X: &Bound<'py, PyAny>,
+        lengths: Option<&Bound<'py, PyAny>>,
         callback: Option<&Bound<'py, PyAny>>,
-    ) -> Result<Bound<'py, PyDict>> {
-        let expected = "list_of_arrays must be a list of (T, D) arrays";
-        let is_ndarray = list_of_arrays
-            .getattr("ndim")
-            .and_then(|n| n.extract::<usize>())
-            .ok();
-        if is_ndarray == Some(2) {
-            return Err(Error::invalid(format!(
-                "{expected}, got a single 2-D array: pass [Y] to fit one trajectory"
-            )));
-        }
-        if list_of_arrays.is_instance_of::<PyString>() {
-            return Err(Error::invalid(format!("{expected}, got str")));
-        }
-        let iter = list_of_arrays.try_iter().map_err(|_| {
-            Error::invalid(format!("{expected}, got {}", type_name(list_of_arrays)))
-        })?;
-        let s = self.settings.segment_len;
-        let mut trajs: Vec<Trajectory> = Vec::new();
-        for (i, item) in iter.enumerate() {
-            let item = item?;
-            let name = format!("list_of_arrays[{i}]");
-            let first = trajs
-                .first()
-                .map(|t: &Trajectory| (t.n_outputs(), "like list_of_arrays[0]"));
-            trajs.push(trajectory(&item, &name, first, s)?);
-        }
-        if trajs.is_empty() {
-            return Err(Error::invalid(format!(
-                "{expected}, got an empty sequence (at least one trajectory is needed)"
-            )));
-        }
-        if let Some(o) = &self.settings.outputs
+    ) -> Result<Bound<'py, Self>> {
+        let py = slf.py();
+        let me = slf.get();
+        let (trajs, _) = sequences_of(X, "X", lengths, None, me.settings.segment_len)?;
+        if let Some(o) = &me.settings.outputs
             && o.len() != trajs[0].n_outputs()
         {
             return Err(Error::invalid(format!(
@@ -739,7 +906,7 @@ impl PyHmmLfm {
             }
             None => None,
         };
-        let options = self.settings.fit_options();
+        let options = me.settings.fit_options();
         // The callback runs between EM iterations on this thread. A callback that returns
         // False stops the fit cleanly (termination "stopped"); one that raises (or Ctrl-C)
         // stops it the same way, and the exception is raised once the stopped model is kept.
@@ -757,57 +924,185 @@ impl PyHmmLfm {
             })
         });
         let (model, report) = fitted?;
+        let d = report_dict(py, &model, &report)?;
+        *me.report.lock().expect("report lock") = Some(d.unbind());
+        me.set(model);
         if let Some(e) = failure {
-            self.set(model);
             return Err(Error::Python(e));
         }
-
-        let d = report_dict(py, &model, &report)?;
-        self.set(model);
-        Ok(d)
+        Ok(slf.clone())
     }
 
-    /// The Viterbi segmentation of one (T, D) trajectory: an int64 array with one state per
-    /// segment (N = (T - 1) // (S - 1) entries; trailing frames are dropped).
-    #[pyo3(signature = (Y))]
+    /// The report of the last ``fit`` (``None`` before one): the dict described in ``fit``.
+    #[getter]
     #[allow(non_snake_case)]
-    fn segment<'py>(
+    fn fit_report_(&self, py: Python<'_>) -> Option<Py<PyDict>> {
+        self.report
+            .lock()
+            .expect("report lock")
+            .as_ref()
+            .map(|d| d.clone_ref(py))
+    }
+
+    /// The most likely state of every frame (hmmlearn's ``predict``): ``X`` is a (T, D) array
+    /// (several trajectories concatenated when ``lengths`` gives their frame counts) or a list
+    /// of arrays; the result is an int64 array with one state per frame, in order. A frame is
+    /// given the Viterbi state of its segment; a frame shared by two segments belongs to the
+    /// later one, and frames after the last whole segment to the last segment.
+    #[pyo3(signature = (X, lengths = None))]
+    #[allow(non_snake_case)]
+    fn predict<'py>(
         &self,
         py: Python<'py>,
-        Y: &Bound<'py, PyAny>,
+        X: &Bound<'py, PyAny>,
+        lengths: Option<&Bound<'py, PyAny>>,
     ) -> Result<Bound<'py, PyArray1<i64>>> {
-        let m = self.fitted()?;
-        let t = Self::trajectory_for(&m, Y, "Y")?;
-        let seg = py.detach(|| m.segment(&t))?;
-        let states: Vec<i64> = seg.states.iter().map(|&s| s as i64).collect();
-        Ok(PyArray1::from_vec(py, states))
+        Ok(self.decode(py, X, lengths, "viterbi")?.1)
     }
 
-    /// Posterior state probabilities of every segment of one (T, D) trajectory: an (N, K)
-    /// float64 array whose rows sum to 1.
-    #[pyo3(signature = (Y))]
+    /// Posterior state probabilities of every frame (hmmlearn's ``predict_proba``): a
+    /// (frames, K) float64 array, each frame with its segment's posterior (frames assigned as
+    /// in ``predict``). ``X`` and ``lengths`` as in ``predict``.
+    #[pyo3(signature = (X, lengths = None))]
     #[allow(non_snake_case)]
-    fn posteriors<'py>(
+    fn predict_proba<'py>(
         &self,
         py: Python<'py>,
-        Y: &Bound<'py, PyAny>,
+        X: &Bound<'py, PyAny>,
+        lengths: Option<&Bound<'py, PyAny>>,
     ) -> Result<Bound<'py, PyArray2<f64>>> {
-        let m = self.fitted()?;
-        let t = Self::trajectory_for(&m, Y, "Y")?;
-        let g = py.detach(|| m.posteriors(&t))?;
-        let a = Array2::from_shape_vec((g.rows(), g.cols()), g.into_vec())
-            .expect("a row-major N × K buffer");
-        Ok(PyArray2::from_owned_array(py, a))
+        Ok(self.score_samples(py, X, lengths)?.1)
     }
 
-    /// ``log p(Y)`` of one (T, D) trajectory: the log density of the data in their own units
-    /// (the model's ``input_scale`` accounted for), in the model's ``first_point`` mode.
+    /// hmmlearn's ``score_samples``: ``(log p(X), posteriors)`` with the log-likelihood of all
+    /// trajectories (the data's units) and the per-frame posteriors of ``predict_proba``.
+    #[pyo3(signature = (X, lengths = None))]
+    #[allow(non_snake_case)]
+    fn score_samples<'py>(
+        &self,
+        py: Python<'py>,
+        X: &Bound<'py, PyAny>,
+        lengths: Option<&Bound<'py, PyAny>>,
+    ) -> Result<(f64, Bound<'py, PyArray2<f64>>)> {
+        let m = self.fitted()?;
+        let ts = self.sequences_for(&m, X, "X", lengths)?;
+        let k = m.n_states();
+        let (total, rows) = py.detach(|| -> Result<(f64, Vec<f64>)> {
+            let mut total = 0.0;
+            let mut rows = Vec::new();
+            for t in &ts {
+                total += m.score(t)?;
+                let g = m.posteriors(t)?;
+                for f in 0..t.n_frames() {
+                    rows.extend_from_slice(g.row(frame_segment(
+                        f,
+                        g.rows(),
+                        m.emission().segment_len(),
+                    )));
+                }
+            }
+            Ok((total, rows))
+        })?;
+        let n = rows.len() / k;
+        let a = Array2::from_shape_vec((n, k), rows).expect("a row-major frames × K buffer");
+        Ok((total, PyArray2::from_owned_array(py, a)))
+    }
+
+    /// hmmlearn's ``decode``: ``(log_prob, states)`` with one state per frame (frames
+    /// assigned as in ``predict``). ``algorithm="viterbi"``: the Viterbi path and its
+    /// ``log p(X, z*)``; ``"map"``: each frame's most probable state and ``log p(X)``.
+    #[pyo3(signature = (X, lengths = None, algorithm = "viterbi"))]
+    #[allow(non_snake_case)]
+    fn decode<'py>(
+        &self,
+        py: Python<'py>,
+        X: &Bound<'py, PyAny>,
+        lengths: Option<&Bound<'py, PyAny>>,
+        algorithm: &str,
+    ) -> Result<(f64, Bound<'py, PyArray1<i64>>)> {
+        let m = self.fitted()?;
+        let map = match algorithm {
+            "viterbi" => false,
+            "map" => true,
+            other => {
+                return Err(Error::invalid(format!(
+                    "algorithm must be \"viterbi\" or \"map\", got {other:?}"
+                )));
+            }
+        };
+        let ts = self.sequences_for(&m, X, "X", lengths)?;
+        let s = m.emission().segment_len();
+        let (total, states) = py.detach(|| -> Result<(f64, Vec<i64>)> {
+            let mut total = 0.0;
+            let mut states = Vec::new();
+            for t in &ts {
+                let per_segment: Vec<usize> = if map {
+                    total += m.score(t)?;
+                    let g = m.posteriors(t)?;
+                    (0..g.rows())
+                        .map(|n| {
+                            let row = g.row(n);
+                            (0..row.len())
+                                .max_by(|&a, &b| row[a].total_cmp(&row[b]).then(b.cmp(&a)))
+                                .expect("K > 0")
+                        })
+                        .collect()
+                } else {
+                    let v = m.segment(t)?;
+                    total += v.log_probability;
+                    v.states
+                };
+                states.extend(
+                    (0..t.n_frames())
+                        .map(|f| per_segment[frame_segment(f, per_segment.len(), s)] as i64),
+                );
+            }
+            Ok((total, states))
+        })?;
+        Ok((total, PyArray1::from_vec(py, states)))
+    }
+
+    /// The Viterbi segmentation of a (T, D) trajectory: an int64 array with one state per
+    /// segment (N = (T - 1) // (S - 1) entries; trailing frames are dropped). A list of
+    /// trajectories gives a list of arrays.
     #[pyo3(signature = (Y))]
     #[allow(non_snake_case)]
-    fn score(&self, py: Python<'_>, Y: &Bound<'_, PyAny>) -> Result<f64> {
+    fn segment<'py>(&self, py: Python<'py>, Y: &Bound<'py, PyAny>) -> Result<Bound<'py, PyAny>> {
+        self.each(py, Y, |py, m, t| {
+            let seg = py.detach(|| m.segment(t))?;
+            let states: Vec<i64> = seg.states.iter().map(|&s| s as i64).collect();
+            Ok(PyArray1::from_vec(py, states).into_any())
+        })
+    }
+
+    /// Posterior state probabilities of every segment of a (T, D) trajectory: an (N, K)
+    /// float64 array whose rows sum to 1 (a list of them for a list of trajectories).
+    #[pyo3(signature = (Y))]
+    #[allow(non_snake_case)]
+    fn posteriors<'py>(&self, py: Python<'py>, Y: &Bound<'py, PyAny>) -> Result<Bound<'py, PyAny>> {
+        self.each(py, Y, |py, m, t| {
+            let g = py.detach(|| m.posteriors(t))?;
+            let a = Array2::from_shape_vec((g.rows(), g.cols()), g.into_vec())
+                .expect("a row-major N × K buffer");
+            Ok(PyArray2::from_owned_array(py, a).into_any())
+        })
+    }
+
+    /// ``log p(Y)`` of a (T, D) trajectory: the log density of the data in their own units
+    /// (the model's ``input_scale`` accounted for), in the model's ``first_point`` mode. As in
+    /// hmmlearn, ``X`` may hold several trajectories (``lengths``, or a list): their sum.
+    #[pyo3(signature = (Y, lengths = None))]
+    #[allow(non_snake_case)]
+    fn score(
+        &self,
+        py: Python<'_>,
+        Y: &Bound<'_, PyAny>,
+        lengths: Option<&Bound<'_, PyAny>>,
+    ) -> Result<f64> {
         let m = self.fitted()?;
-        let t = Self::trajectory_for(&m, Y, "Y")?;
-        Ok(py.detach(|| m.score(&t))?)
+        let ts = self.sequences_for(&m, Y, "Y", lengths)?;
+        py.detach(|| ts.iter().map(|t| m.score(t)).sum::<Result<f64, _>>())
+            .map_err(Into::into)
     }
 
     /// ``score`` with what it covers: a dict with ``log_likelihood`` (the data's units),
@@ -821,18 +1116,10 @@ impl PyHmmLfm {
         &self,
         py: Python<'py>,
         Y: &Bound<'py, PyAny>,
-    ) -> Result<Bound<'py, PyDict>> {
-        let m = self.fitted()?;
-        let t = Self::trajectory_for(&m, Y, "Y")?;
-        let s = py.detach(|| m.score_details(&t))?;
-        let d = PyDict::new(py);
-        d.set_item("log_likelihood", s.log_likelihood)?;
-        d.set_item("n_segments", s.n_segments)?;
-        d.set_item("n_frames", s.n_frames)?;
-        d.set_item("n_values", s.n_values)?;
-        d.set_item("per_frame", s.per_frame())?;
-        d.set_item("per_segment", PyArray1::from_vec(py, s.per_segment))?;
-        Ok(d)
+    ) -> Result<Bound<'py, PyAny>> {
+        self.each(py, Y, |py, m, t| {
+            Ok(Self::details_dict(py, m, t)?.into_any())
+        })
     }
 
     /// Predicts every frame and output of one (T, D) trajectory after conditioning on its
@@ -851,31 +1138,32 @@ impl PyHmmLfm {
         py: Python<'py>,
         Y: &Bound<'py, PyAny>,
         missing: Option<&Bound<'py, PyAny>>,
-    ) -> Result<Bound<'py, PyDict>> {
+    ) -> Result<Bound<'py, PyAny>> {
         let m = self.fitted()?;
-        let t = Self::trajectory_for(&m, Y, "Y")?;
         let missing = match missing.filter(|x| !x.is_none()) {
             Some(obj) => missing_of(obj, m.outputs())?,
             None => Vec::new(),
         };
-        let p = py.detach(|| m.predict_outputs(&t, &missing))?;
-        let (f, d) = (p.n_frames(), p.n_outputs);
-        let mat = |v: Vec<f64>| {
-            PyArray2::from_owned_array(
-                py,
-                Array2::from_shape_vec((f, d), v).expect("a row-major F × D buffer"),
-            )
-        };
-        let out = PyDict::new(py);
-        let states: Vec<i64> = p.states.iter().map(|&s| s as i64).collect();
-        let path: Vec<i64> = p.segment_states.iter().map(|&s| s as i64).collect();
-        out.set_item("mean", mat(p.mean))?;
-        out.set_item("sd", mat(p.sd))?;
-        out.set_item("sd_noise_free", mat(p.sd_noise_free))?;
-        out.set_item("states", PyArray1::from_vec(py, states))?;
-        out.set_item("segment_states", PyArray1::from_vec(py, path))?;
-        out.set_item("log_probability", p.log_probability)?;
-        Ok(out)
+        self.each(py, Y, |py, m, t| {
+            let p = py.detach(|| m.predict_outputs(t, &missing))?;
+            let (f, d) = (p.n_frames(), p.n_outputs);
+            let mat = |v: Vec<f64>| {
+                PyArray2::from_owned_array(
+                    py,
+                    Array2::from_shape_vec((f, d), v).expect("a row-major F × D buffer"),
+                )
+            };
+            let out = PyDict::new(py);
+            let states: Vec<i64> = p.states.iter().map(|&s| s as i64).collect();
+            let path: Vec<i64> = p.segment_states.iter().map(|&s| s as i64).collect();
+            out.set_item("mean", mat(p.mean))?;
+            out.set_item("sd", mat(p.sd))?;
+            out.set_item("sd_noise_free", mat(p.sd_noise_free))?;
+            out.set_item("states", PyArray1::from_vec(py, states))?;
+            out.set_item("segment_states", PyArray1::from_vec(py, path))?;
+            out.set_item("log_probability", p.log_probability)?;
+            Ok(out.into_any())
+        })
     }
 
     /// State ``state``'s covariance of one segment over every output and sample location,
@@ -1143,6 +1431,26 @@ impl PyHmmLfm {
         Ok(PyArray2::from_owned_array(py, arr))
     }
 
+    /// hmmlearn's name for ``n_states``.
+    #[getter]
+    fn n_components(&self) -> usize {
+        self.n_states()
+    }
+
+    /// hmmlearn's name for ``initial_probs``: π, shape (K,).
+    #[getter]
+    #[allow(non_snake_case)]
+    fn startprob_<'py>(&self, py: Python<'py>) -> Result<Bound<'py, PyArray1<f64>>> {
+        self.initial_probs(py)
+    }
+
+    /// hmmlearn's name for ``transition_matrix``: A, shape (K, K).
+    #[getter]
+    #[allow(non_snake_case)]
+    fn transmat_<'py>(&self, py: Python<'py>) -> Result<Bound<'py, PyArray2<f64>>> {
+        self.transition_matrix(py)
+    }
+
     /// Springs B of every state and output, shape (K, D).
     #[getter]
     fn spring<'py>(&self, py: Python<'py>) -> Result<Bound<'py, PyArray2<f64>>> {
@@ -1184,4 +1492,138 @@ impl PyHmmLfm {
         let m = self.fitted()?;
         Ok(m.fit_info().map(|f| fit_info_dict(py, f)).transpose()?)
     }
+}
+
+/// Classifies trajectories with one model per class (``docs/model.md``, *Classification*).
+///
+/// ``models``: a dict ``{name: HmmLfm}`` (or a list of ``(name, HmmLfm)`` pairs), fitted, that
+/// score the same values (same outputs, segment length, first-point mode, learned start or
+/// none). ``Ys``: a list of (T, D) arrays, or one. ``class_prior``: ``{name: p}`` for every
+/// model (positive, normalised; ``None``: uniform).
+///
+/// Returns one dict per trajectory: ``label`` (the name of largest posterior),
+/// ``log_likelihood``, ``per_frame`` and ``posterior`` (dicts by name; log-likelihoods in the
+/// data's units) and ``n_frames`` (frames scored).
+#[pyfunction]
+#[pyo3(signature = (models, Ys, class_prior = None))]
+#[allow(non_snake_case)]
+pub fn classify<'py>(
+    py: Python<'py>,
+    models: &Bound<'py, PyAny>,
+    Ys: &Bound<'py, PyAny>,
+    class_prior: Option<&Bound<'py, PyAny>>,
+) -> Result<Vec<Bound<'py, PyDict>>> {
+    let pairs: Vec<(Bound<'py, PyAny>, Bound<'py, PyAny>)> = match models.cast::<PyDict>() {
+        Ok(d) => d.iter().collect(),
+        Err(_) => {
+            let bad = || {
+                Error::invalid(format!(
+                    "models must be a dict {{name: HmmLfm}} or a list of (name, HmmLfm) pairs, \
+                     got {}",
+                    convert::repr(models)
+                ))
+            };
+            let mut v = Vec::new();
+            for item in models.try_iter().map_err(|_| bad())? {
+                let item = item?;
+                let (a, b): (Bound<'py, PyAny>, Bound<'py, PyAny>) =
+                    item.extract().map_err(|_| bad())?;
+                v.push((a, b));
+            }
+            v
+        }
+    };
+    let mut names: Vec<String> = Vec::with_capacity(pairs.len());
+    let mut fitted: Vec<Arc<HmmLfm>> = Vec::with_capacity(pairs.len());
+    for (i, (name, model)) in pairs.iter().enumerate() {
+        let name = string(name, &format!("models name {i}"))?;
+        if names.contains(&name) {
+            return Err(Error::invalid(format!(
+                "models: the name {name:?} is given twice"
+            )));
+        }
+        let m = model.cast::<PyHmmLfm>().map_err(|_| {
+            Error::invalid(format!(
+                "models[{name:?}] must be an HmmLfm, got {}",
+                type_name(model)
+            ))
+        })?;
+        fitted.push(m.get().fitted()?);
+        names.push(name);
+    }
+    let prior = match class_prior.filter(|p| !p.is_none()) {
+        None => None,
+        Some(p) => {
+            let d = p.cast::<PyDict>().map_err(|_| {
+                Error::invalid(format!(
+                    "class_prior must be a dict {{name: p}} or None, got {}",
+                    convert::repr(p)
+                ))
+            })?;
+            let mut v = vec![None; names.len()];
+            for (k, x) in d.iter() {
+                let k = string(&k, "class_prior key")?;
+                let Some(i) = names.iter().position(|n| *n == k) else {
+                    return Err(Error::invalid(format!(
+                        "class_prior[{k:?}]: not one of the models ({})",
+                        names.join(", ")
+                    )));
+                };
+                v[i] = Some(real(&x, &format!("class_prior[{k:?}]"))?);
+            }
+            if let Some(i) = v.iter().position(Option::is_none) {
+                return Err(Error::invalid(format!(
+                    "class_prior has no entry for {:?}; give one for every model or None",
+                    names[i]
+                )));
+            }
+            Some(
+                v.into_iter()
+                    .map(|x| x.expect("checked"))
+                    .collect::<Vec<f64>>(),
+            )
+        }
+    };
+    let refs: Vec<&HmmLfm> = fitted.iter().map(|m| m.as_ref()).collect();
+    lfm_kernel::classify::check_comparable(&refs)?;
+    let first = refs.first().copied();
+    let one = Ys.getattr("ndim").and_then(|n| n.extract::<usize>()).ok() == Some(2);
+    let items: Vec<Bound<'py, PyAny>> = if one {
+        vec![Ys.clone()]
+    } else {
+        Ys.try_iter()
+            .map_err(|_| Error::invalid("Ys must be a (T, D) array or a list of them"))?
+            .collect::<PyResult<_>>()?
+    };
+    let mut trajectories = Vec::with_capacity(items.len());
+    if let Some(m) = first {
+        for (i, y) in items.iter().enumerate() {
+            trajectories.push(PyHmmLfm::trajectory_for(m, y, &format!("Ys[{i}]"))?);
+        }
+    }
+    let results = py.detach(|| {
+        trajectories
+            .iter()
+            .map(|t| lfm_kernel::classify(&refs, t, prior.as_deref()))
+            .collect::<Result<Vec<_>, _>>()
+    })?;
+    let by_name = |v: &[f64]| -> Result<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        for (n, x) in names.iter().zip(v) {
+            d.set_item(n, x)?;
+        }
+        Ok(d)
+    };
+    results
+        .iter()
+        .map(|c| {
+            let d = PyDict::new(py);
+            d.set_item("label", &names[c.label])?;
+            d.set_item("log_likelihood", by_name(&c.log_likelihood)?)?;
+            d.set_item("per_frame", by_name(&c.per_frame)?)?;
+            d.set_item("posterior", by_name(&c.posterior)?)?;
+            d.set_item("n_frames", c.n_frames)?;
+            Ok(d)
+        })
+        .collect()
 }

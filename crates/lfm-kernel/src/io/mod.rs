@@ -105,7 +105,8 @@ pub struct ReadOptions {
     /// `bone.dof` / bone names (all its DOFs). `None`: every non-reserved CSV column, every
     /// AMC channel.
     pub selection: Option<Vec<String>>,
-    /// The ASF skeleton of the AMC files (default: the single `*.asf` beside each `.amc`).
+    /// The ASF skeleton of the AMC files (default: the single `*.asf` beside each `.amc`, or
+    /// in its parent folder when there is none beside it; [`find_asf`]).
     pub asf: Option<PathBuf>,
     /// Leading frames to drop.
     pub skip_frames: SkipFrames,
@@ -263,10 +264,13 @@ fn read_bytes(path: &Path) -> Result<Vec<u8>, ReadError> {
     std::fs::read(path).map_err(|e| ReadError::io(path, "read it", &e))
 }
 
-/// The ASF of an AMC file: `explicit`, or the single `*.asf` in the AMC's folder.
+/// The ASF of an AMC file: `explicit`, or the single `*.asf` in the AMC's folder, or, when
+/// that folder has none, the single `*.asf` in its parent (trials kept in a `trimmed/` or
+/// similar subfolder of the subject's folder).
 ///
 /// # Errors
-/// No or several `*.asf` files there (the message lists them and points at `--asf`).
+/// No `*.asf` in either folder (the message names both and points at `--asf`), or several in
+/// the first folder that has any (the message lists them).
 pub fn find_asf(amc: &Path, explicit: Option<&Path>) -> Result<PathBuf, ReadError> {
     if let Some(p) = explicit {
         return Ok(p.to_path_buf());
@@ -275,40 +279,51 @@ pub fn find_asf(amc: &Path, explicit: Option<&Path>) -> Result<PathBuf, ReadErro
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    let entries = std::fs::read_dir(&dir).map_err(|e| ReadError::io(&dir, "list it", &e))?;
-    let mut found: Vec<PathBuf> = entries
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .filter(|p| {
-            p.extension()
-                .and_then(|e| e.to_str())
-                .is_some_and(|e| e.eq_ignore_ascii_case("asf"))
-                && p.is_file()
-        })
-        .collect();
-    found.sort();
-    match found.len() {
-        1 => Ok(found.remove(0)),
-        0 => Err(ReadError::in_file(
-            &amc.display().to_string(),
-            format!(
-                "no ASF skeleton (*.asf) in {}; pass one with --asf FILE",
-                dir.display()
-            ),
-        )),
-        _ => Err(ReadError::in_file(
-            &amc.display().to_string(),
-            format!(
-                "several ASF skeletons in {} ({}); choose one with --asf FILE",
-                dir.display(),
-                found
-                    .iter()
-                    .map(|p| p.display().to_string())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            ),
-        )),
+    let parent = match dir.canonicalize() {
+        Ok(d) => d.parent().map(Path::to_path_buf),
+        Err(_) => None,
+    };
+    let mut looked = Vec::new();
+    for folder in std::iter::once(dir).chain(parent) {
+        let entries =
+            std::fs::read_dir(&folder).map_err(|e| ReadError::io(&folder, "list it", &e))?;
+        let mut found: Vec<PathBuf> = entries
+            .filter_map(Result::ok)
+            .map(|e| e.path())
+            .filter(|p| {
+                p.extension()
+                    .and_then(|e| e.to_str())
+                    .is_some_and(|e| e.eq_ignore_ascii_case("asf"))
+                    && p.is_file()
+            })
+            .collect();
+        found.sort();
+        match found.len() {
+            0 => looked.push(folder.display().to_string()),
+            1 => return Ok(found.remove(0)),
+            _ => {
+                return Err(ReadError::in_file(
+                    &amc.display().to_string(),
+                    format!(
+                        "several ASF skeletons in {} ({}); choose one with --asf FILE",
+                        folder.display(),
+                        found
+                            .iter()
+                            .map(|p| p.display().to_string())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                ));
+            }
+        }
     }
+    Err(ReadError::in_file(
+        &amc.display().to_string(),
+        format!(
+            "no ASF skeleton (*.asf) in {}; pass one with --asf FILE",
+            looked.join(" or in its parent ")
+        ),
+    ))
 }
 
 /// Reads one AMC file with its skeleton, selecting `selection` (all channels without one).

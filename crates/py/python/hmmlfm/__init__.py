@@ -10,11 +10,12 @@ Segment movement data (joint angles, robot joints) into motor primitives:
 - ``HmmLfm``: fit, segment, posteriors, score, sample, JSON (``to_json``, ``from_json``,
   ``load``, ``save``) and pickling.
 - ``lfm_covariance``: the noise-free LFM covariance K_ff on a time-major interleaved grid.
+- ``classify``: one model per class; the label, likelihoods and posterior of each trajectory.
 - ``HmmLfmError``: raised for every invalid input (a ``ValueError`` subclass).
 
 The mathematics is the Rust crate ``lfm-kernel``; this package is a thin layer over it.
 """
 
-from ._hmmlfm import DEFAULTS, HmmLfm, HmmLfmError, __version__, lfm_covariance
+from ._hmmlfm import DEFAULTS, HmmLfm, HmmLfmError, __version__, classify, lfm_covariance
 
-__all__ = ["DEFAULTS", "HmmLfm", "HmmLfmError", "lfm_covariance", "__version__"]
+__all__ = ["DEFAULTS", "HmmLfm", "HmmLfmError", "classify", "lfm_covariance", "__version__"]

@@ -7,7 +7,7 @@ import numpy as np
 import numpy.typing as npt
 
 __version__: str
-__all__ = ["DEFAULTS", "HmmLfm", "HmmLfmError", "lfm_covariance", "__version__"]
+__all__ = ["DEFAULTS", "HmmLfm", "HmmLfmError", "classify", "lfm_covariance", "__version__"]
 
 DEFAULTS: dict[str, Any]
 """The library's default of every constructor argument."""
@@ -116,7 +116,7 @@ class HmmLfm:
 
     def __new__(
         cls,
-        n_states: int,
+        n_states: Optional[int] = None,
         n_forces: int = 1,
         segment_len: int = 20,
         times: Tuple[float, float] = (0.1, 5.1),
@@ -133,24 +133,58 @@ class HmmLfm:
         repair_share: float = 0.25,
         split_trials: int = 1,
         learn_start: bool = True,
+        n_components: Optional[int] = None,
     ) -> "HmmLfm": ...
     def fit(
         self,
-        list_of_arrays: Sequence[_ArrayLike],
+        X: Union[_ArrayLike, Sequence[_ArrayLike]],
+        lengths: Optional[Sequence[int]] = None,
         callback: Optional[Callable[[_Progress], object]] = None,
-    ) -> _FitReport:
-        """Fits the model to trajectories, each a (T_i, D) array; returns the fit report."""
-    def segment(self, Y: _ArrayLike) -> npt.NDArray[np.int64]:
+    ) -> "HmmLfm":
+        """Fits to trajectories (a list, or one array split by ``lengths``); returns self."""
+    @property
+    def fit_report_(self) -> Optional[_FitReport]:
+        """The report of the last fit."""
+    def predict(
+        self, X: Union[_ArrayLike, Sequence[_ArrayLike]], lengths: Optional[Sequence[int]] = None
+    ) -> npt.NDArray[np.int64]:
+        """The Viterbi state of every frame (a shared frame belongs to the later segment)."""
+    def predict_proba(
+        self, X: Union[_ArrayLike, Sequence[_ArrayLike]], lengths: Optional[Sequence[int]] = None
+    ) -> npt.NDArray[np.float64]:
+        """Posterior state probabilities of every frame, shape (frames, K)."""
+    def score_samples(
+        self, X: Union[_ArrayLike, Sequence[_ArrayLike]], lengths: Optional[Sequence[int]] = None
+    ) -> Tuple[float, npt.NDArray[np.float64]]:
+        """(log p(X), per-frame posteriors)."""
+    def decode(
+        self,
+        X: Union[_ArrayLike, Sequence[_ArrayLike]],
+        lengths: Optional[Sequence[int]] = None,
+        algorithm: Literal["viterbi", "map"] = "viterbi",
+    ) -> Tuple[float, npt.NDArray[np.int64]]:
+        """(log probability, one state per frame)."""
+    def segment(
+        self, Y: Union[_ArrayLike, Sequence[_ArrayLike]]
+    ) -> Union[npt.NDArray[np.int64], list[npt.NDArray[np.int64]]]:
         """The Viterbi state of every segment of a (T, D) trajectory, shape (N,)."""
-    def posteriors(self, Y: _ArrayLike) -> npt.NDArray[np.float64]:
+    def posteriors(
+        self, Y: Union[_ArrayLike, Sequence[_ArrayLike]]
+    ) -> Union[npt.NDArray[np.float64], list[npt.NDArray[np.float64]]]:
         """Posterior state probabilities of every segment, shape (N, K)."""
-    def score(self, Y: _ArrayLike) -> float:
+    def score(
+        self, Y: Union[_ArrayLike, Sequence[_ArrayLike]], lengths: Optional[Sequence[int]] = None
+    ) -> float:
         """log p(Y) of the data in their units, in the model's first_point mode."""
-    def score_details(self, Y: _ArrayLike) -> _ScoreDetails:
+    def score_details(
+        self, Y: Union[_ArrayLike, Sequence[_ArrayLike]]
+    ) -> Union[_ScoreDetails, list[_ScoreDetails]]:
         """score with the segments, frames and values it covers and per-segment figures."""
     def predict_outputs(
-        self, Y: _ArrayLike, missing: Optional[Union[str, Sequence[Union[str, int]]]] = None
-    ) -> _OutputPrediction:
+        self,
+        Y: Union[_ArrayLike, Sequence[_ArrayLike]],
+        missing: Optional[Union[str, Sequence[Union[str, int]]]] = None,
+    ) -> Union[_OutputPrediction, list[_OutputPrediction]]:
         """Per-frame predictive mean and sd of every output, ``missing`` outputs unobserved."""
     def covariance(
         self, state: int, conditional: bool = False, correlation: bool = False
@@ -196,6 +230,15 @@ class HmmLfm:
     def sample_locations(self) -> npt.NDArray[np.float64]:
         """χ, shape (S,)."""
     @property
+    def n_components(self) -> int:
+        """hmmlearn's name for n_states."""
+    @property
+    def startprob_(self) -> npt.NDArray[np.float64]:
+        """hmmlearn's name for initial_probs."""
+    @property
+    def transmat_(self) -> npt.NDArray[np.float64]:
+        """hmmlearn's name for transition_matrix."""
+    @property
     def initial_probs(self) -> npt.NDArray[np.float64]:
         """π, shape (K,)."""
     @property
@@ -228,3 +271,19 @@ def lfm_covariance(
     tp: Optional[_ArrayLike] = None,
 ) -> npt.NDArray[np.float64]:
     """Noise-free K_ff, shape (len(t)*D, len(tp)*D), row i*D + d = output d at t[i]."""
+
+class _Classification(TypedDict):
+    """One entry of what ``classify`` returns (a plain dict at run time)."""
+
+    label: str
+    log_likelihood: dict[str, float]
+    per_frame: dict[str, float]
+    posterior: dict[str, float]
+    n_frames: int
+
+def classify(
+    models: Union[Mapping[str, HmmLfm], Sequence[Tuple[str, HmmLfm]]],
+    Ys: Union[_ArrayLike, Sequence[_ArrayLike]],
+    class_prior: Optional[Mapping[str, float]] = None,
+) -> list[_Classification]:
+    """The model of largest posterior for each trajectory, with likelihoods and posteriors."""
