@@ -1426,3 +1426,89 @@ fn classify_picks_the_generating_model_and_reports_the_confusion() {
         bad_input(&args, &bad, &expected);
     }
 }
+
+#[test]
+fn completions_load_in_bash_and_the_manual_page_renders() {
+    for shell in ["bash", "zsh", "fish", "powershell", "elvish"] {
+        let out = run_ok(["completions", shell]);
+        assert!(
+            out.contains("hmmlfm") && out.contains("classify"),
+            "{shell}"
+        );
+    }
+    let bin = env!("CARGO_BIN_EXE_hmmlfm");
+    let o = std::process::Command::new("bash")
+        .arg("-c")
+        .arg(format!(
+            "source <('{bin}' completions bash) && complete -p hmmlfm"
+        ))
+        .output()
+        .expect("bash");
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("-F _hmmlfm hmmlfm"));
+    let page = run_ok(["man"]);
+    assert!(
+        page.contains(".TH hmmlfm 1"),
+        "{}",
+        &page[..200.min(page.len())]
+    );
+    assert!(page.contains("classify") && page.contains("predict"));
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let file = tmp.path().join("hmmlfm.1");
+    std::fs::write(&file, &page).expect("write");
+    match std::process::Command::new("man")
+        .arg("-l")
+        .arg(&file)
+        .env("MANPAGER", "cat")
+        .env("PAGER", "cat")
+        .output()
+    {
+        Ok(o) => {
+            assert!(o.status.success(), "man -l: {}", stderr(&o));
+            let text = String::from_utf8_lossy(&o.stdout);
+            assert!(
+                text.contains("SYNOPSIS") && text.contains("hmmlfm"),
+                "{text}"
+            );
+        }
+        Err(e) => eprintln!("skipped `man -l` (no man on this machine: {e})"),
+    }
+}
+
+#[test]
+fn negative_numbers_are_values_with_their_own_message() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let data = example("synthetic.csv");
+    let out = tmp.path().join("m.json");
+    for (flag, value, expected) in [
+        ("--tol", "-1", "expected a positive number"),
+        ("--max-iter", "-3", "expected a whole number >= 0"),
+        ("--seed", "-1", "expected a whole number from 0"),
+        (
+            "--times",
+            "-1:2",
+            "expected FIRST:LAST with 0 <= FIRST < LAST",
+        ),
+        ("--pseudo-count", "-0.5", "expected a number >= 0"),
+    ] {
+        let o = hmmlfm()
+            .args([
+                "fit".as_ref(),
+                data.as_os_str(),
+                flag.as_ref(),
+                value.as_ref(),
+            ])
+            .arg("-o")
+            .arg(&out)
+            .output()
+            .expect("run");
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{flag} {value}: {err}");
+        assert!(err.contains(expected), "{flag} {value}: {err}");
+        assert!(
+            !err.contains("to pass"),
+            "{flag} {value}: clap's tip: {err}"
+        );
+        assert!(!out.exists());
+    }
+}

@@ -174,3 +174,102 @@ def test_a_model_fitted_by_the_shell_loads_in_python(fitted, tmp_path):
         p = tmp_path / f"data{i}.csv"
         _write_csv(p, y, model.outputs)
         assert np.array_equal(_cli_states(exe, model_path, p), model.segment(y)), i
+
+
+# --- the readers ----------------------------------------------------------------------------
+
+_ASF = ("# test skeleton\n:version 1.10\n:name VICON\n:units\n  angle deg\n:root\n"
+        "   order TX TY TZ RX RY RZ  \n:bonedata\n  begin\n     id 1\n     name knee\n"
+        "     dof rx\n     limits (-10.0 170.0)\n  end\n  begin\n     id 2\n     name hip\n"
+        "     dof ry rz\n     limits (-20.0 10.0)\n            (0.0 20.0)\n  end\n"
+        ":hierarchy\n  begin\n    root knee hip\n  end\n")
+
+
+def _amc(frames):
+    lines = ["#!OML:ASF F:\\x.ASF", ":FULLY-SPECIFIED", ":DEGREES"]
+    for f in range(1, frames + 1):
+        lines += [str(f), f"root 1 2 3 4 5 {f}", f"hip {f * 0.1} 0.5",
+                  f"knee {np.sin(f / 5.0) * 30:.6f}"]
+    return "\n".join(lines) + "\n"
+
+
+def _one_output_model(name):
+    state = lambda B, C, l: {"spring": [B], "damper": [C], "sensitivity": [[1.0]],  # noqa: E731
+                             "lengthscale": [l], "noise_var": [1e-2]}
+    return hmmlfm.HmmLfm.from_json(json.dumps({
+        "format": "hmmlfm-model", "version": 2, "outputs": [name], "first_point": "condition",
+        "sample_locations": list(np.linspace(0.1, 5.1, 20)), "input_scale": 30.0,
+        "initial_probs": [0.5, 0.5], "transition_matrix": [[0.8, 0.2], [0.2, 0.8]],
+        "states": [state(10.0, 1.0, 1.0), state(1.0, 5.0, 5.0)]}))
+
+
+def test_read_amc_reads_what_the_command_line_reads(tmp_path):
+    subject = tmp_path / "07"
+    (subject / "trimmed").mkdir(parents=True)
+    (subject / "07.asf").write_text(_ASF)
+    amc = subject / "07_01.amc"
+    amc.write_text(_amc(60))
+    (subject / "trimmed" / "07_01.amc").write_text(_amc(60))
+    r = hmmlfm.read_amc(amc, joints="knee")
+    assert r["outputs"] == ["knee.rx"] and r["names"] == [str(amc)]
+    assert r["frame_rate"] == 120.0 and r["warnings"] == []
+    (y,) = r["Y"]
+    assert y.shape == (60, 1) and y.dtype == np.float64
+    np.testing.assert_allclose(y[:, 0], [round(np.sin(f / 5.0) * 30, 6) for f in range(1, 61)],
+                               rtol=0, atol=1e-12)
+    # the whole skeleton, the parent folder's skeleton, skipping and resampling
+    assert hmmlfm.read_amc(amc)["outputs"] == ["root.tx", "root.ty", "root.tz", "root.rx",
+                                               "root.ry", "root.rz", "knee.rx", "hip.ry",
+                                               "hip.rz"]
+    t = hmmlfm.read_amc(subject / "trimmed" / "07_01.amc", joints=["knee.rx"])
+    np.testing.assert_array_equal(t["Y"][0], y)
+    assert hmmlfm.read_amc(amc, joints="knee", skip_frames=10)["Y"][0].shape == (50, 1)
+    half = hmmlfm.read_amc(amc, joints="knee", resample=60)
+    assert half["frame_rate"] == 60.0 and half["Y"][0].shape[0] in (30, 31)
+    # the command line scores the same data
+    exe = _cli_or_skip("score")
+    model = _one_output_model("knee.rx")
+    path = tmp_path / "model.json"
+    model.save(path)
+    out = subprocess.run([str(exe), "score", str(path), str(amc), "--joints", "knee",
+                          "--format", "json"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["total"]["log_likelihood"] == model.score(y)
+
+
+def test_read_csv_gives_one_array_per_sequence_as_the_command_line(tmp_path):
+    data = REPO / "examples" / "synthetic.csv"
+    r = hmmlfm.read_csv(data)
+    assert r["outputs"] == ["y0", "y1", "y2", "y3"] and r["frame_rate"] is None
+    assert r["names"] == [f"{data}#{i}" for i in range(6)]
+    assert all(y.shape == (381, 4) for y in r["Y"])
+    two = hmmlfm.read_csv(data, columns="y1,y3")
+    np.testing.assert_array_equal(two["Y"][2], r["Y"][2][:, [1, 3]])
+    model = hmmlfm.HmmLfm.load(REPO / "examples" / "thesis_synthetic_model.json")
+    exe = _cli_or_skip("score")
+    out = subprocess.run([str(exe), "score", str(REPO / "examples" / "thesis_synthetic_model.json"),
+                          str(data), "--format", "json"], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    cli = [s["log_likelihood"] for s in json.loads(out.stdout)["sequences"]]
+    assert cli == [model.score(y) for y in r["Y"]]
+
+
+def test_reader_errors_are_the_command_lines(tmp_path):
+    (tmp_path / "s.asf").write_text(_ASF)
+    amc = tmp_path / "s.amc"
+    amc.write_text(_amc(30))
+    with pytest.raises(hmmlfm.HmmLfmError, match="elbow"):
+        hmmlfm.read_amc(amc, joints="elbow")
+    with pytest.raises(hmmlfm.HmmLfmError, match="is not an .amc file"):
+        hmmlfm.read_amc(REPO / "examples" / "synthetic.csv")
+    with pytest.raises(hmmlfm.HmmLfmError, match="read_amc reads it"):
+        hmmlfm.read_csv(amc)
+    with pytest.raises(FileNotFoundError):
+        hmmlfm.read_csv(tmp_path / "none.csv")
+    bad = tmp_path / "bad.csv"
+    bad.write_text("a,b\n1,2\n3,x\n")
+    with pytest.raises(hmmlfm.HmmLfmError, match=r"bad.csv:3"):
+        hmmlfm.read_csv(bad)
+    with pytest.raises(hmmlfm.HmmLfmError, match="resample must be a positive rate"):
+        hmmlfm.read_amc(amc, resample=-1.0)

@@ -27,6 +27,9 @@ def test_signatures_are_those_of_the_spec():
         "learn_start=True, n_components=None)")
     assert sig(hmmlfm.lfm_covariance) == "(spring, damper, sensitivity, lengthscale, t, tp=None)"
     assert sig(hmmlfm.classify) == "(models, Ys, class_prior=None)"
+    assert sig(hmmlfm.read_amc) == (
+        "(path, joints=None, asf=None, resample=None, amc_rate=120.0, skip_frames=0)")
+    assert sig(hmmlfm.read_csv) == "(path, columns=None, resample=None, skip_frames=0)"
     m = hmmlfm.HmmLfm
     assert sig(m.fit) == "(self, /, X, lengths=None, callback=None)"
     assert sig(m.predict) == sig(m.predict_proba) == sig(m.score_samples) == "(self, /, X, lengths=None)"

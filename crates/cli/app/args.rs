@@ -80,6 +80,12 @@ pub enum Command {
     /// Classify trajectories: which of several models explains each one best.
     #[command(long_about = CLASSIFY_ABOUT, after_help = CLASSIFY_EXAMPLES)]
     Classify(ClassifyArgs),
+    /// Print a shell completion script (bash, zsh, fish, powershell, elvish).
+    #[command(long_about = COMPLETIONS_ABOUT, after_help = COMPLETIONS_EXAMPLES)]
+    Completions(CompletionsArgs),
+    /// Print the manual page (roff), e.g. `hmmlfm man > hmmlfm.1`.
+    #[command(long_about = MAN_ABOUT, after_help = MAN_EXAMPLES)]
+    Man,
 }
 
 const FIT_ABOUT: &str = "\
@@ -179,6 +185,26 @@ Examples:
       -o classes.json
   hmmlfm classify --model a=a.json --model b=b.json data.csv --class-prior a=0.9,b=0.1";
 
+const COMPLETIONS_ABOUT: &str = "\
+Print a completion script for a shell on stdout: subcommands, flags and their values complete
+with Tab once the script is loaded.";
+
+const COMPLETIONS_EXAMPLES: &str = "\
+Examples:
+  source <(hmmlfm completions bash)                      # this bash session
+  hmmlfm completions bash > ~/.local/share/bash-completion/completions/hmmlfm
+  hmmlfm completions zsh > \"${fpath[1]}/_hmmlfm\"
+  hmmlfm completions fish > ~/.config/fish/completions/hmmlfm.fish";
+
+const MAN_ABOUT: &str = "\
+Print the manual page of hmmlfm (roff, section 1) on stdout, generated from the same help as
+--help.";
+
+const MAN_EXAMPLES: &str = "\
+Examples:
+  hmmlfm man > hmmlfm.1 && man -l hmmlfm.1
+  hmmlfm man | gzip > ~/.local/share/man/man1/hmmlfm.1.gz";
+
 const SAMPLE_ABOUT: &str = "\
 Draw trajectories from a model.
 
@@ -228,7 +254,12 @@ pub struct InputArgs {
     /// Default: every column except the reserved `sequence`, `frame`, `time`, `state` and
     /// `segment` (for `segment`/`score`: the model's outputs). A `sequence` column splits a
     /// file into sequences named FILE#ID; a `time` column must be uniform unless --resample.
-    #[arg(long, value_delimiter = ',', value_name = "NAMES")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "NAMES",
+        allow_negative_numbers = true
+    )]
     pub columns: Option<Vec<String>>,
     /// AMC channels, comma-separated: `bone.dof`, or a bone for all its DOFs, e.g.
     /// `--joints ltibia.rx,lfemur`.
@@ -248,7 +279,7 @@ pub struct InputArgs {
     ///
     /// Default: the single `*.asf` file in each AMC file's folder, or in its parent folder when
     /// there is none beside it (e.g. trials in a `trimmed/` subfolder).
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", allow_negative_numbers = true)]
     pub asf: Option<PathBuf>,
     /// Leading frames to drop: N for every file, or N1,N2,… one per input file, e.g.
     /// `--skip-frames 2,17,0`.
@@ -256,7 +287,7 @@ pub struct InputArgs {
     /// The thesis drops a different number per trial (07_01:2, 07_02:17, 07_03:0, …). For
     /// a CSV with a `sequence` column, the file's number applies to each of its sequences.
     /// Frames are counted after skipping everywhere (e.g. segment start_frame).
-    #[arg(long, value_name = "N|N1,N2,…")]
+    #[arg(long, value_name = "N|N1,N2,…", allow_negative_numbers = true)]
     pub skip_frames: Option<SkipFrames>,
     /// Resample onto a uniform grid of HZ frames per second (linear interpolation), e.g.
     /// `--resample 100`.
@@ -264,11 +295,16 @@ pub struct InputArgs {
     /// Needs a `time` column (CSV) or AMC files (read at
     /// --amc-rate). Without it a `time` column whose steps vary by more than 1e-6 (relative)
     /// is an error.
-    #[arg(long, value_name = "HZ")]
+    #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
     pub resample: Option<f64>,
     /// Frame rate of AMC files in Hz, used only by --resample (CMU lists its trials at 120),
     /// e.g. `--amc-rate 60`.
-    #[arg(long, value_name = "HZ", default_value_t = 120.0)]
+    #[arg(
+        long,
+        value_name = "HZ",
+        default_value_t = 120.0,
+        allow_negative_numbers = true
+    )]
     pub amc_rate: f64,
 }
 
@@ -383,6 +419,16 @@ pub fn parse_times(s: &str) -> Result<Times, String> {
     }
 }
 
+fn whole(s: &str) -> Result<usize, String> {
+    s.parse::<usize>()
+        .map_err(|_| format!("{s:?}: expected a whole number >= 0"))
+}
+
+fn seed(s: &str) -> Result<u64, String> {
+    s.parse::<u64>()
+        .map_err(|_| format!("{s:?}: expected a whole number from 0 to {}", u64::MAX))
+}
+
 fn positive(s: &str) -> Result<usize, String> {
     match s.parse::<usize>() {
         Ok(n) if n >= 1 => Ok(n),
@@ -434,52 +480,56 @@ pub struct FitArgs {
     #[command(flatten)]
     pub input: InputArgs,
     /// Number of hidden states K, e.g. `--states 4`.
-    #[arg(long, value_name = "K", default_value_t = defaults::N_STATES, value_parser = positive, help_heading = "Model")]
+    #[arg(long, value_name = "K", default_value_t = defaults::N_STATES, value_parser = positive, help_heading = "Model", allow_negative_numbers = true)]
     pub states: usize,
     /// Number of latent forces Q per state, e.g. `--forces 3` (the thesis' walking model).
-    #[arg(long, value_name = "Q", default_value_t = defaults::N_FORCES, value_parser = positive, help_heading = "Model")]
+    #[arg(long, value_name = "Q", default_value_t = defaults::N_FORCES, value_parser = positive, help_heading = "Model", allow_negative_numbers = true)]
     pub forces: usize,
     /// Segment length S in frames (consecutive segments share one frame), e.g. `--segment-len 20`.
-    #[arg(long, value_name = "S", default_value_t = defaults::SEGMENT_LEN, help_heading = "Model")]
+    #[arg(long, value_name = "S", default_value_t = defaults::SEGMENT_LEN, value_parser = whole, help_heading = "Model", allow_negative_numbers = true)]
     pub segment_len: usize,
     /// First and last sample location of a segment: χ = linspace(FIRST, LAST, S), e.g. `--times 0.1:5.1`.
-    #[arg(long, value_name = "FIRST:LAST", default_value_t = Times(defaults::TIMES.0, defaults::TIMES.1), value_parser = parse_times, help_heading = "Model")]
+    #[arg(long, value_name = "FIRST:LAST", default_value_t = Times(defaults::TIMES.0, defaults::TIMES.1), value_parser = parse_times, help_heading = "Model", allow_hyphen_values = true)]
     pub times: Times,
     /// Input scale (model value = raw value / scale): `max-abs` (the largest |value| over the
     /// selected outputs of the training files, after --skip-frames), `none` (1) or a number,
     /// e.g. `--scale 102.121` (the thesis' constant for CMU subject 07).
-    #[arg(long, value_name = "max-abs|none|VALUE", default_value_t = defaults::SCALE, value_parser = parse_scale, help_heading = "Model")]
+    #[arg(long, value_name = "max-abs|none|VALUE", default_value_t = defaults::SCALE, value_parser = parse_scale, help_heading = "Model", allow_negative_numbers = true)]
     pub scale: Scale,
     /// How a segment's first sample enters its density, e.g. `--first-point joint`.
-    #[arg(long, value_enum, value_name = "MODE", default_value_t = FirstPointArg::from(defaults::FIRST_POINT), help_heading = "Model")]
+    #[arg(long, value_enum, value_name = "MODE", default_value_t = FirstPointArg::from(defaults::FIRST_POINT), help_heading = "Model", allow_negative_numbers = true)]
     pub first_point: FirstPointArg,
     /// EM iteration limit per restart (reaching it is not an error), e.g. `--max-iter 200`.
     #[arg(
         long,
         value_name = "N",
         default_value_t = defaults::MAX_ITER,
-        help_heading = "Fitting"
+        value_parser = whole,
+        help_heading = "Fitting",
+        allow_negative_numbers = true,
     )]
     pub max_iter: usize,
     /// Stop when the relative improvement of the log-likelihood falls below TOL, e.g. `--tol 1e-8`.
-    #[arg(long, value_name = "TOL", default_value_t = defaults::TOL, value_parser = positive_f64, help_heading = "Fitting")]
+    #[arg(long, value_name = "TOL", default_value_t = defaults::TOL, value_parser = positive_f64, help_heading = "Fitting", allow_negative_numbers = true)]
     pub tol: f64,
     /// Restarts from seeded initialisations; the best is kept, e.g. `--n-init 8`.
-    #[arg(long, value_name = "N", default_value_t = defaults::N_INIT, value_parser = positive, help_heading = "Fitting")]
+    #[arg(long, value_name = "N", default_value_t = defaults::N_INIT, value_parser = positive, help_heading = "Fitting", allow_negative_numbers = true)]
     pub n_init: usize,
     /// Seed of every random choice, e.g. `--seed 7`.
     #[arg(
         long,
         value_name = "SEED",
         default_value_t = defaults::SEED,
-        help_heading = "Fitting"
+        value_parser = seed,
+        help_heading = "Fitting",
+        allow_negative_numbers = true,
     )]
     pub seed: u64,
     /// Initialisation strategy of each restart, e.g. `--init random`.
-    #[arg(long, value_enum, value_name = "STRATEGY", default_value_t = InitArg::from(defaults::INIT), help_heading = "Fitting")]
+    #[arg(long, value_enum, value_name = "STRATEGY", default_value_t = InitArg::from(defaults::INIT), help_heading = "Fitting", allow_negative_numbers = true)]
     pub init: InitArg,
     /// Dirichlet pseudo-count added to the counts of π and A, e.g. `--pseudo-count 1`.
-    #[arg(long, value_name = "C", default_value_t = defaults::PSEUDO_COUNT, value_parser = non_negative_f64, help_heading = "Fitting")]
+    #[arg(long, value_name = "C", default_value_t = defaults::PSEUDO_COUNT, value_parser = non_negative_f64, help_heading = "Fitting", allow_negative_numbers = true)]
     pub pseudo_count: f64,
     /// When EM converges with a state expecting fewer segments than this share of an even
     /// split (segments / states), re-seed it and go on, e.g. `--repair-share 0` (no repairs).
@@ -491,19 +541,19 @@ pub struct FitArgs {
     #[arg(long, value_name = "SHARE", default_value_t = defaults::REPAIR_SHARE, value_parser = repair_share, allow_negative_numbers = true, help_heading = "Fitting")]
     pub repair_share: f64,
     /// Repairs per restart, at most, e.g. `--max-repairs 3`.
-    #[arg(long, value_name = "N", default_value_t = defaults::MAX_REPAIRS, help_heading = "Fitting")]
+    #[arg(long, value_name = "N", default_value_t = defaults::MAX_REPAIRS, value_parser = whole, help_heading = "Fitting", allow_negative_numbers = true)]
     pub max_repairs: usize,
     /// When EM has converged with every state used, re-seed the least-used state from the
     /// worst-explained half of the largest one's segments, converge again, and keep the result
     /// only if the objective rose; at most N rejected trials per restart, e.g.
     /// `--split-trials 0` (none) or `--split-trials 2`.
-    #[arg(long, value_name = "N", default_value_t = defaults::SPLIT_TRIALS, help_heading = "Fitting")]
+    #[arg(long, value_name = "N", default_value_t = defaults::SPLIT_TRIALS, value_parser = whole, help_heading = "Fitting", allow_negative_numbers = true)]
     pub split_trials: usize,
     /// Model a trajectory's first frame: `learned` (each state's mean and variance of it are
     /// learned, and samples start from it) or `none` (the first frame is not modelled and
     /// samples start at 0), e.g. `--start none`. Condition mode only (docs/model.md,
     /// *Learned start*).
-    #[arg(long, value_name = "learned|none", default_value = "learned", value_parser = parse_start, action = clap::ArgAction::Set, help_heading = "Model")]
+    #[arg(long, value_name = "learned|none", default_value = "learned", value_parser = parse_start, action = clap::ArgAction::Set, help_heading = "Model", allow_negative_numbers = true)]
     pub start: bool,
     /// Hold parameters at a value while fitting (repeatable), e.g. `--fix sensitivity=1` (the
     /// thesis' synthetic setting) or `--fix 'states[0].noise_var[2]=0.01'`.
@@ -513,7 +563,7 @@ pub struct FitArgs {
     /// missing index or `*` means every one. Values are in your units: a noise variance in
     /// squared data units, a sensitivity as at --scale none. Fixed parameters do not count in
     /// the model's AIC and BIC (docs/model.md, *Constraints*).
-    #[arg(long, value_name = "PARAM=VALUE", value_parser = str::parse::<Fixed>, allow_hyphen_values = true, help_heading = "Constraints and priors")]
+    #[arg(long, value_name = "PARAM=VALUE", value_parser = str::parse::<Fixed>, allow_hyphen_values = true, help_heading = "Constraints and priors", allow_negative_numbers = true)]
     pub fix: Vec<Fixed>,
     /// Make parameters share one value within each state (repeatable), e.g. `--tie lengthscale`
     /// (one lengthscale for all forces) or `--tie noise_var` (one noise variance for all
@@ -521,15 +571,15 @@ pub struct FitArgs {
     ///
     /// A comma-separated list ties the parameters it names, e.g. `--tie 'spring[0],spring[1]'`.
     /// Ties never link two states: each state's M-step is separate.
-    #[arg(long, value_name = "PARAM,…", value_parser = parse_group, help_heading = "Constraints and priors")]
+    #[arg(long, value_name = "PARAM,…", value_parser = parse_group, help_heading = "Constraints and priors", allow_negative_numbers = true)]
     pub tie: Vec<Vec<ParamPath>>,
     /// Priors on the parameters: `default` (weak priors set from the data and --times, which
     /// keep states from explaining an output as white noise) or `none` (maximum likelihood),
     /// e.g. `--prior none` (docs/model.md, *Priors*).
-    #[arg(long, value_name = "default|none", default_value = "default", value_parser = str::parse::<PriorChoice>, help_heading = "Constraints and priors")]
+    #[arg(long, value_name = "default|none", default_value = "default", value_parser = str::parse::<PriorChoice>, help_heading = "Constraints and priors", allow_negative_numbers = true)]
     pub prior: PriorChoice,
     /// Worker threads (default: one per core); results do not depend on it, e.g. `--threads 2`.
-    #[arg(long, value_name = "N", value_parser = positive, help_heading = "Fitting")]
+    #[arg(long, value_name = "N", value_parser = positive, help_heading = "Fitting", allow_negative_numbers = true)]
     pub threads: Option<usize>,
 }
 
@@ -550,13 +600,13 @@ pub struct SegmentArgs {
     #[arg(long)]
     pub posteriors: bool,
     /// Output format (default: json when -o ends in .json, else csv), e.g. `--format json`.
-    #[arg(long, value_enum, value_name = "FORMAT")]
+    #[arg(long, value_enum, value_name = "FORMAT", allow_negative_numbers = true)]
     pub format: Option<FormatArg>,
     /// Evaluate in this first-point mode instead of the model's, e.g. `--first-point joint`.
-    #[arg(long, value_enum, value_name = "MODE")]
+    #[arg(long, value_enum, value_name = "MODE", allow_negative_numbers = true)]
     pub first_point: Option<FirstPointArg>,
     /// Worker threads (default: one per core); results do not depend on it, e.g. `--threads 2`.
-    #[arg(long, value_name = "N", value_parser = positive)]
+    #[arg(long, value_name = "N", value_parser = positive, allow_negative_numbers = true)]
     pub threads: Option<usize>,
     #[command(flatten)]
     pub input: InputArgs,
@@ -575,17 +625,17 @@ pub struct ScoreArgs {
     #[arg(short, long, value_name = "FILE")]
     pub output: Option<PathBuf>,
     /// Output format (default: json when -o ends in .json, else csv), e.g. `--format json`.
-    #[arg(long, value_enum, value_name = "FORMAT")]
+    #[arg(long, value_enum, value_name = "FORMAT", allow_negative_numbers = true)]
     pub format: Option<FormatArg>,
     /// Evaluate in this first-point mode instead of the model's, e.g. `--first-point condition`.
-    #[arg(long, value_enum, value_name = "MODE")]
+    #[arg(long, value_enum, value_name = "MODE", allow_negative_numbers = true)]
     pub first_point: Option<FirstPointArg>,
     /// One row per segment (its Viterbi state and log p(segment | earlier segments)) instead
     /// of one per sequence, e.g. `--per segment`.
-    #[arg(long, value_enum, value_name = "UNIT")]
+    #[arg(long, value_enum, value_name = "UNIT", allow_negative_numbers = true)]
     pub per: Option<PerArg>,
     /// Worker threads (default: one per core); results do not depend on it, e.g. `--threads 2`.
-    #[arg(long, value_name = "N", value_parser = positive)]
+    #[arg(long, value_name = "N", value_parser = positive, allow_negative_numbers = true)]
     pub threads: Option<usize>,
     #[command(flatten)]
     pub input: InputArgs,
@@ -602,19 +652,24 @@ pub struct PredictArgs {
     pub files: Vec<PathBuf>,
     /// Outputs treated as unobserved in every frame (names from the model, comma-separated),
     /// e.g. `--missing rtibia.rx` or `--missing knee,elbow`.
-    #[arg(long, value_name = "NAME,…", value_delimiter = ',')]
+    #[arg(
+        long,
+        value_name = "NAME,…",
+        value_delimiter = ',',
+        allow_negative_numbers = true
+    )]
     pub missing: Vec<String>,
     /// Write the predictions here (default: stdout), e.g. `-o predictions.csv`.
     #[arg(short, long, value_name = "FILE")]
     pub output: Option<PathBuf>,
     /// Output format (default: json when -o ends in .json, else csv), e.g. `--format json`.
-    #[arg(long, value_enum, value_name = "FORMAT")]
+    #[arg(long, value_enum, value_name = "FORMAT", allow_negative_numbers = true)]
     pub format: Option<FormatArg>,
     /// Evaluate in this first-point mode instead of the model's, e.g. `--first-point joint`.
-    #[arg(long, value_enum, value_name = "MODE")]
+    #[arg(long, value_enum, value_name = "MODE", allow_negative_numbers = true)]
     pub first_point: Option<FirstPointArg>,
     /// Worker threads (default: one per core); results do not depend on it, e.g. `--threads 2`.
-    #[arg(long, value_name = "N", value_parser = positive)]
+    #[arg(long, value_name = "N", value_parser = positive, allow_negative_numbers = true)]
     pub threads: Option<usize>,
     #[command(flatten)]
     pub input: InputArgs,
@@ -627,7 +682,7 @@ pub struct CovarianceArgs {
     #[arg(value_name = "MODEL.json")]
     pub model: PathBuf,
     /// Only this state (0-based; default: every state), e.g. `--state 2`.
-    #[arg(long, value_name = "K")]
+    #[arg(long, value_name = "K", allow_negative_numbers = true)]
     pub state: Option<usize>,
     /// The covariance of the samples after the first given the first (what condition mode
     /// uses), e.g. `--conditional`.
@@ -640,7 +695,7 @@ pub struct CovarianceArgs {
     #[arg(short, long, value_name = "FILE")]
     pub output: Option<PathBuf>,
     /// Output format (default: json when -o ends in .json, else csv), e.g. `--format json`.
-    #[arg(long, value_enum, value_name = "FORMAT")]
+    #[arg(long, value_enum, value_name = "FORMAT", allow_negative_numbers = true)]
     pub format: Option<FormatArg>,
 }
 
@@ -649,30 +704,38 @@ pub struct CovarianceArgs {
 pub struct ClassifyArgs {
     /// A class and its model (repeatable, at least two make a choice), e.g.
     /// `--model walk=walk.json`.
-    #[arg(long = "model", value_name = "NAME=MODEL.json", required = true, value_parser = parse_named_model)]
+    #[arg(long = "model", value_name = "NAME=MODEL.json", required = true, value_parser = parse_named_model, allow_negative_numbers = true)]
     pub models: Vec<(String, PathBuf)>,
     /// Trajectories to classify: CSV or `.amc` files.
     #[arg(required = true, value_name = "FILES")]
     pub files: Vec<PathBuf>,
     /// Prior probabilities of the classes, every model named once (normalised; default
     /// uniform), e.g. `--class-prior walk=0.7,run=0.3`.
-    #[arg(long, value_name = "NAME=P,…", value_delimiter = ',', value_parser = parse_class_prior)]
+    #[arg(long, value_name = "NAME=P,…", value_delimiter = ',', value_parser = parse_class_prior, allow_negative_numbers = true)]
     pub class_prior: Vec<(String, f64)>,
     /// True labels, CSV `sequence,label`, for the confusion matrix and accuracy, e.g.
     /// `--labels truth.csv`.
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", allow_negative_numbers = true)]
     pub labels: Option<PathBuf>,
     /// Write the classification here (default: stdout), e.g. `-o classes.csv`.
     #[arg(short, long, value_name = "FILE")]
     pub output: Option<PathBuf>,
     /// Output format (default: json when -o ends in .json, else csv), e.g. `--format json`.
-    #[arg(long, value_enum, value_name = "FORMAT")]
+    #[arg(long, value_enum, value_name = "FORMAT", allow_negative_numbers = true)]
     pub format: Option<FormatArg>,
     /// Worker threads (default: one per core); results do not depend on it, e.g. `--threads 2`.
-    #[arg(long, value_name = "N", value_parser = positive)]
+    #[arg(long, value_name = "N", value_parser = positive, allow_negative_numbers = true)]
     pub threads: Option<usize>,
     #[command(flatten)]
     pub input: InputArgs,
+}
+
+/// `hmmlfm completions`.
+#[derive(Debug, Args)]
+pub struct CompletionsArgs {
+    /// The shell, e.g. `hmmlfm completions bash`.
+    #[arg(value_enum, value_name = "SHELL")]
+    pub shell: clap_complete::Shell,
 }
 
 /// `NAME=PATH` of `--model`.
@@ -715,13 +778,19 @@ pub struct SampleArgs {
     #[arg(value_name = "MODEL.json")]
     pub model: PathBuf,
     /// Segments per sequence N (each sequence has N·(S−1)+1 frames), e.g. `--segments 20`.
-    #[arg(long, value_name = "N", value_parser = positive)]
+    #[arg(long, value_name = "N", value_parser = positive, allow_negative_numbers = true)]
     pub segments: usize,
     /// Number of sequences, e.g. `--sequences 4`.
-    #[arg(long, value_name = "M", default_value_t = 1, value_parser = positive)]
+    #[arg(long, value_name = "M", default_value_t = 1, value_parser = positive, allow_negative_numbers = true)]
     pub sequences: usize,
     /// Seed (sequence i uses seed·1000003 + i), e.g. `--seed 1`.
-    #[arg(long, value_name = "SEED", default_value_t = 0)]
+    #[arg(
+        long,
+        value_name = "SEED",
+        default_value_t = 0,
+        value_parser = seed,
+        allow_negative_numbers = true
+    )]
     pub seed: u64,
     /// Write the samples here (default: stdout), e.g. `-o synthetic.csv`.
     #[arg(short, long, value_name = "FILE")]

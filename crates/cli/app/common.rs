@@ -10,6 +10,15 @@ use lfm_kernel::{FirstPoint, HmmLfm};
 
 use super::args::InputArgs;
 
+/// `n` and the word, plural unless `n` is 1: `plural(1, "state")` is "1 state".
+pub fn plural(n: usize, word: &str) -> String {
+    if n == 1 {
+        format!("1 {word}")
+    } else {
+        format!("{n} {word}s")
+    }
+}
+
 /// Prints a note for the user on stderr.
 pub fn note(message: impl std::fmt::Display) {
     eprintln!("hmmlfm: {message}");
@@ -85,10 +94,11 @@ pub fn load_inputs(
         }
         let trailing = t - (n * (segment_len - 1) + 1);
         note(format!(
-            "{}: {t} frames{skipped} -> {n} segments of {segment_len}; {trailing} trailing \
-             frame{} dropped",
+            "{}: {}{skipped} -> {} of {segment_len}; {} dropped",
             s.name,
-            if trailing == 1 { "" } else { "s" }
+            plural(t, "frame"),
+            plural(n, "segment"),
+            plural(trailing, "trailing frame"),
         ));
     }
     Ok(inputs)

@@ -9,7 +9,7 @@ use lfm_kernel::io::ReadOptions;
 use lfm_kernel::{Constraints, FitOptions, FitWarning, HmmLfm, Termination, Trajectory};
 
 use super::args::FitArgs;
-use super::common::{any_amc, in_pool, load_inputs, note, read_options, warn};
+use super::common::{any_amc, in_pool, load_inputs, note, plural, read_options, warn};
 use super::progress::FitProgress;
 
 /// The validated configuration of `fit`.
@@ -188,16 +188,11 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
         .collect();
     let n_segments: usize = trajectories.iter().map(|t| t.n_segments(s)).sum();
     note(format!(
-        "fitting {} states x {} force{} to {} sequence{} ({n_segments} segments, outputs {})",
-        cfg.options.get_n_states(),
-        cfg.options.get_n_forces(),
-        if cfg.options.get_n_forces() == 1 {
-            ""
-        } else {
-            "s"
-        },
-        trajectories.len(),
-        if trajectories.len() == 1 { "" } else { "s" },
+        "fitting {} x {} to {} ({}, outputs {})",
+        plural(cfg.options.get_n_states(), "state"),
+        plural(cfg.options.get_n_forces(), "force"),
+        plural(trajectories.len(), "sequence"),
+        plural(n_segments, "segment"),
         inputs.outputs.join(", ")
     ));
     let mut progress = FitProgress::new(cfg.options.get_n_init(), cfg.options.get_max_iter());
@@ -227,10 +222,10 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
         for (i, r) in report.restarts.iter().enumerate() {
             let used = r.state_weights.iter().filter(|&&w| w >= 0.5).count();
             note(format!(
-                "restart {}: objective {:.6}, states used {used} of {k}, {} iterations, {}{}{}",
+                "restart {}: objective {:.6}, states used {used} of {k}, {}, {}{}{}",
                 i + 1,
                 r.objective,
-                r.iterations,
+                plural(r.iterations, "iteration"),
                 match r.termination {
                     Termination::MaxIterations => "reached --max-iter".to_string(),
                     other => other.to_string(),
@@ -286,10 +281,10 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
         other => other.to_string(),
     };
     note(format!(
-        "kept restart {} of {}: {termination} after {} iterations",
+        "kept restart {} of {}: {termination} after {}",
         report.restart + 1,
         report.restarts.len(),
-        report.iterations
+        plural(report.iterations, "iteration")
     ));
     note(format!(
         "log-likelihood {:.6} of the data in their units ({} values, {:.6} per frame), AIC \

@@ -46,5 +46,19 @@ fn run(command: Command) -> Result<(), CliError> {
         Command::Predict(a) => predict::run(predict::Config::new(a)?),
         Command::Covariance(a) => covariance::run(a),
         Command::Classify(a) => classify::run(classify::Config::new(a)?),
+        Command::Completions(a) => {
+            let mut cmd = <args::Cli as clap::CommandFactory>::command();
+            let mut out = Vec::new();
+            clap_complete::generate(a.shell, &mut cmd, "hmmlfm", &mut out);
+            crate::output::Output::Stdout.write(&out)
+        }
+        Command::Man => {
+            let cmd = <args::Cli as clap::CommandFactory>::command();
+            let mut out = Vec::new();
+            clap_mangen::Man::new(cmd)
+                .render(&mut out)
+                .map_err(|e| CliError::internal(format!("cannot render the manual page: {e}")))?;
+            crate::output::Output::Stdout.write(&out)
+        }
     }
 }

@@ -6,7 +6,7 @@ use crate::error::CliError;
 use crate::output::{Output, samples_csv};
 
 use super::args::SampleArgs;
-use super::common::{load_model, note};
+use super::common::{load_model, note, plural};
 
 /// The validated configuration of `sample`.
 pub struct Config {
@@ -50,10 +50,9 @@ pub fn run(cfg: Config) -> Result<(), CliError> {
     cfg.output
         .write(&samples_csv(model.outputs(), &samples, s))?;
     note(format!(
-        "sampled {} sequence{} of {} segments ({} frames each, outputs {})",
-        cfg.sequences,
-        if cfg.sequences == 1 { "" } else { "s" },
-        cfg.segments,
+        "sampled {} of {} ({} frames each, outputs {})",
+        plural(cfg.sequences, "sequence"),
+        plural(cfg.segments, "segment"),
         cfg.segments * (s - 1) + 1,
         model.outputs().join(", ")
     ));

@@ -28,6 +28,7 @@ use pyo3::prelude::*;
 pub mod convert;
 pub mod kernel;
 pub mod model;
+pub mod readers;
 
 // `hmmlfm.HmmLfmError`: its `__module__` is `hmmlfm`, where the package re-exports it.
 create_exception!(
@@ -105,6 +106,7 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 /// - ``HmmLfm``: fit, segment, posteriors, score, sample, save/load (model JSON), pickling.
 /// - ``lfm_covariance``: the noise-free LFM covariance K_ff on a time-major interleaved grid.
 /// - ``classify``: the model of each class that explains each trajectory best.
+/// - ``read_amc``, ``read_csv``: the command line's readers.
 /// - ``HmmLfmError``: raised for invalid inputs (a ValueError).
 ///
 /// The native part of the package: `python/hmmlfm/__init__.py` re-exports it as `hmmlfm`.
@@ -116,5 +118,7 @@ fn hmmlfm_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("DEFAULTS", model::defaults_dict(m.py())?)?;
     m.add_function(wrap_pyfunction!(kernel::lfm_covariance, m)?)?;
     m.add_function(wrap_pyfunction!(model::classify, m)?)?;
+    m.add_function(wrap_pyfunction!(readers::read_amc, m)?)?;
+    m.add_function(wrap_pyfunction!(readers::read_csv, m)?)?;
     Ok(())
 }

@@ -11,11 +11,22 @@ Segment movement data (joint angles, robot joints) into motor primitives:
   ``load``, ``save``) and pickling.
 - ``lfm_covariance``: the noise-free LFM covariance K_ff on a time-major interleaved grid.
 - ``classify``: one model per class; the label, likelihoods and posterior of each trajectory.
+- ``read_amc``, ``read_csv``: the command line's readers of CMU AMC and CSV files.
 - ``HmmLfmError``: raised for every invalid input (a ``ValueError`` subclass).
 
 The mathematics is the Rust crate ``lfm-kernel``; this package is a thin layer over it.
 """
 
-from ._hmmlfm import DEFAULTS, HmmLfm, HmmLfmError, __version__, classify, lfm_covariance
+from ._hmmlfm import (
+    DEFAULTS,
+    HmmLfm,
+    HmmLfmError,
+    __version__,
+    classify,
+    lfm_covariance,
+    read_amc,
+    read_csv,
+)
 
-__all__ = ["DEFAULTS", "HmmLfm", "HmmLfmError", "classify", "lfm_covariance", "__version__"]
+__all__ = ["DEFAULTS", "HmmLfm", "HmmLfmError", "classify", "lfm_covariance", "read_amc",
+           "read_csv", "__version__"]

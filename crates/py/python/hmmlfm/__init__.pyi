@@ -7,7 +7,8 @@ import numpy as np
 import numpy.typing as npt
 
 __version__: str
-__all__ = ["DEFAULTS", "HmmLfm", "HmmLfmError", "classify", "lfm_covariance", "__version__"]
+__all__ = ["DEFAULTS", "HmmLfm", "HmmLfmError", "classify", "lfm_covariance", "read_amc",
+           "read_csv", "__version__"]
 
 DEFAULTS: dict[str, Any]
 """The library's default of every constructor argument."""
@@ -287,3 +288,30 @@ def classify(
     class_prior: Optional[Mapping[str, float]] = None,
 ) -> list[_Classification]:
     """The model of largest posterior for each trajectory, with likelihoods and posteriors."""
+
+class _Read(TypedDict):
+    """What ``read_amc`` and ``read_csv`` return (a plain dict at run time)."""
+
+    Y: list[npt.NDArray[np.float64]]
+    names: list[str]
+    outputs: list[str]
+    frame_rate: Optional[float]
+    warnings: list[str]
+
+def read_amc(
+    path: _Path,
+    joints: Optional[Union[str, Sequence[str]]] = None,
+    asf: Optional[_Path] = None,
+    resample: Optional[float] = None,
+    amc_rate: float = 120.0,
+    skip_frames: int = 0,
+) -> _Read:
+    """A CMU AMC file read as the command line reads it."""
+
+def read_csv(
+    path: _Path,
+    columns: Optional[Union[str, Sequence[str]]] = None,
+    resample: Optional[float] = None,
+    skip_frames: int = 0,
+) -> _Read:
+    """A trajectory CSV read as the command line reads it (one array per sequence)."""
