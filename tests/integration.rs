@@ -757,7 +757,7 @@ fn bad_input_fails_cleanly_with_one_line_naming_the_place() {
         (
             "ragged.csv",
             format!("{header}1,2\n3\n{rows}"),
-            &["ragged.csv:3:", "row has 1 fields, the header has 2"],
+            &["ragged.csv:3:", "row has 1 field, the header has 2"],
         ),
         (
             "short.csv",
@@ -1510,5 +1510,40 @@ fn negative_numbers_are_values_with_their_own_message() {
             "{flag} {value}: clap's tip: {err}"
         );
         assert!(!out.exists());
+    }
+}
+
+#[test]
+fn the_bundled_walking_data_is_what_the_readers_read_from_the_amc_files() {
+    use lfm_kernel::io::{ReadOptions, read_inputs};
+    let dir = example("cmu07");
+    let joints: Vec<String> = ["ltibia.rx", "rtibia.rx", "lradius.rx", "rradius.rx"]
+        .map(String::from)
+        .to_vec();
+    let csv = read_inputs(&[dir.join("walking.csv")], &ReadOptions::default()).expect("csv");
+    assert_eq!(csv.outputs, joints);
+    let names: Vec<String> = csv
+        .sequences
+        .iter()
+        .map(|s| s.name.rsplit('#').next().expect("name").to_string())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "07_01", "07_02", "07_03", "07_06", "07_07", "07_08", "07_09", "07_10", "07_11"
+        ]
+    );
+    let opts = ReadOptions {
+        selection: Some(joints.clone()),
+        ..ReadOptions::default()
+    };
+    let amc = read_inputs(&[dir.join("07_01.amc")], &opts).expect("amc");
+    assert_eq!(amc.sequences[0].trajectory, csv.sequences[0].trajectory);
+    if let Some(shared) = shared_dir() {
+        for (name, seq) in names.iter().zip(&csv.sequences) {
+            let file = shared.join("data/cmu/07").join(format!("{name}.amc"));
+            let a = read_inputs(&[file], &opts).expect("shared amc");
+            assert_eq!(a.sequences[0].trajectory, seq.trajectory, "{name}");
+        }
     }
 }

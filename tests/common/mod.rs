@@ -28,9 +28,20 @@ pub fn shared_dir() -> Option<PathBuf> {
             dir.display()
         );
     }
-    eprintln!(
-        "SKIPPED: shared folder {} not found (set HMMLFM_SHARED to point at it)",
-        dir.display()
+    // written to the process's stderr, not through the test harness's capture, so that
+    // `cargo test` shows which tests passed without checking anything
+    let test = std::thread::current()
+        .name()
+        .unwrap_or("a test")
+        .to_string();
+    let _ = std::io::Write::write_all(
+        &mut std::io::stderr(),
+        format!(
+            "SKIPPED {test}: the shared folder {} is not there (set HMMLFM_SHARED to point at \
+             it); the test checks nothing\n",
+            dir.display()
+        )
+        .as_bytes(),
     );
     None
 }

@@ -273,3 +273,13 @@ def test_reader_errors_are_the_command_lines(tmp_path):
         hmmlfm.read_csv(bad)
     with pytest.raises(hmmlfm.HmmLfmError, match="resample must be a positive rate"):
         hmmlfm.read_amc(amc, resample=-1.0)
+
+
+def test_read_amc_on_the_bundled_trial_equals_its_rows_of_the_bundled_csv():
+    joints = "ltibia.rx,rtibia.rx,lradius.rx,rradius.rx"
+    amc = hmmlfm.read_amc(REPO / "examples" / "cmu07" / "07_01.amc", joints=joints)
+    csv_ = hmmlfm.read_csv(REPO / "examples" / "cmu07" / "walking.csv")
+    assert csv_["outputs"] == amc["outputs"] == joints.split(",")
+    assert [n.rsplit("#", 1)[1] for n in csv_["names"]][:3] == ["07_01", "07_02", "07_03"]
+    np.testing.assert_array_equal(amc["Y"][0], csv_["Y"][0])
+    assert amc["Y"][0].shape == (316, 4)

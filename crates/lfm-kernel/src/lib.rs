@@ -10,8 +10,10 @@
 //! - **The model layer** (feature `model`, on by default): trajectories ([`Trajectory`]),
 //!   the autoregressive LFM emission ([`LfmEmission`]), the model [`HmmLfm`] with its options
 //!   ([`FitOptions`], [`defaults`]), reports ([`FitReport`], [`ScoreDetails`]) and JSON form,
-//!   the CSV and CMU Acclaim AMC/ASF readers and an atomic writer ([`io`]), and its error type
-//!   [`LfmError`]. Every type its public API uses is re-exported here (the HMM engine's
+//!   the CSV and CMU Acclaim AMC/ASF readers and an atomic writer ([`io`]), predictions of
+//!   every frame with outputs missing ([`HmmLfm::predict_outputs`]), a state's covariance of a
+//!   segment ([`HmmLfm::segment_covariance`]), classification by model likelihoods
+//!   ([`classify()`]), and its error type [`LfmError`]. Every type its public API uses is re-exported here (the HMM engine's
 //!   [`Termination`], [`FitWarning`], [`FitControl`], [`RowMatrix`], [`Pairwise`],
 //!   [`Posteriors`]), so a program needs this crate alone.
 //!

@@ -209,17 +209,19 @@ impl Skeleton {
                 None => (s.as_str(), None),
             };
             let Some(&bi) = self.by_name.get(bone) else {
+                let with_dofs: Vec<&str> = self
+                    .bones
+                    .iter()
+                    .filter(|b| !b.dofs.is_empty())
+                    .map(|b| b.name.as_str())
+                    .collect();
                 return Err(ReadError::in_file(
                     file,
                     format!(
-                        "unknown joint {s:?}: the skeleton has no bone {bone:?} (bones with \
+                        "unknown joint {s:?}: the skeleton has no bone {bone:?}{} (bones with \
                          DOFs: {})",
-                        self.bones
-                            .iter()
-                            .filter(|b| !b.dofs.is_empty())
-                            .map(|b| b.name.as_str())
-                            .collect::<Vec<_>>()
-                            .join(", ")
+                        super::did_you_mean(bone, with_dofs.iter().copied()),
+                        with_dofs.join(", ")
                     ),
                 ));
             };
@@ -231,7 +233,8 @@ impl Skeleton {
                         return Err(ReadError::in_file(
                             file,
                             format!(
-                                "bone {bone:?} has no DOF {d:?} (its DOFs: {})",
+                                "bone {bone:?} has no DOF {d:?}{} (its DOFs: {})",
+                                super::did_you_mean(d, b.dofs.iter().map(String::as_str)),
                                 if b.dofs.is_empty() {
                                     "none".to_string()
                                 } else {
@@ -492,6 +495,15 @@ mod tests {
         assert!(e.message().contains("no DOF \"rz\" (its DOFs: rx)"), "{e}");
         assert!(s.resolve("s.asf", &["foot.rx".into()]).is_err());
         assert!(s.resolve("s.asf", &["hand".into()]).is_err());
+        // a misspelt bone gets the closest one with DOFs
+        let e = s.resolve("s.asf", &["kne.rx".into()]).unwrap_err();
+        assert!(
+            e.message()
+                .contains("no bone \"kne\"; did you mean \"knee\"?"),
+            "{e}"
+        );
+        let e = s.resolve("s.asf", &["Knee.rx".into()]).unwrap_err();
+        assert!(e.message().contains("did you mean \"knee\"?"), "{e}");
     }
 
     #[test]

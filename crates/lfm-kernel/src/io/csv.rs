@@ -31,6 +31,23 @@ fn csv_error(file: &str, e: &csv::Error) -> ReadError {
     }
 }
 
+/// The separator of a CSV file: `,`, unless the header line has none and has `;` or tabs
+/// (files written by spreadsheets in some locales, or as TSV), then the more frequent of those.
+fn sniff_delimiter(bytes: &[u8]) -> u8 {
+    let header = bytes.split(|&b| b == b'\n').next().unwrap_or_default();
+    let count = |c: u8| header.iter().filter(|&&b| b == c).count();
+    match (count(b','), count(b';'), count(b'\t')) {
+        (0, semi, tab) if semi > 0 || tab > 0 => {
+            if tab > semi {
+                b'\t'
+            } else {
+                b';'
+            }
+        }
+        _ => b',',
+    }
+}
+
 fn parse_number(file: &str, line: u64, column: &str, cell: &str) -> Result<f64, ReadError> {
     if cell.is_empty() {
         return Err(ReadError::at_line(
@@ -40,10 +57,17 @@ fn parse_number(file: &str, line: u64, column: &str, cell: &str) -> Result<f64, 
         ));
     }
     let v: f64 = cell.parse().map_err(|_| {
+        let hint = if cell.contains(';') || cell.contains('\t') {
+            "; the line seems to separate values with `;` or tabs where the header uses commas"
+        } else if cell.contains(',') {
+            "; decimal commas are not read: write 1.5, not 1,5"
+        } else {
+            ""
+        };
         ReadError::at_line(
             file,
             line,
-            format!("column {column:?}: {cell:?} is not a number"),
+            format!("column {column:?}: {cell:?} is not a number{hint}"),
         )
     })?;
     if !v.is_finite() {
@@ -70,8 +94,10 @@ pub fn parse_csv(
     bytes: &[u8],
     selection: Option<&[String]>,
 ) -> Result<Vec<RawSequence>, ReadError> {
+    let delimiter = sniff_delimiter(bytes);
     let mut reader = csv::ReaderBuilder::new()
         .has_headers(true)
+        .delimiter(delimiter)
         .flexible(true)
         .trim(csv::Trim::All)
         .from_reader(bytes);
@@ -125,7 +151,8 @@ pub fn parse_csv(
                         return Err(ReadError::in_file(
                             file,
                             format!(
-                                "no column {name:?} (output columns in the file: {})",
+                                "no column {name:?}{} (output columns in the file: {})",
+                                super::did_you_mean(name, available.iter().copied()),
                                 available.join(", ")
                             ),
                         ));
@@ -164,13 +191,21 @@ pub fn parse_csv(
         }
         let line = record.position().map_or(0, csv::Position::line);
         if record.len() != header.len() {
+            let other = record.iter().any(|c| c.contains(';') || c.contains('\t'));
             return Err(ReadError::at_line(
                 file,
                 line,
                 format!(
-                    "row has {} fields, the header has {}",
+                    "row has {} field{}, the header has {}{}",
                     record.len(),
-                    header.len()
+                    if record.len() == 1 { "" } else { "s" },
+                    header.len(),
+                    if other {
+                        "; the row seems to separate values with `;` or tabs where the \
+                         header uses commas"
+                    } else {
+                        ""
+                    }
                 ),
             ));
         }
@@ -303,7 +338,7 @@ mod tests {
             ),
             (
                 b"a,b\n1,2\n1\n",
-                "f.csv:3: row has 1 fields, the header has 2",
+                "f.csv:3: row has 1 field, the header has 2",
             ),
             (b"a,a\n1,2\n", "f.csv:1: column \"a\" appears twice"),
             (b"frame,a\n0,1\n2,1\n", "f.csv:3: frame 2 follows frame 0"),
@@ -316,5 +351,27 @@ mod tests {
             let e = parse_csv("f.csv", text, None).unwrap_err();
             assert!(e.message().starts_with(want), "{e} (wanted {want})");
         }
+    }
+
+    #[test]
+    fn semicolons_and_tabs_are_detected_and_decimal_commas_explained() {
+        for text in [&b"a;b\n1;2\n3;4\n"[..], b"a\tb\n1\t2\n3\t4\n"] {
+            let s = parse_csv("f.csv", text, None).unwrap();
+            assert_eq!(s[0].outputs, ["a", "b"]);
+            assert_eq!(s[0].values, [1.0, 2.0, 3.0, 4.0]);
+        }
+        let e = parse_csv("f.csv", b"a;b\n1,5;2\n", None).unwrap_err();
+        assert!(e.message().contains("decimal commas"), "{e}");
+        let e = parse_csv("f.csv", b"a,b\n1;2;3\n", None).unwrap_err();
+        assert!(e.message().contains("`;` or tabs"), "{e}");
+    }
+
+    #[test]
+    fn a_misspelt_column_gets_a_suggestion() {
+        let text = b"knee,elbow\n1,2\n";
+        let e = parse_csv("f.csv", text, Some(&["elbw".to_string()])).unwrap_err();
+        assert!(e.message().contains("did you mean \"elbow\"?"), "{e}");
+        let e = parse_csv("f.csv", text, Some(&["hip".to_string()])).unwrap_err();
+        assert!(!e.message().contains("did you mean"), "{e}");
     }
 }

@@ -264,6 +264,22 @@ fn read_bytes(path: &Path) -> Result<Vec<u8>, ReadError> {
     std::fs::read(path).map_err(|e| ReadError::io(path, "read it", &e))
 }
 
+/// `; did you mean "X"?` for the candidate most like `name` (Jaro–Winkler similarity of the
+/// lowercase names at least 0.8), or nothing.
+pub(crate) fn did_you_mean<'a>(
+    name: &str,
+    candidates: impl IntoIterator<Item = &'a str>,
+) -> String {
+    let lower = name.to_lowercase();
+    candidates
+        .into_iter()
+        .map(|c| (strsim::jaro_winkler(&lower, &c.to_lowercase()), c))
+        .filter(|(score, c)| *score >= 0.8 && *c != name)
+        .max_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, c)| format!("; did you mean {c:?}?"))
+        .unwrap_or_default()
+}
+
 /// The ASF of an AMC file: `explicit`, or the single `*.asf` in the AMC's folder, or, when
 /// that folder has none, the single `*.asf` in its parent (trials kept in a `trimmed/` or
 /// similar subfolder of the subject's folder).
