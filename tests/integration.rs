@@ -1158,6 +1158,32 @@ fn predict_writes_every_frame_as_the_library_does_and_refuses_bad_names() {
             assert_eq!(r[4 + 2 * o].parse::<f64>().unwrap(), p.sd_at(f, o));
         }
     }
+    // the missing output need not be in the file: the same predictions from its other columns
+    let narrow = tmp.path().join("narrow.csv");
+    let text = std::fs::read_to_string(&data).expect("data");
+    let header: Vec<&str> = text.lines().next().expect("header").split(',').collect();
+    let y3 = header.iter().position(|h| *h == "y3").expect("y3 column");
+    let cut: String = text
+        .lines()
+        .map(|l| {
+            let mut cells: Vec<&str> = l.split(',').collect();
+            cells.remove(y3);
+            cells.join(",") + "\n"
+        })
+        .collect();
+    std::fs::write(&narrow, cut).expect("write");
+    let o = hmmlfm()
+        .args(["predict".as_ref(), m.as_os_str(), narrow.as_os_str()])
+        .args(["--missing", "y3"])
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("no learned start"), "{}", stderr(&o));
+    let (_, narrow_rows) = read_csv(&String::from_utf8_lossy(&o.stdout));
+    assert_eq!(narrow_rows.len(), rows.len());
+    for (a, b) in narrow_rows.iter().zip(&rows) {
+        assert_eq!(a[1..], b[1..]);
+    }
     // JSON by the extension, with the noise-free sd
     let out = tmp.path().join("p.json");
     run_ok([

@@ -475,6 +475,8 @@ def test_classify_picks_the_generating_model_with_bayes_rule(thesis_model):
     w = hmmlfm.classify([("a", thesis_model), ("b", close)], [y], class_prior={"a": 1.0, "b": 3.0})
     odds = np.log(w[0]["posterior"]["a"] / w[0]["posterior"]["b"])
     assert abs(odds - (lr - np.log(3.0))) < 1e-9
+    # one trajectory given as a list of rows is one trajectory
+    assert len(hmmlfm.classify(models, ys[0].tolist())) == 1
     with pytest.raises(hmmlfm.HmmLfmError, match="no entry for"):
         hmmlfm.classify(models, ys, class_prior={"orig": 1.0})
     joint_doc = thesis_model_dict(first_point="joint")

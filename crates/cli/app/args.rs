@@ -135,7 +135,8 @@ segment are not modelled and not written.
 Outputs named in --missing are unobserved in every frame: the Viterbi path uses the other outputs
 only, and a missing output's value at a segment's start is the previous segment's prediction
 (the first segment's comes from the model's learned start, or is 0 for a model without one), so
-its sd grows along the trajectory (docs/model.md, *Prediction*).";
+its sd grows along the trajectory (docs/model.md, *Prediction*). The missing outputs need not
+be in the files: without --columns/--joints only the observed ones are read.";
 
 const PREDICT_EXAMPLES: &str = "\
 Examples:

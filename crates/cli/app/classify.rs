@@ -209,8 +209,8 @@ fn read_labels(
     let (cs, cl) = (col("sequence")?, col("label")?);
     let mut out = HashMap::new();
     for (i, rec) in reader.records().enumerate() {
-        let line = i + 2;
-        let rec = rec.map_err(|e| CliError::in_file(&shown, format!("line {line}: {e}")))?;
+        let rec = rec.map_err(|e| CliError::in_file(&shown, format!("line {}: {e}", i + 2)))?;
+        let line = rec.position().map_or(i as u64 + 2, csv::Position::line);
         let (seq, label) = (rec.get(cs).unwrap_or(""), rec.get(cl).unwrap_or(""));
         if !sequences.iter().any(|s| s == seq) {
             return Err(CliError::in_file(

@@ -10,7 +10,7 @@ use lfm_kernel::io::ReadOptions;
 use rayon::prelude::*;
 
 use super::args::PredictArgs;
-use super::common::{in_pool, model_and_inputs, note, read_options};
+use super::common::{in_pool, inputs_for_model, load_inputs, load_model, note, read_options};
 
 /// The validated configuration of `predict`.
 pub struct Config {
@@ -50,15 +50,64 @@ impl Config {
 /// Runs `predict`.
 pub fn run(cfg: Config) -> Result<(), CliError> {
     // the names are checked against the model before any file is read
-    let model = super::common::load_model(&cfg.model, cfg.first_point)?;
+    cfg.output.check_destination([cfg.model.as_path()])?;
+    let model = load_model(&cfg.model, cfg.first_point)?;
     let missing = missing_indices(&cfg.missing, model.outputs())?;
-    let (model, inputs) = model_and_inputs(
-        &cfg.output,
-        &cfg.model,
-        cfg.first_point,
-        &cfg.files,
-        cfg.read.clone(),
-    )?;
+    let inputs = if missing.is_empty() {
+        inputs_for_model(&model, &cfg.files, cfg.read.clone())?
+    } else {
+        // the unobserved outputs need not be in the files: read the observed ones (or, given
+        // every output, ignore the missing ones' values)
+        let d = model.outputs().len();
+        let observed: Vec<usize> = (0..d).filter(|o| !missing.contains(o)).collect();
+        let mut read = cfg.read.clone();
+        if read.selection.is_none() {
+            read.selection = Some(
+                observed
+                    .iter()
+                    .map(|&o| model.outputs()[o].clone())
+                    .collect(),
+            );
+        }
+        let mut inputs = load_inputs(&cfg.files, &read, model.emission().segment_len())?;
+        let n = inputs.outputs.len();
+        if n == observed.len() && n != d {
+            for s in &mut inputs.sequences {
+                let t = &s.trajectory;
+                let mut wide = vec![0.0; t.n_frames() * d];
+                for f in 0..t.n_frames() {
+                    for (j, &o) in observed.iter().enumerate() {
+                        wide[f * d + o] = t.frame(f)[j];
+                    }
+                }
+                s.trajectory = lfm_kernel::Trajectory::new(d, wide)
+                    .map_err(|e| CliError::from_lfm(&s.name, &e))?;
+            }
+        } else if n != d {
+            return Err(CliError::usage(format!(
+                "the inputs give {n} outputs ({}); expected the {} observed ones ({}) or all {d} \
+                 of the model ({})",
+                inputs.outputs.join(", "),
+                observed.len(),
+                observed
+                    .iter()
+                    .map(|&o| model.outputs()[o].as_str())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                model.outputs().join(", ")
+            )));
+        }
+        inputs
+    };
+    cfg.output
+        .check_destination(inputs.files_read.iter().map(PathBuf::as_path))?;
+    if !missing.is_empty() && !model.emission().has_start() {
+        super::common::warn(
+            "the model has no learned start (--start none, joint mode or an old file): a \
+             missing output's first frame is taken as 0 with no uncertainty, so its level is \
+             only right for data that starts at 0",
+        );
+    }
     let results = in_pool(cfg.threads, || {
         inputs
             .sequences

@@ -142,6 +142,14 @@ pub fn classify(
         .map(|(l, p)| l + p)
         .collect();
     let top = joint.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if !top.is_finite() {
+        return Err(OptionError::new(
+            FitOption::Models,
+            format!("log-likelihoods {log_likelihood:?}"),
+            "a finite log-likelihood under at least one model",
+        )
+        .into());
+    }
     let weights: Vec<f64> = joint.iter().map(|j| (j - top).exp()).collect();
     let total: f64 = weights.iter().sum();
     let posterior: Vec<f64> = weights.iter().map(|w| w / total).collect();

@@ -648,18 +648,6 @@ impl PyHmmLfm {
         })
     }
 
-    /// `Y` as a trajectory for `model` (checked width and length).
-    fn trajectory_for(model: &HmmLfm, y: &Bound<'_, PyAny>, name: &str) -> Result<Trajectory> {
-        let d = model.emission().n_outputs();
-        let like = format!("the model's outputs {}", model.outputs().join(", "));
-        trajectory(
-            y,
-            name,
-            Some((d, like.as_str())),
-            model.emission().segment_len(),
-        )
-    }
-
     /// `X, lengths` (or a list of arrays) as trajectories for the fitted `model`.
     fn sequences_for(
         &self,
@@ -1586,21 +1574,20 @@ pub fn classify<'py>(
     };
     let refs: Vec<&HmmLfm> = fitted.iter().map(|m| m.as_ref()).collect();
     lfm_kernel::classify::check_comparable(&refs)?;
-    let first = refs.first().copied();
-    let one = Ys.getattr("ndim").and_then(|n| n.extract::<usize>()).ok() == Some(2);
-    let items: Vec<Bound<'py, PyAny>> = if one {
-        vec![Ys.clone()]
-    } else {
-        Ys.try_iter()
-            .map_err(|_| Error::invalid("Ys must be a (T, D) array or a list of them"))?
-            .collect::<PyResult<_>>()?
-    };
-    let mut trajectories = Vec::with_capacity(items.len());
-    if let Some(m) = first {
-        for (i, y) in items.iter().enumerate() {
-            trajectories.push(PyHmmLfm::trajectory_for(m, y, &format!("Ys[{i}]"))?);
+    let trajectories = match refs.first() {
+        Some(m) => {
+            let like = format!("the models' outputs {}", m.outputs().join(", "));
+            sequences_of(
+                Ys,
+                "Ys",
+                None,
+                Some((m.emission().n_outputs(), like.as_str())),
+                m.emission().segment_len(),
+            )?
+            .0
         }
-    }
+        None => Vec::new(),
+    };
     let results = py.detach(|| {
         trajectories
             .iter()

@@ -58,7 +58,7 @@ fn parse_number(file: &str, line: u64, column: &str, cell: &str) -> Result<f64, 
     }
     let v: f64 = cell.parse().map_err(|_| {
         let hint = if cell.contains(';') || cell.contains('\t') {
-            "; the line seems to separate values with `;` or tabs where the header uses commas"
+            "; the row seems to separate values with `;` or tabs, unlike the header"
         } else if cell.contains(',') {
             "; decimal commas are not read: write 1.5, not 1,5"
         } else {
@@ -133,7 +133,12 @@ pub fn parse_csv(
     let output_cols: Vec<usize> = match selection {
         Some(sel) => {
             let mut cols = Vec::with_capacity(sel.len());
-            for name in sel {
+            for (i, name) in sel.iter().enumerate() {
+                if sel[..i].contains(name) {
+                    return Err(ReadError::usage(format!(
+                        "{file}: column {name:?} is selected twice"
+                    )));
+                }
                 if RESERVED.contains(&name.as_str()) {
                     return Err(ReadError::usage(format!(
                         "{file}: column {name:?} is reserved ({}) and cannot be an output",
@@ -201,8 +206,8 @@ pub fn parse_csv(
                     if record.len() == 1 { "" } else { "s" },
                     header.len(),
                     if other {
-                        "; the row seems to separate values with `;` or tabs where the \
-                         header uses commas"
+                        "; the row seems to separate values with `;` or tabs, unlike the \
+                         header"
                     } else {
                         ""
                     }
@@ -363,7 +368,17 @@ mod tests {
         let e = parse_csv("f.csv", b"a;b\n1,5;2\n", None).unwrap_err();
         assert!(e.message().contains("decimal commas"), "{e}");
         let e = parse_csv("f.csv", b"a,b\n1;2;3\n", None).unwrap_err();
-        assert!(e.message().contains("`;` or tabs"), "{e}");
+        assert!(
+            e.message().contains("`;` or tabs, unlike the header"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_column_selected_twice_is_refused() {
+        let sel = vec!["a".to_string(), "a".to_string()];
+        let e = parse_csv("f.csv", b"a,b\n1,2\n", Some(&sel)).unwrap_err();
+        assert!(e.message().contains("\"a\" is selected twice"), "{e}");
     }
 
     #[test]
