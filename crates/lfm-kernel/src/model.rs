@@ -228,7 +228,7 @@ fn values_per_segment(first_point: FirstPoint, s: usize, d: usize) -> usize {
     }
 }
 
-fn check_trajectories(trajs: &[Trajectory], d: usize, s: usize) -> Result<(), LfmError> {
+pub(crate) fn check_trajectories(trajs: &[Trajectory], d: usize, s: usize) -> Result<(), LfmError> {
     for (index, t) in trajs.iter().enumerate() {
         if t.n_outputs() != d {
             return Err(KernelError::ShapeMismatch {

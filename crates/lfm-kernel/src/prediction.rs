@@ -5,7 +5,6 @@
 use faer::{Mat, MatRef};
 
 use crate::emission::{LfmEmission, LfmState, StartDist};
-use crate::error::KernelError;
 use crate::gp::Cholesky;
 use crate::lfm_error::LfmError;
 use crate::model::HmmLfm;
@@ -179,14 +178,7 @@ impl HmmLfm {
             )
             .into());
         }
-        if t.n_outputs() != d {
-            return Err(KernelError::ShapeMismatch {
-                name: "trajectory outputs",
-                expected: d,
-                found: t.n_outputs(),
-            }
-            .into());
-        }
+        crate::model::check_trajectories(std::slice::from_ref(t), d, s)?;
         let is_missing: Vec<bool> = (0..d).map(|o| missing.contains(&o)).collect();
         let observed: Vec<usize> = (0..d).filter(|&o| !is_missing[o]).collect();
         let path = if missing.is_empty() {
