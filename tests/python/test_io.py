@@ -43,6 +43,17 @@ def test_pickle_round_trip_is_identical(fitted):
         assert repr(again) == repr(model)
         for y in test:
             assert again.score(y) == model.score(y)
+        # The fit report travels too (hmmlearn users pickle fitted models).
+        assert model.fit_report_ is not None
+        assert again.fit_report_.keys() == model.fit_report_.keys()
+        assert again.fit_report_["log_likelihood"] == model.fit_report_["log_likelihood"]
+        assert again.fit_report_["history"] == model.fit_report_["history"]
+    loaded = hmmlfm.HmmLfm.from_json(model.to_json())
+    assert pickle.loads(pickle.dumps(loaded)).fit_report_ is None
+    # A pickle of 0.1.0 carried the model JSON alone as its state.
+    old = hmmlfm.HmmLfm(3)
+    old.__setstate__(model.to_json())
+    assert old.to_json() == model.to_json() and old.fit_report_ is None
     assert copy.deepcopy(model).to_json() == model.to_json()
     assert copy.copy(model).to_json() == model.to_json()
 

@@ -1246,10 +1246,16 @@ impl PyHmmLfm {
         write_atomic(&path, &m.to_json())
     }
 
-    /// Pickling: the constructor arguments and, when fitted, the model JSON as the state.
+    /// Pickling: the constructor arguments and, when fitted, the model JSON and the fit
+    /// report (``fit_report_``, ``None`` for a loaded model) as the state.
+    #[allow(clippy::type_complexity)]
     fn __reduce__<'py>(
         slf: &Bound<'py, Self>,
-    ) -> PyResult<(Bound<'py, PyType>, Bound<'py, PyTuple>, Option<String>)> {
+    ) -> PyResult<(
+        Bound<'py, PyType>,
+        Bound<'py, PyTuple>,
+        Option<(String, Option<Py<PyDict>>)>,
+    )> {
         let py = slf.py();
         let me = slf.get();
         let s = &me.settings;
@@ -1301,15 +1307,36 @@ impl PyHmmLfm {
                     .into_any(),
             ],
         )?;
-        let state = me.current().map(|m| m.to_json());
+        let state = me
+            .current()
+            .map(|m| (m.to_json(), me.fit_report_(py)));
         Ok((slf.get_type(), args, state))
     }
 
-    /// Restores the fitted model from its JSON (the state of ``__reduce__``).
+    /// Restores the fitted model and its fit report (the state of ``__reduce__``: a tuple
+    /// ``(model JSON, report or None)``, or the JSON alone as pickled by 0.1.0 before the
+    /// report travelled).
     fn __setstate__(&self, py: Python<'_>, state: &Bound<'_, PyAny>) -> Result<()> {
-        let text = string(state, "state")?;
+        let (text, report) = match state.cast::<PyTuple>() {
+            Ok(t) if t.len() == 2 => {
+                let report = t.get_item(1)?;
+                let report = if report.is_none() {
+                    None
+                } else {
+                    Some(
+                        report
+                            .cast_into::<PyDict>()
+                            .map_err(|_| Error::invalid("state: the fit report must be a dict or None"))?
+                            .unbind(),
+                    )
+                };
+                (string(&t.get_item(0)?, "state")?, report)
+            }
+            _ => (string(state, "state")?, None),
+        };
         let model = py.detach(|| HmmLfm::from_json(&text))?;
         self.set(model);
+        *self.report.lock().expect("report lock") = report;
         Ok(())
     }
 
