@@ -1573,3 +1573,162 @@ fn the_bundled_walking_data_is_what_the_readers_read_from_the_amc_files() {
         }
     }
 }
+
+#[test]
+fn select_writes_the_table_and_the_fit_of_the_chosen_point_and_refuses_bad_grids() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let data = example("synthetic.csv");
+    let p = |name: &str| tmp.path().join(name);
+    let flags = ["--n-init", "1", "--max-iter", "25", "--seed", "4"];
+    let select = |threads: &str, model: &Path, table: &Path, extra: &[&str]| {
+        let o = hmmlfm()
+            .arg("select")
+            .arg(&data)
+            .args(["--states", "2:3", "--folds", "2", "--threads", threads])
+            .args(flags)
+            .args(extra)
+            .arg("-o")
+            .arg(model)
+            .arg("--table")
+            .arg(table)
+            .output()
+            .expect("run");
+        assert!(o.status.success(), "{}", stderr(&o));
+        stderr(&o)
+    };
+    let err = select("2", &p("best.json"), &p("grid.csv"), &[]);
+    assert!(
+        err.contains("2-fold cross-validation") && err.contains("<- chosen"),
+        "{err}"
+    );
+    assert_eq!(
+        err.matches(": fit ").count(),
+        5,
+        "4 fold fits and the final one: {err}"
+    );
+
+    let table = std::fs::read_to_string(p("grid.csv")).expect("table");
+    let (header, rows) = read_csv(&table);
+    assert_eq!(
+        header.join(","),
+        "states,forces,heldout_per_frame_mean,heldout_per_frame_sd,fold_1,fold_2,states_used,\
+         converged,fits,seconds,chosen"
+    );
+    assert_eq!(rows.len(), 2);
+    let f = |r: &[String], i: usize| r[i].parse::<f64>().expect("number");
+    for r in &rows {
+        let (a, b) = (f(r, 4), f(r, 5));
+        assert!((f(r, 2) - (a + b) / 2.0).abs() < 1e-12, "mean of the folds");
+        assert!(
+            (f(r, 3) - (a - b).abs() / 2f64.sqrt()).abs() < 1e-12,
+            "sample sd"
+        );
+        assert_eq!(r[8], "2");
+    }
+    let chosen: Vec<&Vec<String>> = rows.iter().filter(|r| r[10] == "1").collect();
+    assert_eq!(chosen.len(), 1);
+    let eligible = rows.iter().filter(|r| r[6] == r[0]);
+    let best = eligible
+        .max_by(|a, b| f(a, 2).total_cmp(&f(b, 2)))
+        .expect("an eligible row");
+    assert_eq!(
+        chosen[0], best,
+        "the best mean among the points that used all their states"
+    );
+
+    // the written model is `fit` of the chosen point with the same flags
+    let k = chosen[0][0].clone();
+    let fitted = hmmlfm()
+        .arg("fit")
+        .arg(&data)
+        .args(["--states", &k])
+        .args(flags)
+        .output()
+        .expect("fit");
+    assert!(fitted.status.success());
+    let best_json = std::fs::read(p("best.json")).expect("model");
+    assert_eq!(best_json, fitted.stdout, "select's model is fit's");
+
+    // one thread: the same table apart from the seconds, the same model
+    select("1", &p("best1.json"), &p("grid1.csv"), &[]);
+    let strip = |t: &str| {
+        let (_, rows) = read_csv(t);
+        rows.into_iter()
+            .map(|mut r| {
+                r[9].clear();
+                r
+            })
+            .collect::<Vec<_>>()
+    };
+    let table1 = std::fs::read_to_string(p("grid1.csv")).expect("table");
+    assert_eq!(strip(&table1), strip(&table));
+    assert_eq!(std::fs::read(p("best1.json")).expect("model"), best_json);
+
+    // the JSON table carries every fit's result
+    select("2", &p("best2.json"), &p("grid.json"), &[]);
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(p("grid.json")).expect("json"))
+            .expect("json");
+    assert_eq!(j["criterion"], "heldout");
+    assert_eq!(j["folds"], 2);
+    assert_eq!(j["results"].as_array().expect("results").len(), 4);
+    assert_eq!(j["chosen"]["states"].to_string(), k);
+    assert!(j["final_fit"]["task"]["fold"].is_null());
+
+    // BIC: one fit per point, the smallest BIC among the points that used all their states
+    select("2", &p("bic.json"), &p("bic.csv"), &["--criterion", "bic"]);
+    let (header, rows) = read_csv(&std::fs::read_to_string(p("bic.csv")).expect("bic"));
+    assert_eq!(
+        header[2..6].join(","),
+        "bic,log_likelihood,free_params,segments"
+    );
+    let best = rows
+        .iter()
+        .filter(|r| r[6] == r[0])
+        .min_by(|a, b| f(a, 2).total_cmp(&f(b, 2)))
+        .expect("eligible");
+    assert_eq!(best[10], "1");
+    for r in &rows {
+        let (bic, ll, k, n) = (f(r, 2), f(r, 3), f(r, 4), f(r, 5));
+        assert!(
+            (bic - (k * n.ln() - 2.0 * ll)).abs() < 1e-6 * bic.abs(),
+            "BIC = k ln N − 2 log L"
+        );
+    }
+
+    // bad grids and folds: exit 2, one line, nothing written
+    let out = p("bad.json");
+    let os = |s: &str| std::ffi::OsString::from(s);
+    let base = |extra: &[&str]| {
+        let mut v = vec![os("select"), data.clone().into_os_string()];
+        v.extend(extra.iter().map(|s| os(s)));
+        v.push(os("-o"));
+        v.push(out.clone().into_os_string());
+        v
+    };
+    let cases: Vec<(Vec<std::ffi::OsString>, Vec<&str>)> = vec![
+        (
+            base(&["--states", "5:2"]),
+            vec!["5:2", "the range is empty"],
+        ),
+        (base(&["--states", "0:2"]), vec!["--states", ">= 1"]),
+        (base(&["--forces", "x"]), vec!["--forces"]),
+        (base(&["--folds", "7"]), vec!["--folds 7", "from 2 to 6"]),
+        (base(&["--folds", "1"]), vec!["--folds 1", "from 2 to 6"]),
+        (base(&["--criterion", "aic"]), vec!["aic", "heldout or bic"]),
+        (
+            base(&["--table", out.to_str().expect("utf-8")]),
+            vec!["--table", "the same file as -o"],
+        ),
+        (base(&["missing.csv"]), vec!["missing.csv"]),
+    ];
+    for (args, expected) in cases {
+        let refs: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
+        bad_input(&refs, &out, &expected);
+    }
+    // the table may not overwrite an input
+    let refs = base(&["--table", data.to_str().expect("utf-8")]);
+    let refs: Vec<&std::ffi::OsStr> = refs.iter().map(|a| a.as_os_str()).collect();
+    bad_input(&refs, &out, &["--table", "refusing to overwrite an input"]);
+    assert!(example("synthetic.csv").metadata().expect("input").len() > 0);
+}

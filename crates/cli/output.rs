@@ -44,12 +44,24 @@ impl Output {
         &self,
         inputs: impl IntoIterator<Item = &'a Path>,
     ) -> Result<(), CliError> {
+        self.check_destination_of("-o", inputs)
+    }
+
+    /// [`Output::check_destination`] for the output of another flag (`--table`).
+    ///
+    /// # Errors
+    /// As [`Output::check_destination`], naming `flag`.
+    pub fn check_destination_of<'a>(
+        &self,
+        flag: &str,
+        inputs: impl IntoIterator<Item = &'a Path>,
+    ) -> Result<(), CliError> {
         let Self::File(out) = self else {
             return Ok(());
         };
         if out.is_dir() {
             return Err(CliError::usage(format!(
-                "-o {}: is a folder; expected a file name",
+                "{flag} {}: is a folder; expected a file name",
                 out.display()
             )));
         }
@@ -59,7 +71,7 @@ impl Output {
         };
         if !dir.is_dir() {
             return Err(CliError::usage(format!(
-                "-o {}: the folder {} does not exist",
+                "{flag} {}: the folder {} does not exist",
                 out.display(),
                 dir.display()
             )));
@@ -67,7 +79,7 @@ impl Output {
         for input in inputs {
             if same_file(out, input) {
                 return Err(CliError::usage(format!(
-                    "-o {}: the output is also the input {}; refusing to overwrite an input",
+                    "{flag} {}: the output is also the input {}; refusing to overwrite an input",
                     out.display(),
                     input.display()
                 )));
@@ -92,7 +104,18 @@ impl Output {
                     Err(e) => Err(CliError::input(format!("cannot write to stdout: {e}"))),
                 }
             }
-            Self::File(path) => write_atomic(path, bytes),
+            Self::File(path) => write_atomic("-o", path, bytes),
+        }
+    }
+
+    /// [`Output::write`] for the output of another flag (`--table`).
+    ///
+    /// # Errors
+    /// As [`Output::write`], naming `flag`.
+    pub fn write_of(&self, flag: &str, bytes: &[u8]) -> Result<(), CliError> {
+        match self {
+            Self::Stdout => self.write(bytes),
+            Self::File(path) => write_atomic(flag, path, bytes),
         }
     }
 }
@@ -113,9 +136,9 @@ fn same_file(a: &Path, b: &Path) -> bool {
     false
 }
 
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CliError> {
+fn write_atomic(flag: &str, path: &Path, bytes: &[u8]) -> Result<(), CliError> {
     lfm_kernel::io::write_atomic(path, bytes)
-        .map_err(|e| CliError::input(format!("-o {}", e.message())))
+        .map_err(|e| CliError::input(format!("{flag} {}", e.message())))
 }
 
 /// Result file formats.
@@ -622,4 +645,88 @@ pub fn classes_json(
         file["accuracy"] = json!(c.accuracy);
     }
     json_bytes(&file)
+}
+
+/// The table of `select` as CSV (`docs/format.md`, *select*): one row per grid point.
+pub fn selection_csv(
+    s: &lfm_kernel::select::Summary,
+    results: &[lfm_kernel::select::TaskResult],
+) -> Vec<u8> {
+    use lfm_kernel::Criterion;
+    let folds = s.rows.first().map_or(0, |r| r.per_fold.len());
+    let mut header: Vec<String> = vec!["states".into(), "forces".into()];
+    match s.criterion {
+        Criterion::HeldOut => {
+            header.push("heldout_per_frame_mean".into());
+            header.push("heldout_per_frame_sd".into());
+            header.extend((1..=folds).map(|f| format!("fold_{f}")));
+        }
+        Criterion::Bic => {
+            header.extend(["bic", "log_likelihood", "free_params", "segments"].map(String::from));
+        }
+    }
+    header.extend(["states_used", "converged", "fits", "seconds", "chosen"].map(String::from));
+    let rows = s.rows.iter().enumerate().map(|(i, r)| {
+        let mut row = vec![r.states.to_string(), r.forces.to_string()];
+        match s.criterion {
+            Criterion::HeldOut => {
+                row.push(num(r.score));
+                row.push(r.sd.map_or(String::new(), num));
+                row.extend(r.per_fold.iter().map(|v| num(*v)));
+            }
+            Criterion::Bic => {
+                let res = results
+                    .iter()
+                    .find(|x| (x.task.states, x.task.forces) == (r.states, r.forces));
+                row.push(num(r.score));
+                row.push(res.map_or(String::new(), |x| num(x.train_log_likelihood)));
+                row.push(res.map_or(String::new(), |x| x.n_free_params.to_string()));
+                row.push(res.map_or(String::new(), |x| x.n_segments.to_string()));
+            }
+        }
+        row.push(r.states_used.to_string());
+        row.push(r.converged.to_string());
+        row.push(r.fits.to_string());
+        row.push(format!("{:.3}", r.seconds));
+        row.push(if i == s.best { "1" } else { "0" }.to_string());
+        row
+    });
+    csv_bytes(&header, rows)
+}
+
+/// The table of `select` as JSON: the summary (rows, the chosen point) and every fit's result.
+pub fn selection_json(
+    plan: &lfm_kernel::Plan,
+    s: &lfm_kernel::select::Summary,
+    results: &[lfm_kernel::select::TaskResult],
+    chosen: &lfm_kernel::select::TaskResult,
+) -> Vec<u8> {
+    #[derive(Serialize)]
+    struct Table<'a> {
+        criterion: lfm_kernel::Criterion,
+        folds: usize,
+        rows: &'a [lfm_kernel::select::Row],
+        chosen: Chosen,
+        uses_all_states: bool,
+        results: &'a [lfm_kernel::select::TaskResult],
+        final_fit: &'a lfm_kernel::select::TaskResult,
+    }
+    #[derive(Serialize)]
+    struct Chosen {
+        states: usize,
+        forces: usize,
+    }
+    let row = &s.rows[s.best];
+    json_bytes(&Table {
+        criterion: s.criterion,
+        folds: plan.folds,
+        rows: &s.rows,
+        chosen: Chosen {
+            states: row.states,
+            forces: row.forces,
+        },
+        uses_all_states: s.uses_all_states,
+        results,
+        final_fit: chosen,
+    })
 }

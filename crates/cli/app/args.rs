@@ -80,6 +80,9 @@ pub enum Command {
     /// Classify trajectories: which of several models explains each one best.
     #[command(long_about = CLASSIFY_ABOUT, after_help = CLASSIFY_EXAMPLES)]
     Classify(ClassifyArgs),
+    /// Choose the numbers of states and forces by cross-validation (or BIC) over a grid.
+    #[command(long_about = SELECT_ABOUT, after_help = SELECT_EXAMPLES)]
+    Select(SelectArgs),
     /// Print a shell completion script (bash, zsh, fish, powershell, elvish).
     #[command(long_about = COMPLETIONS_ABOUT, after_help = COMPLETIONS_EXAMPLES)]
     Completions(CompletionsArgs),
@@ -185,6 +188,35 @@ Examples:
   hmmlfm classify --model s07=07.json --model s35=35.json trials/*.amc --labels truth.csv \\
       -o classes.json
   hmmlfm classify --model a=a.json --model b=b.json data.csv --class-prior a=0.9,b=0.1";
+
+const SELECT_ABOUT: &str = "\
+Choose the numbers of states and forces: fit every point of the grid --states × --forces and
+compare the points, then fit the chosen one to all the data and write it (as `fit` would).
+
+With --criterion heldout (the default), K-fold cross-validation over sequences: sequence i (in
+the order read, a CSV's sequences in file order) is held out in fold i mod K; each point is
+fitted to the other sequences of every fold and scored by the log-likelihood per frame of the
+held-out ones, in the data's units; the table gives the mean and sd over the folds. With
+--criterion bic, each point is fitted once to all the data and scored by its BIC, k ln(N) − 2
+log L with N the training segments (docs/model.md, *Model selection*).
+
+The chosen point has the best score among the points whose every fit used all its states
+(Viterbi on its training data); ties go to the smaller point. When no point uses all its
+states, the best one is chosen with a warning. Every fit uses the same fitting flags and --seed,
+so the result does not depend on --threads; fits run in parallel.
+
+Prints a line per finished fit and the table on stderr (a progress bar on a terminal); --table
+FILE writes the table as CSV `states,forces,` then `heldout_per_frame_mean,heldout_per_frame_sd,
+fold_1,…` (or `bic,log_likelihood,free_params,segments`) and `states_used,converged,fits,
+seconds,chosen`, or as JSON when FILE ends in .json (with every fit's result).";
+
+const SELECT_EXAMPLES: &str = "\
+Examples:
+  # 2 to 6 states, 1 force, 3 folds of the bundled walking trials
+  hmmlfm select examples/cmu07/walking.csv --states 2:6 --folds 3 -o best.json --table grid.csv
+  # states and forces, by BIC
+  hmmlfm select trials/*.amc --joints ltibia.rx,rtibia.rx --states 2,3,4 --forces 1:3 \\
+      --criterion bic -o best.json";
 
 const COMPLETIONS_ABOUT: &str = "\
 Print a completion script for a shell on stdout: subcommands, flags and their values complete
@@ -486,6 +518,14 @@ pub struct FitArgs {
     /// Number of latent forces Q per state, e.g. `--forces 3` (the thesis' walking model).
     #[arg(long, value_name = "Q", default_value_t = defaults::N_FORCES, value_parser = positive, help_heading = "Model", allow_negative_numbers = true)]
     pub forces: usize,
+    #[command(flatten)]
+    pub train: TrainArgs,
+}
+
+/// The fitting flags that `fit` and `select` share (everything but the files, the output and
+/// the numbers of states and forces).
+#[derive(Debug, Args)]
+pub struct TrainArgs {
     /// Segment length S in frames (consecutive segments share one frame), e.g. `--segment-len 20`.
     #[arg(long, value_name = "S", default_value_t = defaults::SEGMENT_LEN, value_parser = whole, help_heading = "Model", allow_negative_numbers = true)]
     pub segment_len: usize,
@@ -731,6 +771,66 @@ pub struct ClassifyArgs {
     pub input: InputArgs,
 }
 
+/// `hmmlfm select`.
+#[derive(Debug, Args)]
+pub struct SelectArgs {
+    /// Trajectories: CSV files, or CMU `.amc` files (with --joints).
+    #[arg(required = true, value_name = "FILES")]
+    pub files: Vec<PathBuf>,
+    /// Write the chosen model's JSON here (default: stdout), e.g. `-o best.json`.
+    #[arg(short, long, value_name = "MODEL.json")]
+    pub output: Option<PathBuf>,
+    /// Write the table here: CSV, or JSON when the name ends in .json, e.g. `--table grid.csv`.
+    #[arg(long, value_name = "FILE")]
+    pub table: Option<PathBuf>,
+    #[command(flatten)]
+    pub input: InputArgs,
+    /// Numbers of states to try: a range FIRST:LAST, a list or one number, e.g. `--states 2:8`
+    /// or `--states 3,5`.
+    #[arg(long, value_name = "LIST", default_value = "2:6", value_parser = parse_grid, help_heading = "Selection", allow_negative_numbers = true)]
+    pub states: Grid,
+    /// Numbers of forces to try, as --states, e.g. `--forces 1:3`.
+    #[arg(long, value_name = "LIST", default_value = "1", value_parser = parse_grid, help_heading = "Selection", allow_negative_numbers = true)]
+    pub forces: Grid,
+    /// Folds of the cross-validation, from 2 to the number of sequences (default: 5, or the
+    /// number of sequences when fewer), e.g. `--folds 3`.
+    #[arg(long, value_name = "K", value_parser = whole, help_heading = "Selection", allow_negative_numbers = true)]
+    pub folds: Option<usize>,
+    /// How points are compared: `heldout` (cross-validated log-likelihood per frame) or `bic`,
+    /// e.g. `--criterion bic`.
+    #[arg(long, value_name = "heldout|bic", default_value = "heldout", value_parser = str::parse::<lfm_kernel::Criterion>, help_heading = "Selection", allow_negative_numbers = true)]
+    pub criterion: lfm_kernel::Criterion,
+    #[command(flatten)]
+    pub train: TrainArgs,
+}
+
+/// A list of counts (`--states`, `--forces` of `select`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Grid(pub Vec<usize>);
+
+/// `FIRST:LAST` (inclusive), `A,B,…` or one number, every value ≥ 1.
+pub fn parse_grid(s: &str) -> Result<Grid, String> {
+    let one = |v: &str| -> Result<usize, String> {
+        match v.trim().parse::<usize>() {
+            Ok(n) if n >= 1 => Ok(n),
+            _ => Err(format!(
+                "{s:?}: expected whole numbers >= 1 as FIRST:LAST, A,B,… or one number, e.g. 2:6"
+            )),
+        }
+    };
+    if let Some((a, b)) = s.split_once(':') {
+        let (a, b) = (one(a)?, one(b)?);
+        if a > b {
+            return Err(format!(
+                "{s:?}: the range is empty (FIRST must not exceed LAST), e.g. {b}:{a}"
+            ));
+        }
+        return Ok(Grid((a..=b).collect()));
+    }
+    let v = s.split(',').map(one).collect::<Result<Vec<_>, _>>()?;
+    Ok(Grid(v))
+}
+
 /// `hmmlfm completions`.
 #[derive(Debug, Args)]
 pub struct CompletionsArgs {
@@ -817,20 +917,20 @@ mod tests {
         let d = lfm_kernel::FitOptions::new();
         assert_eq!(a.states, d.get_n_states());
         assert_eq!(a.forces, d.get_n_forces());
-        assert_eq!(a.segment_len, d.get_segment_len());
-        assert_eq!((a.times.0, a.times.1), d.get_times());
-        assert_eq!(a.scale, d.get_scale());
-        assert_eq!(FirstPoint::from(a.first_point), d.get_first_point());
-        assert_eq!(a.max_iter, d.get_max_iter());
-        assert_eq!(a.tol, d.get_tol());
-        assert_eq!(a.n_init, d.get_n_init());
-        assert_eq!(a.seed, d.get_seed());
-        assert_eq!(InitStrategy::from(a.init), d.get_init());
-        assert_eq!(a.pseudo_count, d.get_pseudo_count());
-        assert_eq!(a.repair_share, d.get_repair_share());
-        assert_eq!(a.max_repairs, d.get_max_repairs());
-        assert_eq!(a.split_trials, d.get_split_trials());
-        assert_eq!(a.start, d.get_learn_start());
+        assert_eq!(a.train.segment_len, d.get_segment_len());
+        assert_eq!((a.train.times.0, a.train.times.1), d.get_times());
+        assert_eq!(a.train.scale, d.get_scale());
+        assert_eq!(FirstPoint::from(a.train.first_point), d.get_first_point());
+        assert_eq!(a.train.max_iter, d.get_max_iter());
+        assert_eq!(a.train.tol, d.get_tol());
+        assert_eq!(a.train.n_init, d.get_n_init());
+        assert_eq!(a.train.seed, d.get_seed());
+        assert_eq!(InitStrategy::from(a.train.init), d.get_init());
+        assert_eq!(a.train.pseudo_count, d.get_pseudo_count());
+        assert_eq!(a.train.repair_share, d.get_repair_share());
+        assert_eq!(a.train.max_repairs, d.get_max_repairs());
+        assert_eq!(a.train.split_trials, d.get_split_trials());
+        assert_eq!(a.train.start, d.get_learn_start());
     }
 
     #[test]
@@ -863,6 +963,22 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    #[test]
+    fn grids_parse() {
+        assert_eq!(parse_grid("2:5"), Ok(Grid(vec![2, 3, 4, 5])));
+        assert_eq!(parse_grid("3"), Ok(Grid(vec![3])));
+        assert_eq!(parse_grid("4, 2,9"), Ok(Grid(vec![4, 2, 9])));
+        assert_eq!(parse_grid("3:3"), Ok(Grid(vec![3])));
+        assert!(
+            parse_grid("5:2")
+                .unwrap_err()
+                .contains("the range is empty")
+        );
+        for bad in ["0", "2:0", "a", "", "2,,3", "-1", "1.5", "2:"] {
+            assert!(parse_grid(bad).is_err(), "{bad}");
         }
     }
 

@@ -8,7 +8,7 @@ use crate::output::Output;
 use lfm_kernel::io::ReadOptions;
 use lfm_kernel::{Constraints, FitOptions, FitWarning, HmmLfm, Termination, Trajectory};
 
-use super::args::FitArgs;
+use super::args::{FitArgs, TrainArgs};
 use super::common::{any_amc, in_pool, load_inputs, note, plural, read_options, warn};
 use super::progress::FitProgress;
 
@@ -21,45 +21,58 @@ pub struct Config {
     threads: Option<usize>,
 }
 
+/// The fit options of the shared fitting flags, with `states` states and `forces` forces, checked.
+pub fn fit_options(states: usize, forces: usize, t: TrainArgs) -> Result<FitOptions, CliError> {
+    let options = FitOptions::new()
+        .n_states(states)
+        .n_forces(forces)
+        .segment_len(t.segment_len)
+        .times((t.times.0, t.times.1))
+        .first_point(t.first_point.into())
+        .scale(t.scale)
+        .n_init(t.n_init)
+        .max_iter(t.max_iter)
+        .tol(t.tol)
+        .seed(t.seed)
+        .init(t.init.into())
+        .pseudo_count(t.pseudo_count)
+        .repair_share(t.repair_share)
+        .max_repairs(t.max_repairs)
+        .split_trials(t.split_trials)
+        .learn_start(t.start)
+        .constraints(Constraints {
+            fixed: t.fix,
+            tied: t.tie,
+        })
+        .priors(t.prior);
+    options.check().map_err(|e| CliError::from_lfm("", &e))?;
+    Ok(options)
+}
+
+/// Refuses AMC inputs without a channel selection.
+pub fn check_amc_selection(read: &ReadOptions, files: &[PathBuf]) -> Result<(), CliError> {
+    if read.selection.is_none() && any_amc(files) {
+        return Err(CliError::usage(
+            "fit on AMC files needs --joints (all 62 channels are rarely what anyone \
+             wants), e.g. --joints ltibia.rx,rtibia.rx,lradius.rx,rradius.rx",
+        ));
+    }
+    Ok(())
+}
+
 impl Config {
     /// Validates the flags.
     pub fn new(a: FitArgs) -> Result<Self, CliError> {
-        let options = FitOptions::new()
-            .n_states(a.states)
-            .n_forces(a.forces)
-            .segment_len(a.segment_len)
-            .times((a.times.0, a.times.1))
-            .first_point(a.first_point.into())
-            .scale(a.scale)
-            .n_init(a.n_init)
-            .max_iter(a.max_iter)
-            .tol(a.tol)
-            .seed(a.seed)
-            .init(a.init.into())
-            .pseudo_count(a.pseudo_count)
-            .repair_share(a.repair_share)
-            .max_repairs(a.max_repairs)
-            .split_trials(a.split_trials)
-            .learn_start(a.start)
-            .constraints(Constraints {
-                fixed: a.fix,
-                tied: a.tie,
-            })
-            .priors(a.prior);
-        options.check().map_err(|e| CliError::from_lfm("", &e))?;
+        let threads = a.train.threads;
+        let options = fit_options(a.states, a.forces, a.train)?;
         let read = read_options(a.input)?;
-        if read.selection.is_none() && any_amc(&a.files) {
-            return Err(CliError::usage(
-                "fit on AMC files needs --joints (all 62 channels are rarely what anyone \
-                 wants), e.g. --joints ltibia.rx,rtibia.rx,lradius.rx,rradius.rx",
-            ));
-        }
+        check_amc_selection(&read, &a.files)?;
         Ok(Self {
             files: a.files,
             read,
             options,
             output: Output::from_arg(a.output.as_deref()),
-            threads: a.threads,
+            threads,
         })
     }
 }

@@ -12,6 +12,7 @@ mod progress;
 mod sample;
 mod score;
 mod segment;
+mod select;
 
 use std::panic::AssertUnwindSafe;
 
@@ -46,6 +47,7 @@ fn run(command: Command) -> Result<(), CliError> {
         Command::Predict(a) => predict::run(predict::Config::new(a)?),
         Command::Covariance(a) => covariance::run(a),
         Command::Classify(a) => classify::run(classify::Config::new(a)?),
+        Command::Select(a) => select::run(select::Config::new(a)?),
         Command::Completions(a) => {
             let mut cmd = <args::Cli as clap::CommandFactory>::command();
             let mut out = Vec::new();

@@ -57,6 +57,10 @@ pub enum LfmError {
     /// An error of the HMM engine (E-step, Viterbi, sampling, …).
     #[error(transparent)]
     Hmm(#[from] Box<hmm::HmmError>),
+    /// The caller's observer stopped work that has no partial result to return (a model
+    /// selection).
+    #[error("stopped by the caller")]
+    Stopped,
 }
 
 impl From<hmm::HmmError> for LfmError {

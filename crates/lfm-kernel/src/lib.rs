@@ -133,6 +133,8 @@ mod options;
 #[cfg(feature = "model")]
 mod prediction;
 #[cfg(feature = "model")]
+pub mod select;
+#[cfg(feature = "model")]
 mod trajectory;
 
 #[cfg(feature = "model")]
@@ -154,5 +156,7 @@ pub use model::{
 pub use options::{FitOption, FitOptions, OptionError, defaults};
 #[cfg(feature = "model")]
 pub use prediction::{OutputPrediction, SegmentCovariance};
+#[cfg(feature = "model")]
+pub use select::{Criterion, Plan, Selection, select};
 #[cfg(feature = "model")]
 pub use trajectory::Trajectory;

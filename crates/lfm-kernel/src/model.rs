@@ -85,7 +85,7 @@ fn units_model() -> String {
     "model".into()
 }
 
-mod termination_serde {
+pub(crate) mod termination_serde {
     use hmm::Termination;
     use serde::{Deserialize, Deserializer, Serializer};
 

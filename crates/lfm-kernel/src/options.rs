@@ -109,6 +109,12 @@ pub enum FitOption {
     Models,
     /// `class_prior` / `--class-prior`.
     ClassPrior,
+    /// `folds` / `--folds` (cross-validation of a model selection).
+    Folds,
+    /// `criterion` / `--criterion` (of a model selection).
+    Criterion,
+    /// `task` (one fit of a model selection).
+    Task,
 }
 
 impl FitOption {
@@ -139,6 +145,9 @@ impl FitOption {
             Self::Missing => "missing",
             Self::Models => "models",
             Self::ClassPrior => "class_prior",
+            Self::Folds => "folds",
+            Self::Criterion => "criterion",
+            Self::Task => "task",
         }
     }
 
@@ -166,6 +175,8 @@ impl FitOption {
             Self::Missing => "--missing",
             Self::Models => "--model",
             Self::ClassPrior => "--class-prior",
+            Self::Folds => "--folds",
+            Self::Criterion => "--criterion",
             other => other.name(),
         }
     }

@@ -1307,9 +1307,7 @@ impl PyHmmLfm {
                     .into_any(),
             ],
         )?;
-        let state = me
-            .current()
-            .map(|m| (m.to_json(), me.fit_report_(py)));
+        let state = me.current().map(|m| (m.to_json(), me.fit_report_(py)));
         Ok((slf.get_type(), args, state))
     }
 
@@ -1326,7 +1324,9 @@ impl PyHmmLfm {
                     Some(
                         report
                             .cast_into::<PyDict>()
-                            .map_err(|_| Error::invalid("state: the fit report must be a dict or None"))?
+                            .map_err(|_| {
+                                Error::invalid("state: the fit report must be a dict or None")
+                            })?
                             .unbind(),
                     )
                 };
