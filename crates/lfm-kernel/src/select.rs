@@ -516,7 +516,8 @@ where
         }
         Ok(out)
     };
-    let outcomes: Vec<Result<(TaskResult, Option<(HmmLfm, FitReport)>), LfmError>> = tasks
+    type Outcome = Result<(TaskResult, Option<(HmmLfm, FitReport)>), LfmError>;
+    let outcomes: Vec<Outcome> = tasks
         .par_iter()
         .map(|t| {
             run(t).map(|(r, m, rep)| {
