@@ -30,6 +30,9 @@ def test_signatures_are_those_of_the_spec():
     assert sig(hmmlfm.read_amc) == (
         "(path, joints=None, asf=None, resample=None, amc_rate=120.0, skip_frames=0)")
     assert sig(hmmlfm.read_csv) == "(path, columns=None, resample=None, skip_frames=0)"
+    assert sig(hmmlfm.select) == (
+        "(Ys, states=range(2, 7), forces=1, folds=None, criterion='heldout', executor=None, "
+        "lengths=None, **settings)")
     m = hmmlfm.HmmLfm
     assert sig(m.fit) == "(self, /, X, lengths=None, callback=None)"
     assert sig(m.predict) == sig(m.predict_proba) == sig(m.score_samples) == "(self, /, X, lengths=None)"

@@ -18,9 +18,6 @@ use super::args::SelectArgs;
 use super::common::{in_pool, load_inputs, note, plural, read_options, warn};
 use super::fit::{check_amc_selection, fit_options};
 
-/// Folds when `--folds` is not given (fewer when there are fewer sequences).
-const DEFAULT_FOLDS: usize = 5;
-
 /// The validated configuration of `select`.
 pub struct Config {
     files: Vec<PathBuf>,
@@ -146,7 +143,7 @@ pub fn run(cfg: Config) -> Result<(), CliError> {
         .map(|s| s.trajectory.clone())
         .collect();
     let n = trajectories.len();
-    let folds = cfg.folds.unwrap_or(DEFAULT_FOLDS.min(n));
+    let folds = cfg.folds.unwrap_or(lfm_kernel::select::default_folds(n));
     let plan = Plan::new(&cfg.states, &cfg.forces, folds, cfg.criterion, n)
         .map_err(|e| CliError::from_lfm("", &e))?;
     let tasks = plan.tasks().len() + usize::from(cfg.criterion == Criterion::HeldOut);

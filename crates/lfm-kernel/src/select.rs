@@ -23,6 +23,16 @@ use crate::options::{FitOption, FitOptions, OptionError};
 use crate::trajectory::Trajectory;
 use hmm::{FitControl, Termination};
 
+/// Folds of a cross-validation when the caller names none (fewer when there are fewer
+/// sequences: [`default_folds`]).
+pub const DEFAULT_FOLDS: usize = 5;
+
+/// The folds used when the caller names none: [`DEFAULT_FOLDS`], or one per sequence when
+/// there are fewer.
+pub fn default_folds(n_sequences: usize) -> usize {
+    DEFAULT_FOLDS.min(n_sequences)
+}
+
 /// How grid points are compared.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Criterion {

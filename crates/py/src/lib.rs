@@ -29,6 +29,7 @@ pub mod convert;
 pub mod kernel;
 pub mod model;
 pub mod readers;
+pub mod select;
 
 // `hmmlfm.HmmLfmError`: its `__module__` is `hmmlfm`, where the package re-exports it.
 create_exception!(
@@ -120,5 +121,9 @@ fn hmmlfm_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(model::classify, m)?)?;
     m.add_function(wrap_pyfunction!(readers::read_amc, m)?)?;
     m.add_function(wrap_pyfunction!(readers::read_csv, m)?)?;
+    m.add_function(wrap_pyfunction!(select::_select_plan, m)?)?;
+    m.add_function(wrap_pyfunction!(select::_select_run, m)?)?;
+    m.add_function(wrap_pyfunction!(select::_select_summary, m)?)?;
+    m.add_function(wrap_pyfunction!(select::_select_local, m)?)?;
     Ok(())
 }

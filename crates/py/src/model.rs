@@ -218,7 +218,7 @@ fn frame_segment(frame: usize, n_segments: usize, segment_len: usize) -> usize {
 /// trajectory, or with `lengths` (frame counts summing to T) several concatenated; `X` a list
 /// of (T_i, D) arrays is one trajectory each (then `lengths` must be None). Returns them and
 /// whether `X` was a list.
-fn sequences_of(
+pub(crate) fn sequences_of(
     x: &Bound<'_, PyAny>,
     name: &str,
     lengths: Option<&Bound<'_, PyAny>>,
@@ -639,6 +639,11 @@ impl PyHmmLfm {
     }
 
     /// The fitted model, or `HmmLfmError("model is not fitted ...")`.
+    /// The fit options of the constructor's settings.
+    pub(crate) fn fit_options(&self) -> FitOptions {
+        self.settings.fit_options()
+    }
+
     fn fitted(&self) -> Result<Arc<HmmLfm>> {
         self.current().ok_or_else(|| {
             Error::invalid(

@@ -1,14 +1,16 @@
 """Type stubs of hmmlfm (the native module ``hmmlfm._hmmlfm``, re-exported here)."""
 
+import concurrent.futures
 import os
-from typing import Any, Callable, Literal, Mapping, Optional, Sequence, Tuple, TypedDict, Union, final
+from typing import (Any, Callable, Iterable, Literal, Mapping, Optional, Sequence, Tuple, TypedDict,
+                    Union, final)
 
 import numpy as np
 import numpy.typing as npt
 
 __version__: str
 __all__ = ["DEFAULTS", "HmmLfm", "HmmLfmError", "classify", "lfm_covariance", "read_amc",
-           "read_csv", "__version__"]
+           "read_csv", "select", "__version__"]
 
 DEFAULTS: dict[str, Any]
 """The library's default of every constructor argument."""
@@ -315,3 +317,39 @@ def read_csv(
     skip_frames: int = 0,
 ) -> _Read:
     """A trajectory CSV read as the command line reads it (one array per sequence)."""
+
+class _SelectRow(TypedDict):
+    states: int
+    forces: int
+    score: float
+    sd: Optional[float]
+    per_fold: list[float]
+    states_used: int
+    converged: int
+    fits: int
+    seconds: float
+    chosen: bool
+
+class _Selection(TypedDict):
+    """What ``select`` returns (a plain dict at run time)."""
+
+    model: HmmLfm
+    chosen: dict[str, int]
+    table: list[_SelectRow]
+    criterion: Literal["heldout", "bic"]
+    folds: int
+    uses_all_states: bool
+    results: list[dict[str, Any]]
+    final_fit: dict[str, Any]
+
+def select(
+    Ys: Union[_ArrayLike, Sequence[_ArrayLike]],
+    states: Union[int, Iterable[int]] = ...,
+    forces: Union[int, Iterable[int]] = 1,
+    folds: Optional[int] = None,
+    criterion: Literal["heldout", "bic"] = "heldout",
+    executor: Optional[concurrent.futures.Executor] = None,
+    lengths: Optional[Sequence[int]] = None,
+    **settings: Any,
+) -> _Selection:
+    """The numbers of states and forces chosen by cross-validation or BIC over a grid."""
