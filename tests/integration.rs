@@ -1732,3 +1732,233 @@ fn select_writes_the_table_and_the_fit_of_the_chosen_point_and_refuses_bad_grids
     bad_input(&refs, &out, &["--table", "refusing to overwrite an input"]);
     assert!(example("synthetic.csv").metadata().expect("input").len() > 0);
 }
+
+#[test]
+fn asf_is_given_once_for_all_or_once_per_amc_file_in_order() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let (a_dir, b_dir) = (tmp.path().join("a"), tmp.path().join("b"));
+    std::fs::create_dir_all(&a_dir).expect("mkdir");
+    std::fs::create_dir_all(&b_dir).expect("mkdir");
+    // skeleton B has no hip; b.amc has no hip lines, so each file reads only with its own
+    let with_hip = write(tmp.path(), "with_hip.asf", ASF);
+    let no_hip_asf = ASF
+        .replace(
+            "  begin\n     id 2\n     name hip\n     dof ry rz\n     limits (-20.0 10.0)\n            (0.0 20.0)\n  end\n",
+            "",
+        )
+        .replace("root knee hip", "root knee");
+    let no_hip = write(tmp.path(), "no_hip.asf", no_hip_asf);
+    let a = write(&a_dir, "a.amc", amc_text(40, |_, _| None));
+    let b = write(
+        &b_dir,
+        "b.amc",
+        amc_text(40, |_, l| l.starts_with("hip").then(String::new)),
+    );
+    let out = tmp.path().join("m.json");
+    let fit = |asfs: &[&Path]| {
+        let mut c = hmmlfm();
+        c.arg("fit").arg(&a).arg(&b);
+        for s in asfs {
+            c.arg("--asf").arg(s);
+        }
+        c.args([
+            "--joints",
+            "knee",
+            "--n-init",
+            "1",
+            "--max-iter",
+            "2",
+            "--states",
+            "1",
+        ])
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .expect("run")
+    };
+    let o = fit(&[&with_hip, &no_hip]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(out.exists());
+    std::fs::remove_file(&out).expect("rm");
+    // swapped: a.amc read with the skeleton without hip fails, naming the file
+    let o = fit(&[&no_hip, &with_hip]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("a.amc"), "{}", stderr(&o));
+    // one for all: b.amc lacks the hip of the one given
+    let o = fit(&[&with_hip]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("b.amc") && stderr(&o).contains("hip"),
+        "{}",
+        stderr(&o)
+    );
+    // neither once nor once per AMC file
+    let o = fit(&[&with_hip, &no_hip, &with_hip]);
+    assert_eq!(o.status.code(), Some(2));
+    let e = stderr(&o);
+    assert!(e.contains("--asf is given 3 times for 2 AMC files"), "{e}");
+    assert_eq!(e.lines().filter(|l| l.contains("error:")).count(), 1, "{e}");
+    assert!(!out.exists());
+}
+
+/// A PNG's size and pixels (RGB or RGBA, 8 bits).
+fn decode_png(bytes: &[u8]) -> (u32, u32, Vec<[u8; 3]>) {
+    let decoder = png::Decoder::new(std::io::Cursor::new(bytes));
+    let mut reader = decoder.read_info().expect("a PNG");
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).expect("a frame");
+    let channels = info.color_type.samples();
+    assert_eq!(info.bit_depth, png::BitDepth::Eight);
+    let pixels = buf[..info.buffer_size()]
+        .chunks(channels)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect();
+    (info.width, info.height, pixels)
+}
+
+#[test]
+fn plot_draws_every_figure_as_svg_and_png_and_refuses_bad_requests() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let model = example("thesis_synthetic_model.json");
+    let data = example("synthetic.csv");
+    let fitted = tmp.path().join("fitted.json");
+    run_ok([
+        "fit".as_ref(),
+        data.as_os_str(),
+        "--n-init".as_ref(),
+        "1".as_ref(),
+        "--max-iter".as_ref(),
+        "5".as_ref(),
+        "-o".as_ref(),
+        fitted.as_os_str(),
+    ]);
+    let m = model.to_str().expect("utf-8");
+    let d = data.to_str().expect("utf-8");
+    let f = fitted.to_str().expect("utf-8");
+    let kinds: Vec<(&str, Vec<&str>, Vec<&str>)> = vec![
+        (
+            "segmentation",
+            vec!["segmentation", m, d, "--sequence", "2"],
+            vec!["state 0", "state 2", "y3", "frame"],
+        ),
+        (
+            "missing",
+            vec!["missing", m, d, "--missing", "y3"],
+            vec!["y3 predicted from the other outputs", "true value"],
+        ),
+        (
+            "covariance",
+            vec!["covariance", m, "--conditional", "--correlation"],
+            vec!["state 0", "state 2", "Correlation"],
+        ),
+        (
+            "fit",
+            vec!["fit", f],
+            vec!["EM iteration", "log-likelihood (data units)"],
+        ),
+    ];
+    for (name, args, texts) in &kinds {
+        for ext in ["svg", "png"] {
+            let out = tmp.path().join(format!("{name}.{ext}"));
+            let mut all = vec!["plot"];
+            all.extend(args.iter().copied());
+            all.extend(["-o", out.to_str().expect("utf-8"), "--width", "800"]);
+            run_ok(&all);
+            let bytes = std::fs::read(&out).expect("figure");
+            if ext == "svg" {
+                let text = String::from_utf8(bytes).expect("utf-8 SVG");
+                assert!(
+                    text.contains("<svg") && text.trim_end().ends_with("</svg>"),
+                    "{name}"
+                );
+                assert!(
+                    text.contains("width=\"800\""),
+                    "{name}: the requested width"
+                );
+                for t in texts {
+                    assert!(
+                        text.contains(&t.replace('&', "&amp;")),
+                        "{name}.svg lacks {t:?}"
+                    );
+                }
+            } else {
+                let (w, h, pixels) = decode_png(&bytes);
+                assert_eq!(w, 800, "{name}");
+                assert!(h > 100, "{name}");
+                let white = pixels.iter().filter(|p| **p == [255, 255, 255]).count();
+                assert!(white < pixels.len() * 99 / 100, "{name}.png is blank");
+                // dark text pixels: the embedded font drew the labels
+                assert!(
+                    pixels.iter().filter(|p| p.iter().all(|&c| c < 60)).count() > 200,
+                    "{name}: no text"
+                );
+                if *name == "segmentation" {
+                    // every state's colour (Okabe–Ito blue, orange, green) is drawn
+                    for c in [[0, 114, 178], [230, 159, 0], [0, 158, 115]] {
+                        assert!(
+                            pixels.contains(&c),
+                            "segmentation.png lacks the colour {c:?}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+    // one rendering is byte-for-byte reproducible
+    let again = tmp.path().join("again.png");
+    run_ok([
+        "plot",
+        "segmentation",
+        m,
+        d,
+        "--sequence",
+        "2",
+        "-o",
+        again.to_str().expect("utf-8"),
+        "--width",
+        "800",
+    ]);
+    assert_eq!(
+        std::fs::read(&again).expect("png"),
+        std::fs::read(tmp.path().join("segmentation.png")).expect("png")
+    );
+
+    let out = tmp.path().join("bad.svg");
+    let o = out.to_str().expect("utf-8");
+    let cases: Vec<(Vec<&str>, Vec<&str>)> = vec![
+        (
+            vec!["plot", "missing", m, d, "--missing", "y9", "-o", o],
+            vec!["--missing y9", "not an output"],
+        ),
+        (
+            vec!["plot", "missing", m, d, "--missing", "y0,y1,y2,y3", "-o", o],
+            vec!["every output"],
+        ),
+        (
+            vec!["plot", "missing", m, d, "-o", o],
+            vec!["needs --missing"],
+        ),
+        (
+            vec!["plot", "covariance", m, "--state", "3", "-o", o],
+            vec!["--state 3", "3 states"],
+        ),
+        (
+            vec!["plot", "segmentation", m, d, "--sequence", "9", "-o", o],
+            vec!["--sequence 9", "its sequences: 0, 1"],
+        ),
+        (vec!["plot", "fit", m, "-o", o], vec!["no fit record"]),
+        (
+            vec!["plot", "fit", f, "-o", d],
+            vec!["expected a file name ending in .svg or .png"],
+        ),
+        (
+            vec!["plot", "fit", f, "-o", f],
+            vec!["expected a file name ending in .svg or .png"],
+        ),
+    ];
+    for (args, expected) in cases {
+        let args: Vec<&std::ffi::OsStr> = args.iter().map(std::ffi::OsStr::new).collect();
+        bad_input(&args, &out, &expected);
+    }
+    assert!(fitted.exists() && data.exists());
+}

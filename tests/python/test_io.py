@@ -276,8 +276,12 @@ def test_reader_errors_are_the_command_lines(tmp_path):
         hmmlfm.read_amc(REPO / "examples" / "synthetic.csv")
     with pytest.raises(hmmlfm.HmmLfmError, match="read_amc reads it"):
         hmmlfm.read_csv(amc)
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(FileNotFoundError) as e:
         hmmlfm.read_csv(tmp_path / "none.csv")
+    assert e.value.filename == str(tmp_path / "none.csv")
+    with pytest.raises(FileNotFoundError) as e:   # the skeleton is what is missing
+        hmmlfm.read_amc(amc, joints="knee", asf=tmp_path / "nothere.asf")
+    assert e.value.filename == str(tmp_path / "nothere.asf")
     bad = tmp_path / "bad.csv"
     bad.write_text("a,b\n1,2\n3,x\n")
     with pytest.raises(hmmlfm.HmmLfmError, match=r"bad.csv:3"):

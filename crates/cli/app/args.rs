@@ -83,6 +83,9 @@ pub enum Command {
     /// Choose the numbers of states and forces by cross-validation (or BIC) over a grid.
     #[command(long_about = SELECT_ABOUT, after_help = SELECT_EXAMPLES)]
     Select(SelectArgs),
+    /// Draw a figure (SVG or PNG): a segmentation, missing outputs, covariances, a fit.
+    #[command(long_about = PLOT_ABOUT, after_help = PLOT_EXAMPLES)]
+    Plot(PlotArgs),
     /// Print a shell completion script (bash, zsh, fish, powershell, elvish).
     #[command(long_about = COMPLETIONS_ABOUT, after_help = COMPLETIONS_EXAMPLES)]
     Completions(CompletionsArgs),
@@ -218,6 +221,27 @@ Examples:
   hmmlfm select trials/*.amc --joints ltibia.rx,rtibia.rx --states 2,3,4 --forces 1:3 \\
       --criterion bic -o best.json";
 
+const PLOT_ABOUT: &str = "\
+Draw a figure as SVG or PNG (chosen by the -o file name): `segmentation` (each output over
+time, the line coloured by the Viterbi state of its segment, segment boundaries, and the
+predictive mean ± 2 sd given the path and every observed value), `missing` (outputs predicted
+while unobserved, against their true values), `covariance` (each state's covariance of one
+segment as a heatmap with a colour bar) and `fit` (a fitted model's log-likelihood per EM
+iteration).
+
+Values are in the data's units; times in seconds when the frame rate is known (AMC files, or
+--resample, or --rate), else in frames. States use the Okabe–Ito palette (distinguishable with
+the common colour-vision deficiencies). Text is drawn with the DejaVu Sans font built into the
+binary, so PNGs look the same on every machine.";
+
+const PLOT_EXAMPLES: &str = "\
+Examples:
+  hmmlfm plot segmentation model.json examples/synthetic.csv -o segmentation.svg
+  hmmlfm plot missing walking.json 07_10.amc --joints ltibia.rx,rtibia.rx,lradius.rx,rradius.rx \\
+      --missing rtibia.rx -o missing.png
+  hmmlfm plot covariance walking.json --conditional --correlation -o covariance.svg
+  hmmlfm plot fit walking.json -o fit.svg";
+
 const COMPLETIONS_ABOUT: &str = "\
 Print a completion script for a shell on stdout: subcommands, flags and their values complete
 with Tab once the script is loaded.";
@@ -308,12 +332,13 @@ pub struct InputArgs {
         conflicts_with = "columns"
     )]
     pub joints: Option<Vec<String>>,
-    /// The ASF skeleton of the AMC files, e.g. `--asf data/07/07.asf`.
+    /// The ASF skeleton of the AMC files, e.g. `--asf data/07/07.asf`; repeat it to give one
+    /// per AMC file, in their order, e.g. `--asf 07.asf --asf 35.asf` for `07_01.amc 35_01.amc`.
     ///
     /// Default: the single `*.asf` file in each AMC file's folder, or in its parent folder when
     /// there is none beside it (e.g. trials in a `trimmed/` subfolder).
     #[arg(long, value_name = "FILE", allow_negative_numbers = true)]
-    pub asf: Option<PathBuf>,
+    pub asf: Vec<PathBuf>,
     /// Leading frames to drop: N for every file, or N1,N2,… one per input file, e.g.
     /// `--skip-frames 2,17,0`.
     ///
@@ -804,6 +829,113 @@ pub struct SelectArgs {
     pub train: TrainArgs,
 }
 
+/// `hmmlfm plot`.
+#[derive(Debug, Args)]
+pub struct PlotArgs {
+    /// What to draw.
+    #[command(subcommand)]
+    pub kind: PlotKind,
+}
+
+/// The figures of `hmmlfm plot`.
+#[derive(Debug, Subcommand)]
+pub enum PlotKind {
+    /// Each output over time coloured by Viterbi state, with the predictive mean ± 2 sd.
+    #[command(
+        after_help = "Example:\n  hmmlfm plot segmentation model.json examples/synthetic.csv -o segmentation.svg"
+    )]
+    Segmentation(PlotDataArgs),
+    /// Outputs predicted while unobserved (--missing), against their true values.
+    #[command(
+        after_help = "Example:\n  hmmlfm plot missing model.json examples/synthetic.csv --missing y3 -o missing.png"
+    )]
+    Missing(PlotDataArgs),
+    /// Each state's covariance of one segment as a heatmap.
+    #[command(
+        after_help = "Example:\n  hmmlfm plot covariance model.json --conditional --correlation -o covariance.svg"
+    )]
+    Covariance(PlotCovarianceArgs),
+    /// A fitted model's log-likelihood per EM iteration.
+    #[command(after_help = "Example:\n  hmmlfm plot fit model.json -o fit.svg")]
+    Fit(PlotFitArgs),
+}
+
+/// The figure file and its size.
+#[derive(Debug, Args)]
+pub struct FigureArgs {
+    /// The figure: a name ending in .svg or .png, e.g. `-o segmentation.svg`.
+    #[arg(short, long, value_name = "FILE.svg|FILE.png", required = true)]
+    pub output: PathBuf,
+    /// Width in pixels, e.g. `--width 1400`.
+    #[arg(long, value_name = "PX", default_value_t = 1000, value_parser = positive, allow_negative_numbers = true)]
+    pub width: usize,
+    /// Height in pixels (default: fitted to the panels), e.g. `--height 600`.
+    #[arg(long, value_name = "PX", value_parser = positive, allow_negative_numbers = true)]
+    pub height: Option<usize>,
+}
+
+/// `hmmlfm plot segmentation|missing`.
+#[derive(Debug, Args)]
+pub struct PlotDataArgs {
+    /// The model JSON (written by `hmmlfm fit`).
+    #[arg(value_name = "MODEL.json")]
+    pub model: PathBuf,
+    /// The trajectory file: CSV or `.amc`.
+    #[arg(value_name = "FILE")]
+    pub file: PathBuf,
+    /// Which sequence of a CSV file with several: its `sequence` value or `FILE#ID` name
+    /// (default: the first), e.g. `--sequence 07_03`.
+    #[arg(long, value_name = "NAME", allow_negative_numbers = true)]
+    pub sequence: Option<String>,
+    /// Outputs treated as unobserved (for `missing`, required; comma-separated), e.g.
+    /// `--missing rtibia.rx`.
+    #[arg(
+        long,
+        value_name = "NAME,…",
+        value_delimiter = ',',
+        allow_negative_numbers = true
+    )]
+    pub missing: Vec<String>,
+    /// Frames per second for the time axis (default: the AMC rate, or --resample's), e.g.
+    /// `--rate 120`.
+    #[arg(long, value_name = "HZ", value_parser = positive_f64, allow_negative_numbers = true)]
+    pub rate: Option<f64>,
+    #[command(flatten)]
+    pub figure: FigureArgs,
+    #[command(flatten)]
+    pub input: InputArgs,
+}
+
+/// `hmmlfm plot covariance`.
+#[derive(Debug, Args)]
+pub struct PlotCovarianceArgs {
+    /// The model JSON (written by `hmmlfm fit`).
+    #[arg(value_name = "MODEL.json")]
+    pub model: PathBuf,
+    /// Only this state (0-based; default: every state), e.g. `--state 1`.
+    #[arg(long, value_name = "K", value_parser = whole, allow_negative_numbers = true)]
+    pub state: Option<usize>,
+    /// The covariance of the samples after the first, given the first (condition mode's), e.g.
+    /// `--conditional`.
+    #[arg(long)]
+    pub conditional: bool,
+    /// Correlations instead of covariances, e.g. `--correlation`.
+    #[arg(long)]
+    pub correlation: bool,
+    #[command(flatten)]
+    pub figure: FigureArgs,
+}
+
+/// `hmmlfm plot fit`.
+#[derive(Debug, Args)]
+pub struct PlotFitArgs {
+    /// The model JSON (written by `hmmlfm fit`, with its fit record).
+    #[arg(value_name = "MODEL.json")]
+    pub model: PathBuf,
+    #[command(flatten)]
+    pub figure: FigureArgs,
+}
+
 /// A list of counts (`--states`, `--forces` of `select`).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Grid(pub Vec<usize>);
@@ -936,7 +1068,11 @@ mod tests {
     #[test]
     fn every_flag_and_argument_has_help_with_an_example() {
         let cli = Cli::command();
-        for sub in cli.get_subcommands() {
+        let mut subs: Vec<&clap::Command> = cli.get_subcommands().collect();
+        // nested subcommands too (`plot segmentation`, …)
+        let nested: Vec<&clap::Command> = subs.iter().flat_map(|s| s.get_subcommands()).collect();
+        subs.extend(nested);
+        for sub in subs {
             assert!(
                 sub.get_after_help().is_some(),
                 "{}: no examples",

@@ -7,6 +7,7 @@ mod classify;
 mod common;
 mod covariance;
 mod fit;
+mod plot;
 mod predict;
 mod progress;
 mod sample;
@@ -48,6 +49,7 @@ fn run(command: Command) -> Result<(), CliError> {
         Command::Covariance(a) => covariance::run(a),
         Command::Classify(a) => classify::run(classify::Config::new(a)?),
         Command::Select(a) => select::run(select::Config::new(a)?),
+        Command::Plot(a) => plot::run(a),
         Command::Completions(a) => {
             let mut cmd = <args::Cli as clap::CommandFactory>::command();
             let mut out = Vec::new();

@@ -161,7 +161,7 @@ pub fn run(cfg: Config) -> Result<(), CliError> {
 }
 
 /// The model's indices of the `--missing` names.
-fn missing_indices(names: &[String], outputs: &[String]) -> Result<Vec<usize>, CliError> {
+pub fn missing_indices(names: &[String], outputs: &[String]) -> Result<Vec<usize>, CliError> {
     let mut idx = Vec::with_capacity(names.len());
     for name in names {
         let Some(o) = outputs.iter().position(|x| x == name) else {

@@ -77,22 +77,19 @@ impl Config {
 
 /// One line about a finished fit.
 fn describe(r: &TaskResult) -> String {
-    let t = &r.task;
-    let what = match t.fold {
-        Some(f) => format!(
-            "fold {}: held-out log-likelihood {:.4} per frame ({} frames)",
-            f + 1,
+    let what = match r.task.fold {
+        Some(_) => format!(
+            "held-out log-likelihood {:.4} per frame ({} frames)",
             r.heldout_per_frame(),
             r.heldout_frames
         ),
-        None => format!("all data: BIC {:.3}", r.bic),
+        None => format!("BIC {:.3}", r.bic),
     };
     format!(
-        "{} x {}, {what}; states used {} of {}, {} after {} ({:.1} s)",
-        plural(t.states, "state"),
-        plural(t.forces, "force"),
+        "{}: {what}; states used {} of {}, {} after {} ({:.1} s)",
+        r.task,
         r.states_used,
-        t.states,
+        r.task.states,
         r.termination,
         plural(r.iterations, "iteration"),
         r.seconds

@@ -61,6 +61,14 @@ pub enum LfmError {
     /// selection).
     #[error("stopped by the caller")]
     Stopped,
+    /// One fit of a model selection failed; `task` names it (`4 states x 2 forces, fold 3`).
+    #[error("{task}: {source}")]
+    InTask {
+        /// The grid point and fold.
+        task: String,
+        /// What went wrong.
+        source: Box<LfmError>,
+    },
 }
 
 impl From<hmm::HmmError> for LfmError {

@@ -108,6 +108,29 @@ pub struct Task {
     pub test: Vec<usize>,
 }
 
+impl fmt::Display for Task {
+    /// `4 states x 2 forces, fold 3` (folds counted from 1), or `…, all data`.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let plural = |n: usize, w: &str| {
+            if n == 1 {
+                format!("1 {w}")
+            } else {
+                format!("{n} {w}s")
+            }
+        };
+        write!(
+            f,
+            "{} x {}, ",
+            plural(self.states, "state"),
+            plural(self.forces, "force")
+        )?;
+        match self.fold {
+            Some(k) => write!(f, "fold {}", k + 1),
+            None => f.write_str("all data"),
+        }
+    }
+}
+
 /// What one [`Task`] gave. Log-likelihoods are in the data's units.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TaskResult {
@@ -405,11 +428,7 @@ pub fn summarise(plan: &Plan, results: &[TaskResult]) -> Result<Summary, LfmErro
             if found.len() != 1 {
                 return Err(OptionError::new(
                     FitOption::Task,
-                    format!(
-                        "{k} states x {q} forces, {}",
-                        t.fold
-                            .map_or("all data".to_string(), |f| format!("fold {f}"))
-                    ),
+                    t,
                     format!("exactly one result (found {})", found.len()),
                 )
                 .into());
@@ -512,6 +531,10 @@ where
         }
         let out = run_task(trajectories, options, task, |_| {
             !stop.load(Ordering::Relaxed)
+        })
+        .map_err(|e| LfmError::InTask {
+            task: task.to_string(),
+            source: Box::new(e),
         })?;
         if out.0.termination == Termination::Stopped {
             return Err(LfmError::Stopped);

@@ -169,7 +169,7 @@ fn the_choice_is_the_best_point_that_uses_all_its_states() {
     // a missing result is named
     let e = summarise(&plan, &results[1..]).unwrap_err().to_string();
     assert!(
-        e.contains("2 states x 1 forces, fold 0") && e.contains("found 0"),
+        e.contains("2 states x 1 force, fold 1") && e.contains("found 0"),
         "{e}"
     );
     // BIC: smaller is better
@@ -294,5 +294,20 @@ fn run_task_checks_its_indices_and_the_observer_stops_a_selection() {
         calls.into_inner(),
         1,
         "one thread: no task starts after the stop"
+    );
+
+    // a fit that fails names its grid point and fold (a second lengthscale exists only at Q = 2)
+    let fixed: lfm_kernel::constraints::Fixed = "lengthscale[1]=2".parse().unwrap();
+    let opts = options().constraints(lfm_kernel::Constraints {
+        fixed: vec![fixed],
+        tied: vec![],
+    });
+    let plan = Plan::new(&[1], &[2, 1], 3, Criterion::HeldOut, 3).unwrap();
+    let e = select(&data, &opts, &plan, |_| ()).unwrap_err();
+    assert!(matches!(e, LfmError::InTask { .. }), "{e:?}");
+    let e = e.to_string();
+    assert!(
+        e.starts_with("1 state x 1 force, fold 1: ") && e.contains("lengthscale[1]"),
+        "{e}"
     );
 }

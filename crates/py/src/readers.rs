@@ -92,7 +92,11 @@ fn read<'py>(
         selection: given(selection)
             .map(|s| names_of(&s, selection_name))
             .transpose()?,
-        asf: given(asf).map(|a| convert::path(&a, "asf")).transpose()?,
+        asf: given(asf)
+            .map(|a| convert::path(&a, "asf"))
+            .transpose()?
+            .into_iter()
+            .collect(),
         skip_frames: if skip == 0 {
             SkipFrames::None
         } else {
@@ -138,7 +142,8 @@ fn read_error(e: &lfm_kernel::io::ReadError, file: &Path) -> Error {
         Some(code) => Error::Python(PyOSError::new_err((
             code,
             e.message().to_string(),
-            file.display().to_string(),
+            // the file that failed: the skeleton rather than the trial when the ASF is missing
+            e.path().unwrap_or(file).display().to_string(),
         ))),
         None => Error::invalid(e.to_string()),
     }

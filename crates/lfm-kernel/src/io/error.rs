@@ -23,6 +23,8 @@ pub struct ReadError {
     kind: ReadErrorKind,
     message: String,
     os_error: Option<i32>,
+    /// The file or folder of an I/O failure.
+    path: Option<std::path::PathBuf>,
 }
 
 impl ReadError {
@@ -32,6 +34,7 @@ impl ReadError {
             kind: ReadErrorKind::Request,
             message: message.into(),
             os_error: None,
+            path: None,
         }
     }
 
@@ -41,6 +44,7 @@ impl ReadError {
             kind: ReadErrorKind::Data,
             message: message.into(),
             os_error: None,
+            path: None,
         }
     }
 
@@ -60,6 +64,7 @@ impl ReadError {
             kind: ReadErrorKind::Io,
             message: format!("{}: cannot {action}: {e}", path.display()),
             os_error: e.raw_os_error().or_else(|| errno_of(e.kind())),
+            path: Some(path.to_path_buf()),
         }
     }
 
@@ -73,7 +78,12 @@ impl ReadError {
         self.kind
     }
 
-    /// The operating system's error code of an I/O error, if any.
+    /// The file or folder of an I/O failure, if any.
+    pub fn path(&self) -> Option<&Path> {
+        self.path.as_deref()
+    }
+
+    /// The operating system's error code of an I/O failure, if any.
     pub fn raw_os_error(&self) -> Option<i32> {
         self.os_error
     }

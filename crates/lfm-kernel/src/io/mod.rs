@@ -105,9 +105,11 @@ pub struct ReadOptions {
     /// `bone.dof` / bone names (all its DOFs). `None`: every non-reserved CSV column, every
     /// AMC channel.
     pub selection: Option<Vec<String>>,
-    /// The ASF skeleton of the AMC files (default: the single `*.asf` beside each `.amc`, or
-    /// in its parent folder when there is none beside it; [`find_asf`]).
-    pub asf: Option<PathBuf>,
+    /// The ASF skeletons of the AMC files (`--asf`, repeatable): none — the single `*.asf`
+    /// beside each `.amc`, or in its parent folder when there is none beside it
+    /// ([`find_asf`]); one — every AMC file's; one per AMC file — in the order of the AMC
+    /// files among the inputs.
+    pub asf: Vec<PathBuf>,
     /// Leading frames to drop.
     pub skip_frames: SkipFrames,
     /// Resample onto a uniform grid of this rate (Hz) by linear interpolation.
@@ -120,7 +122,7 @@ impl Default for ReadOptions {
     fn default() -> Self {
         Self {
             selection: None,
-            asf: None,
+            asf: Vec::new(),
             skip_frames: SkipFrames::None,
             resample: None,
             amc_rate: 120.0,
@@ -300,9 +302,16 @@ pub fn find_asf(amc: &Path, explicit: Option<&Path>) -> Result<PathBuf, ReadErro
         Err(_) => None,
     };
     let mut looked = Vec::new();
-    for folder in std::iter::once(dir).chain(parent) {
-        let entries =
-            std::fs::read_dir(&folder).map_err(|e| ReadError::io(&folder, "list it", &e))?;
+    for (i, folder) in std::iter::once(dir).chain(parent).enumerate() {
+        let entries = match std::fs::read_dir(&folder) {
+            Ok(entries) => entries,
+            Err(e) if i == 0 => return Err(ReadError::io(&folder, "list it", &e)),
+            // a parent folder that cannot be listed just has no skeleton to offer
+            Err(e) => {
+                looked.push(format!("{} (cannot list it: {e})", folder.display()));
+                continue;
+            }
+        };
         let mut found: Vec<PathBuf> = entries
             .filter_map(Result::ok)
             .map(|e| e.path())
@@ -393,6 +402,20 @@ pub fn read_inputs<P: AsRef<Path>>(paths: &[P], opts: &ReadOptions) -> Result<In
             "--resample {hz}: expected a positive rate in Hz"
         )));
     }
+    let n_amc = paths
+        .iter()
+        .filter(|p| FileKind::of(p.as_ref()) == FileKind::Amc)
+        .count();
+    if opts.asf.len() > 1 && opts.asf.len() != n_amc {
+        return Err(ReadError::usage(format!(
+            "--asf is given {} times for {} AMC file{}: give one skeleton for every AMC file, or \
+             one per AMC file in their order",
+            opts.asf.len(),
+            n_amc,
+            if n_amc == 1 { "" } else { "s" }
+        )));
+    }
+    let mut amc_index = 0;
     let mut inputs = Inputs {
         outputs: Vec::new(),
         sequences: Vec::new(),
@@ -421,7 +444,13 @@ pub fn read_inputs<P: AsRef<Path>>(paths: &[P], opts: &ReadOptions) -> Result<In
                 csv::parse_csv(&name, &bytes, opts.selection.as_deref())?
             }
             FileKind::Amc => {
-                let asf = find_asf(path, opts.asf.as_deref())?;
+                let explicit = match opts.asf.len() {
+                    0 => None,
+                    1 => Some(opts.asf[0].as_path()),
+                    _ => Some(opts.asf[amc_index].as_path()),
+                };
+                amc_index += 1;
+                let asf = find_asf(path, explicit)?;
                 if !skeletons.contains_key(&asf) {
                     let bytes = read_bytes(&asf)?;
                     let skel = acclaim::Skeleton::parse(&asf.display().to_string(), &bytes)?;
