@@ -418,26 +418,8 @@ fn covariance_figure(a: PlotCovarianceArgs) -> Result<(), CliError> {
     let kind = image_kind(&a.figure.output)?;
     output.check_destination([a.model.as_path()])?;
     let model = load_model(&a.model, None)?;
-    let k = model.n_states();
-    let states: Vec<usize> = match a.state {
-        Some(s) if s >= k => {
-            return Err(CliError::usage(format!(
-                "--state {s}: the model has {k} state{} (0 … {})",
-                if k == 1 { "" } else { "s" },
-                k - 1
-            )));
-        }
-        Some(s) => vec![s],
-        None => (0..k).collect(),
-    };
-    let name = a.model.display().to_string();
-    let mut mats = Vec::with_capacity(states.len());
-    for &s in &states {
-        let c = model
-            .segment_covariance(s, a.conditional)
-            .map_err(|e| CliError::from_lfm(&name, &e))?;
-        mats.push((s, if a.correlation { c.to_correlation() } else { c }));
-    }
+    let mats =
+        super::covariance::state_matrices(&model, &a.model, a.state, a.conditional, a.correlation)?;
     let scale = mats
         .iter()
         .flat_map(|(_, c)| c.matrix.iter())
