@@ -6,6 +6,7 @@ import re
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from conftest import REPO
@@ -54,3 +55,27 @@ def test_walking_example_prints_the_readme_output_and_draws_the_figure(tmp_path)
 
     with open(out, "rb") as f:
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_python_readme_prediction_example_runs_and_covers_the_truth(tmp_path, monkeypatch):
+    """crates/py/README.md's matplotlib example, run as written (from the repository root,
+    the figure redirected to a temporary folder)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    text = (REPO / "crates" / "py" / "README.md").read_text(encoding="utf-8")
+    start = text.index("**Predicting a missing output**")
+    block = text.index("```python\n", start) + len("```python\n")
+    code = text[block : text.index("```", block)]
+    assert len(code.strip().splitlines()) <= 10, "the README promises a ten-line example"
+    monkeypatch.chdir(REPO)
+    code = code.replace('plt.savefig("y3.png")', f'plt.savefig({str(tmp_path / "y3.png")!r})')
+    scope = {}
+    exec(compile(code, "crates/py/README.md", "exec"), scope)
+    with open(tmp_path / "y3.png", "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+    m, sd, Y = scope["m"], scope["sd"], scope["Y"]
+    inside = abs(Y[1 : len(m), 3] - m[1:]) <= 2 * sd[1:]
+    assert inside.mean() >= 0.85, "the ± 2 sd band covers the model's own data"
+    # and it is informative: far narrower than the range of the output
+    assert np.median(4 * sd[1:]) < 0.5 * np.ptp(Y[:, 3])
