@@ -806,7 +806,7 @@ fn bad_input_fails_cleanly_with_one_line_naming_the_place() {
     // AMC / ASF
     let asf = write(dir, "skel.asf", ASF);
     let ok_amc = write(dir, "ok.amc", amc_text(40, |_, _| None));
-    check(fit(&ok_amc, &[]), &["fit on AMC files needs --joints"]);
+    check(fit(&ok_amc, &[]), &["fitting AMC files needs --joints"]);
     check(
         fit(&ok_amc, &["--joints", "ankle.rx"]),
         &["skel.asf: unknown joint \"ankle.rx\"", "no bone \"ankle\""],
@@ -1721,11 +1721,52 @@ fn select_writes_the_table_and_the_fit_of_the_chosen_point_and_refuses_bad_grids
             vec!["--table", "the same file as -o"],
         ),
         (base(&["missing.csv"]), vec!["missing.csv"]),
+        (
+            base(&["--table", &format!("{}/./bad.json", tmp.path().display())]),
+            vec!["--table", "the same file as -o"],
+        ),
+        (
+            base(&["--states", "2:99999"]),
+            vec!["--states", "at most 1000"],
+        ),
+        (
+            base(&[
+                "--states",
+                "2",
+                "--forces",
+                "1,2",
+                "--fix",
+                "lengthscale[1]=2",
+            ]),
+            vec!["select: 2 states x 1 force, fold ", "lengthscale[1]"],
+        ),
     ];
     for (args, expected) in cases {
         let refs: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
         bad_input(&refs, &out, &expected);
     }
+    // a failed fit is named once, with its own message once
+    let o = hmmlfm()
+        .arg("select")
+        .arg(&data)
+        .args([
+            "--states",
+            "2",
+            "--forces",
+            "1,2",
+            "--fix",
+            "lengthscale[1]=2",
+            "-o",
+        ])
+        .arg(&out)
+        .output()
+        .expect("run");
+    let e = stderr(&o);
+    let line = e
+        .lines()
+        .find(|l| l.contains("error:"))
+        .expect("an error line");
+    assert_eq!(line.matches("lengthscale[1]").count(), 1, "{line}");
     // the table may not overwrite an input
     let refs = base(&["--table", data.to_str().expect("utf-8")]);
     let refs: Vec<&std::ffi::OsStr> = refs.iter().map(|a| a.as_os_str()).collect();
@@ -1954,6 +1995,14 @@ fn plot_draws_every_figure_as_svg_and_png_and_refuses_bad_requests() {
         (
             vec!["plot", "fit", f, "-o", f],
             vec!["expected a file name ending in .svg or .png"],
+        ),
+        (
+            vec!["plot", "fit", f, "-o", o, "--width", "10"],
+            vec!["--width 10", "300 to 20000"],
+        ),
+        (
+            vec!["plot", "fit", f, "-o", o, "--height", "5"],
+            vec!["--height 5", "200 to 20000"],
         ),
     ];
     for (args, expected) in cases {

@@ -65,6 +65,19 @@ impl CliError {
                 return Self::usage(o.message_with(o.option.flag()));
             }
             LfmError::Read(r) => return Self::from(r.clone()),
+            // one fit of a selection: its grid point, then its own error as usual
+            LfmError::InTask { task, source } => {
+                let inner = Self::from_lfm("", source);
+                let message = if context.is_empty() {
+                    format!("{task}: {}", inner.message)
+                } else {
+                    format!("{context}: {task}: {}", inner.message)
+                };
+                return Self {
+                    kind: inner.kind,
+                    message,
+                };
+            }
             _ => {}
         }
         let mut message = if context.is_empty() {

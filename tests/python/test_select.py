@@ -92,12 +92,18 @@ def test_bad_arguments_raise_before_any_work(data):
         (dict(criterion="aic"), "heldout or bic"),
         (dict(n_states=3), "states= and forces="),
         (dict(max_iter=-1), "max_iter"),
+        (dict(states=[-2, 3]), "whole numbers"),
+        (dict(states=(x / 2 for x in (4, 5))), "whole numbers"),
+        (dict(lengths=[]), "lengths is empty"),
     ]
     for kwargs, words in bad:
         with pytest.raises(hmmlfm.HmmLfmError, match=words):
             hmmlfm.select(data, **kwargs)
     with pytest.raises(hmmlfm.HmmLfmError, match="at least 2 sequences"):
         hmmlfm.select(data[:1], states=2)
+    # one trajectory as a list of rows is one sequence, as for fit
+    with pytest.raises(hmmlfm.HmmLfmError, match="at least 2 sequences"):
+        hmmlfm.select(data[0].tolist(), states=2)
 
 
 def test_a_dask_cluster_of_two_workers_gives_the_same_numbers(local, data):

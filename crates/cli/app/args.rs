@@ -950,16 +950,24 @@ pub fn parse_grid(s: &str) -> Result<Grid, String> {
             )),
         }
     };
-    if let Some((a, b)) = s.split_once(':') {
+    let max = lfm_kernel::select::MAX_GRID_VALUE;
+    let v = if let Some((a, b)) = s.split_once(':') {
         let (a, b) = (one(a)?, one(b)?);
         if a > b {
             return Err(format!(
                 "{s:?}: the range is empty (FIRST must not exceed LAST), e.g. {b}:{a}"
             ));
         }
-        return Ok(Grid((a..=b).collect()));
+        if b > max {
+            return Err(format!("{s:?}: at most {max}"));
+        }
+        (a..=b).collect()
+    } else {
+        s.split(',').map(one).collect::<Result<Vec<_>, _>>()?
+    };
+    if let Some(x) = v.iter().find(|&&x| x > max) {
+        return Err(format!("{s:?}: {x} is more than {max}"));
     }
-    let v = s.split(',').map(one).collect::<Result<Vec<_>, _>>()?;
     Ok(Grid(v))
 }
 

@@ -53,7 +53,7 @@ pub fn fit_options(states: usize, forces: usize, t: TrainArgs) -> Result<FitOpti
 pub fn check_amc_selection(read: &ReadOptions, files: &[PathBuf]) -> Result<(), CliError> {
     if read.selection.is_none() && any_amc(files) {
         return Err(CliError::usage(
-            "fit on AMC files needs --joints (all 62 channels are rarely what anyone \
+            "fitting AMC files needs --joints (all 62 channels are rarely what anyone \
              wants), e.g. --joints ltibia.rx,rtibia.rx,lradius.rx,rradius.rx",
         ));
     }

@@ -116,14 +116,39 @@ fn encode_png(rgb: &[u8], w: u32, h: u32) -> Result<Vec<u8>, String> {
 }
 
 fn size(f: &FigureArgs, default_height: usize) -> Result<(u32, u32), CliError> {
-    let h = f.height.unwrap_or(default_height);
-    let (w, h) = (f.width, h);
-    if w > 20_000 || h > 20_000 {
+    let h = f.height.unwrap_or(default_height.min(20_000));
+    let w = f.width;
+    if !(300..=20_000).contains(&w) {
         return Err(CliError::usage(format!(
-            "--width/--height: {w} × {h} pixels; at most 20000 each"
+            "--width {w}: expected 300 to 20000 pixels"
+        )));
+    }
+    if !(200..=20_000).contains(&h) {
+        return Err(CliError::usage(format!(
+            "--height {h}: expected 200 to 20000 pixels"
         )));
     }
     Ok((w as u32, h as u32))
+}
+
+/// The range of the finite values of `v`, padded by 5 % (± 1, or ± 5 % of the value, when they
+/// are all equal; `-1 … 1` without any).
+fn padded_range(v: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = v
+        .filter(|x| x.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+            (a.min(x), b.max(x))
+        });
+    if lo > hi {
+        return (-1.0, 1.0);
+    }
+    let span = hi - lo;
+    let pad = if span > 1e-12 * hi.abs().max(lo.abs()) && span.is_finite() {
+        0.05 * span
+    } else {
+        0.05 * hi.abs().max(1.0)
+    };
+    (lo - pad, hi + pad)
 }
 
 fn write_figure(
@@ -302,18 +327,12 @@ fn draw_panels<DB: DrawingBackend>(
             let (m, s) = (p.prediction.mean_at(f, o), p.prediction.sd_at(f, o));
             (m - 2.0 * s, m + 2.0 * s)
         };
-        let (mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY);
-        for (f, &v) in truth.iter().enumerate() {
-            let (lo, hi) = lo_hi(f);
-            y0 = y0.min(lo).min(v);
-            y1 = y1.max(hi).max(v);
-        }
-        if y1.partial_cmp(&y0) != Some(std::cmp::Ordering::Greater) {
-            y0 -= 1.0;
-            y1 += 1.0;
-        }
-        let pad = 0.05 * (y1 - y0);
-        let (ya, yb) = (y0 - pad, y1 + pad);
+        let (ya, yb) = padded_range(
+            truth
+                .iter()
+                .copied()
+                .chain((0..frames).flat_map(|f| [lo_hi(f).0, lo_hi(f).1])),
+        );
         let mut chart = ChartBuilder::on(area)
             .margin(8)
             .x_label_area_size(if last { 36 } else { 22 })
@@ -550,20 +569,15 @@ fn fit_figure(a: PlotFitArgs) -> Result<(), CliError> {
         info.iterations,
         if info.iterations == 1 { "" } else { "s" }
     );
-    let (lo, hi) = history
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
-            (a.min(v), b.max(v))
-        });
-    let pad = if hi > lo { 0.05 * (hi - lo) } else { 1.0 };
+    let (lo, hi) = padded_range(history.iter().copied());
     let last = (history.len() - 1).max(1) as f64;
     let size = size(&a.figure, 500)?;
     let fig = FitFigure {
         title,
         units,
         history,
-        lo: lo - pad,
-        hi: hi + pad,
+        lo,
+        hi,
         last,
     };
     let bytes = render!(kind, size, |root| draw_fit(root, &fig));

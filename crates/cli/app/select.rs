@@ -43,7 +43,7 @@ impl Config {
         let output = Output::from_arg(a.output.as_deref());
         let table = a.table.as_deref().map(|p| Output::from_arg(Some(p)));
         if let (Some(Output::File(t)), Output::File(o)) = (&table, &output)
-            && t == o
+            && crate::output::same_destination(t, o)
         {
             return Err(CliError::usage(format!(
                 "--table {}: the same file as -o; give the table its own name",

@@ -33,6 +33,9 @@ pub fn default_folds(n_sequences: usize) -> usize {
     DEFAULT_FOLDS.min(n_sequences)
 }
 
+/// The largest number of states or forces a grid may name.
+pub const MAX_GRID_VALUE: usize = 1000;
+
 /// How grid points are compared.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Criterion {
@@ -242,8 +245,13 @@ fn grid(values: &[usize], option: FitOption) -> Result<Vec<usize>, LfmError> {
     if values.is_empty() {
         return Err(OptionError::new(option, "[]", "at least one value").into());
     }
-    if let Some(v) = values.iter().find(|&&v| v == 0) {
-        return Err(OptionError::new(option, v, "whole numbers >= 1").into());
+    if let Some(v) = values.iter().find(|&&v| v == 0 || v > MAX_GRID_VALUE) {
+        return Err(OptionError::new(
+            option,
+            v,
+            format!("whole numbers from 1 to {MAX_GRID_VALUE}"),
+        )
+        .into());
     }
     let mut v = values.to_vec();
     v.sort_unstable();
@@ -302,6 +310,29 @@ impl Plan {
             criterion,
             n_sequences,
         })
+    }
+
+    /// Checks a plan built by hand or read from JSON as [`Plan::new`] does.
+    ///
+    /// # Errors
+    /// As [`Plan::new`]; a plan whose grids are not sorted and unique.
+    pub fn check(&self) -> Result<(), LfmError> {
+        let again = Plan::new(
+            &self.states,
+            &self.forces,
+            self.folds,
+            self.criterion,
+            self.n_sequences,
+        )?;
+        if again != *self {
+            return Err(OptionError::new(
+                FitOption::Task,
+                "plan",
+                "grids sorted and unique, and 0 folds with BIC (as Plan::new makes them)",
+            )
+            .into());
+        }
+        Ok(())
     }
 
     /// The grid points `(states, forces)`: states ascending, then forces.
@@ -419,6 +450,7 @@ where
 /// # Errors
 /// [`LfmError::InvalidOption`] (`task`) when a task of the plan has no result, or has two.
 pub fn summarise(plan: &Plan, results: &[TaskResult]) -> Result<Summary, LfmError> {
+    plan.check()?;
     let tasks = plan.tasks();
     let mut rows = Vec::new();
     for (k, q) in plan.points() {
@@ -481,7 +513,17 @@ pub fn summarise(plan: &Plan, results: &[TaskResult]) -> Result<Summary, LfmErro
     };
     let (best, uses_all_states) = match pick(&|r: &Row| r.states_used == r.states) {
         Some(b) => (b, true),
-        None => (pick(&|_: &Row| true).unwrap_or(0), false),
+        None => match pick(&|_: &Row| true) {
+            Some(b) => (b, false),
+            None => {
+                return Err(OptionError::new(
+                    FitOption::Task,
+                    "every grid point",
+                    "a finite score (every fit's held-out log-likelihood or BIC is infinite or NaN)",
+                )
+                .into());
+            }
+        },
     };
     Ok(Summary {
         criterion: plan.criterion,
@@ -521,6 +563,7 @@ where
         .into());
     }
     options.check()?;
+    plan.check()?;
     let tasks = plan.tasks();
     let total = tasks.len() + usize::from(plan.criterion == Criterion::HeldOut);
     let stop = AtomicBool::new(false);
@@ -532,9 +575,13 @@ where
         let out = run_task(trajectories, options, task, |_| {
             !stop.load(Ordering::Relaxed)
         })
-        .map_err(|e| LfmError::InTask {
-            task: task.to_string(),
-            source: Box::new(e),
+        .map_err(|e| {
+            // a failed fit fails the selection: the other fits need not run on
+            stop.store(true, Ordering::Relaxed);
+            LfmError::InTask {
+                task: task.to_string(),
+                source: Box::new(e),
+            }
         })?;
         if out.0.termination == Termination::Stopped {
             return Err(LfmError::Stopped);

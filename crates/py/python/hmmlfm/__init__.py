@@ -41,22 +41,26 @@ __all__ = ["DEFAULTS", "HmmLfm", "HmmLfmError", "classify", "lfm_covariance", "r
 
 def _grid(values, name):
     if isinstance(values, (int, _np.integer)) and not isinstance(values, bool):
-        return [int(values)]
+        values = [values]
     try:
+        values = list(values)
         out = [int(v) for v in values]
     except (TypeError, ValueError):
         raise HmmLfmError(
             f"{name} must be a whole number or a list (or range) of them, got {values!r}"
         ) from None
-    if any(isinstance(v, bool) or int(v) != v for v in values):
-        raise HmmLfmError(f"{name} must hold whole numbers, got {values!r}")
+    if any(isinstance(v, bool) or int(v) != v or v < 0 for v in values):
+        raise HmmLfmError(f"{name} must hold whole numbers >= 1, got {values!r}")
     return out
 
 
 def _trajectories(Ys, lengths):
     if lengths is not None:
         X = _np.asarray(Ys, dtype=float)
-        ends = _np.cumsum([int(n) for n in lengths])
+        lengths = [int(n) for n in lengths]
+        if not lengths:
+            raise HmmLfmError("lengths is empty: expected the frame count of every trajectory")
+        ends = _np.cumsum(lengths)
         if X.ndim != 2 or ends[-1] != len(X):
             raise HmmLfmError(
                 f"lengths sum to {ends[-1]} frames but Ys has {len(X)}: expected one (T, D) "
@@ -65,6 +69,10 @@ def _trajectories(Ys, lengths):
         return _np.split(X, ends[:-1])
     if isinstance(Ys, _np.ndarray) and Ys.ndim == 2:
         return [Ys]
+    Ys = list(Ys)
+    if Ys and _np.ndim(Ys[0]) <= 1:
+        # one trajectory given as a list of rows, as fit() reads it
+        return [_np.asarray(Ys, dtype=float)]
     return [_np.asarray(Y, dtype=float) for Y in Ys]
 
 
