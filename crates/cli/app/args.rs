@@ -19,7 +19,10 @@ A trajectory (CSV or CMU Acclaim AMC) is cut into segments of --segment-len fram
 one frame with the next segment; each segment is emitted by one hidden state, and each state is
 a second-order latent force model. `fit` learns a model and writes it as JSON, `segment` gives
 the most likely state of every segment (Viterbi), `score` the log-likelihood of every sequence,
-and `sample` draws new trajectories from a model.
+`sample` draws new trajectories from a model, `predict` every frame's predictive mean and sd
+(optionally with outputs unobserved), `covariance` each state's covariance of one segment,
+`classify` the model (class) that explains each sequence best, `select` the numbers of states
+and forces by cross-validation, and `plot` draws the figures (SVG or PNG).
 
 Results go to stdout unless -o FILE is given (files are written to a temporary file and renamed,
 so a failed command leaves no partial output). Messages, warnings and the progress bar go to
@@ -37,7 +40,12 @@ Examples:
   hmmlfm score walking.json 07_10.amc 07_11.amc --skip-frames 83,100 --format json
 
   # Draw 6 sequences of 20 segments from a model (the bundled examples/synthetic.csv)
-  hmmlfm sample examples/thesis_synthetic_model.json --segments 20 --sequences 6 --seed 1";
+  hmmlfm sample examples/thesis_synthetic_model.json --segments 20 --sequences 6 --seed 1
+
+  # Choose 2-6 states by 3-fold cross-validation on the bundled walking trials, then draw one
+  hmmlfm select examples/cmu07/walking.csv --states 2:6 --folds 3 -o best.json
+  hmmlfm plot segmentation best.json examples/cmu07/walking.csv --sequence 07_01 --rate 120 \\
+      -o walking.svg";
 
 /// The `hmmlfm` command line.
 #[derive(Debug, Parser)]
