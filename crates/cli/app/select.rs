@@ -86,14 +86,23 @@ fn describe(r: &TaskResult) -> String {
         None => format!("BIC {:.3}", r.bic),
     };
     format!(
-        "{}: {what}; states used {} of {}, {} after {} ({:.1} s)",
+        "{}: {what}; states used {} of {}, {} ({:.1} s)",
         r.task,
         r.states_used,
         r.task.states,
-        r.termination,
-        plural(r.iterations, "iteration"),
+        ended(r),
         r.seconds
     )
+}
+
+/// "converged after 20 iterations", "reached --max-iter (100 iterations)", ….
+fn ended(r: &TaskResult) -> String {
+    match r.termination {
+        lfm_kernel::Termination::MaxIterations => {
+            format!("reached --max-iter ({})", plural(r.iterations, "iteration"))
+        }
+        other => format!("{other} after {}", plural(r.iterations, "iteration")),
+    }
 }
 
 /// The table on stderr.
@@ -208,7 +217,7 @@ pub fn run(cfg: Config) -> Result<(), CliError> {
     let c = &selection.chosen;
     note(format!(
         "chosen: {} x {}; fitted to all {}: log-likelihood {:.6}, BIC {:.3}, states used {} \
-         of {}, {} after {}",
+         of {}, {}",
         plural(row.states, "state"),
         plural(row.forces, "force"),
         plural(n, "sequence"),
@@ -216,8 +225,7 @@ pub fn run(cfg: Config) -> Result<(), CliError> {
         c.bic,
         c.states_used,
         row.states,
-        c.termination,
-        plural(c.iterations, "iteration")
+        ended(c)
     ));
     if c.states_used < row.states {
         warn(format!(
