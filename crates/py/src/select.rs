@@ -19,6 +19,25 @@ fn from_json<T: serde::de::DeserializeOwned>(text: &str, what: &str) -> Result<T
     serde_json::from_str(text).map_err(|e| Error::invalid(format!("{what}: invalid JSON: {e}")))
 }
 
+/// The plan of `_select_plan`'s JSON (its `tasks` are derived from it again).
+fn plan_of(text: &str) -> Result<Plan> {
+    #[derive(serde::Deserialize)]
+    struct In {
+        plan: Plan,
+    }
+    Ok(from_json::<In>(text, "plan")?.plan)
+}
+
+/// The trajectories `Ys` and the fit options of `template`'s settings.
+fn data_and_options(
+    template: &Bound<'_, PyHmmLfm>,
+    ys: &Bound<'_, PyAny>,
+) -> Result<(Vec<lfm_kernel::Trajectory>, lfm_kernel::FitOptions)> {
+    let options = template.get().fit_options();
+    let (trajs, _) = sequences_of(ys, "Ys", None, None, options.get_segment_len())?;
+    Ok((trajs, options))
+}
+
 /// The plan and its tasks: `{"plan": …, "tasks": [...]}`.
 #[pyfunction]
 #[pyo3(signature = (states, forces, folds, criterion, n_sequences))]
@@ -57,10 +76,8 @@ pub fn _select_run(
     Ys: &Bound<'_, PyAny>,
     task: &str,
 ) -> Result<(String, Option<String>)> {
-    let me = template.get();
     let task: Task = from_json(task, "task")?;
-    let (trajs, _) = sequences_of(Ys, "Ys", None, None, me.fit_options().get_segment_len())?;
-    let options = me.fit_options();
+    let (trajs, options) = data_and_options(template, Ys)?;
     let (result, model, _) = py.detach(|| run_task(&trajs, &options, &task, |_| ()))?;
     let model = task.fold.is_none().then(|| model.to_json());
     Ok((to_json(&result), model))
@@ -71,11 +88,7 @@ pub fn _select_run(
 #[pyfunction]
 #[pyo3(signature = (plan, results))]
 pub fn _select_summary(plan: &str, results: Vec<String>) -> Result<String> {
-    #[derive(serde::Deserialize)]
-    struct In {
-        plan: Plan,
-    }
-    let plan = from_json::<In>(plan, "plan")?.plan;
+    let plan = plan_of(plan)?;
     let results: Vec<TaskResult> = results
         .iter()
         .map(|r| from_json(r, "result"))
@@ -104,14 +117,8 @@ pub fn _select_local(
     Ys: &Bound<'_, PyAny>,
     plan: &str,
 ) -> Result<(String, Vec<String>, String, String)> {
-    #[derive(serde::Deserialize)]
-    struct In {
-        plan: Plan,
-    }
-    let plan = from_json::<In>(plan, "plan")?.plan;
-    let me = template.get();
-    let (trajs, _) = sequences_of(Ys, "Ys", None, None, me.fit_options().get_segment_len())?;
-    let options = me.fit_options();
+    let plan = plan_of(plan)?;
+    let (trajs, options) = data_and_options(template, Ys)?;
     let sel = py.detach(|| lfm_kernel::select(&trajs, &options, &plan, |_| ()))?;
     Ok((
         to_json(&sel.summary),
