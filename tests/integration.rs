@@ -732,7 +732,7 @@ fn bad_input_fails_cleanly_with_one_line_naming_the_place() {
     // CSV
     let header = "y0,y1\n";
     let rows: String = (0..40).map(|i| format!("{},{}\n", i, i * 2)).collect();
-    let cases: [(&str, String, &[&str]); 8] = [
+    let cases: [(&str, String, &[&str]); 7] = [
         (
             "empty.csv",
             String::new(),
@@ -745,14 +745,14 @@ fn bad_input_fails_cleanly_with_one_line_naming_the_place() {
             &["text.csv:3:", "column \"y1\"", "\"abc\" is not a number"],
         ),
         (
-            "nan.csv",
-            format!("{header}1,NaN\n{rows}"),
-            &["nan.csv:2:", "NaN is not a finite"],
+            "inf.csv",
+            format!("{header}1,inf\n{rows}"),
+            &["inf.csv:2:", "inf is not a finite"],
         ),
         (
-            "inf.csv",
+            "neginf.csv",
             format!("{header}{rows}-inf,1\n"),
-            &["inf.csv:42:", "-inf is not a finite"],
+            &["neginf.csv:42:", "-inf is not a finite"],
         ),
         (
             "ragged.csv",
@@ -766,11 +766,6 @@ fn bad_input_fails_cleanly_with_one_line_naming_the_place() {
                 "short.csv:",
                 "10 frames, fewer than one segment of 20 frames",
             ],
-        ),
-        (
-            "blank.csv",
-            format!("{header}1,\n{rows}"),
-            &["blank.csv:2:", "column \"y1\" is empty"],
         ),
     ];
     for (name, text, expected) in cases {
@@ -2010,4 +2005,148 @@ fn plot_draws_every_figure_as_svg_and_png_and_refuses_bad_requests() {
         bad_input(&args, &out, &expected);
     }
     assert!(fitted.exists() && data.exists());
+}
+
+/// `splitmix64`: a deterministic stand-in for a random number generator.
+fn splitmix(mut x: u64) -> u64 {
+    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    x ^ (x >> 31)
+}
+
+/// Missing values (issue 12): a tenth of the bundled walking recording's values deleted at
+/// random, as empty cells and `NaN`. `fit`, `segment`, `score`, `predict` and `plot` run on it;
+/// the same model's Viterbi path on the holed recording agrees with its path on the complete
+/// one on at least 95 % of the segments; infinity and an output with no value stay errors.
+#[test]
+fn a_recording_with_a_tenth_of_its_values_missing_is_segmented_as_the_complete_one() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    let full = example("cmu07/walking.csv");
+    let text = std::fs::read_to_string(&full).expect("read walking.csv");
+    let (mut cells, mut deleted) = (0usize, 0usize);
+    let mut holed = String::new();
+    for (i, line) in text.lines().enumerate() {
+        if i == 0 {
+            holed.push_str(line);
+        } else {
+            let row: Vec<String> = line
+                .split(',')
+                .enumerate()
+                .map(|(j, c)| {
+                    if j < 2 {
+                        return c.to_string();
+                    }
+                    cells += 1;
+                    let h = splitmix((i * 16 + j) as u64);
+                    if h.is_multiple_of(10) {
+                        deleted += 1;
+                        if h.is_multiple_of(20) { "NaN" } else { "" }.to_string()
+                    } else {
+                        c.to_string()
+                    }
+                })
+                .collect();
+            holed.push_str(&row.join(","));
+        }
+        holed.push('\n');
+    }
+    let share = deleted as f64 / cells as f64;
+    assert!((0.08..0.12).contains(&share), "{share}");
+    let holed = write(d, "holed.csv", holed);
+    let model = d.join("walking.json");
+    run_ok([
+        "fit".as_ref(),
+        full.as_os_str(),
+        "-o".as_ref(),
+        model.as_os_str(),
+    ]);
+    let segment = |file: &Path| -> Vec<(String, Vec<usize>)> {
+        let csv = run_ok([
+            "segment".as_ref(),
+            model.as_os_str(),
+            file.as_os_str(),
+            "-o".as_ref(),
+            "-".as_ref(),
+        ]);
+        states_by_sequence(&csv)
+    };
+    let (a, b) = (segment(&full), segment(&holed));
+    let (mut same, mut total) = (0, 0);
+    for ((_, x), (_, y)) in a.iter().zip(&b) {
+        assert_eq!(x.len(), y.len());
+        same += x.iter().zip(y).filter(|(p, q)| p == q).count();
+        total += x.len();
+    }
+    let agreement = same as f64 / total as f64;
+    eprintln!("{deleted} of {cells} values deleted; segments agree {agreement:.4}");
+    assert!(agreement >= 0.95, "{agreement}");
+
+    // a short fit on the holed data reports its missing values
+    let out = run([
+        "fit".as_ref(),
+        holed.as_os_str(),
+        "--n-init".as_ref(),
+        "1".as_ref(),
+        "--max-iter".as_ref(),
+        "5".as_ref(),
+        "-o".as_ref(),
+        d.join("holed.json").as_os_str(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert!(
+        err.contains(&format!("{deleted} missing values (")),
+        "{err}"
+    );
+    let score = run_ok([
+        "score".as_ref(),
+        model.as_os_str(),
+        holed.as_os_str(),
+        "-o".as_ref(),
+        "-".as_ref(),
+    ]);
+    assert!(!score.contains("NaN") && !score.contains("nan"), "{score}");
+    let predicted = run_ok([
+        "predict".as_ref(),
+        model.as_os_str(),
+        holed.as_os_str(),
+        "-o".as_ref(),
+        "-".as_ref(),
+    ]);
+    let (header, rows) = read_csv(&predicted);
+    assert!(header.iter().any(|h| h == "ltibia.rx_mean"));
+    for r in &rows {
+        for v in &r[3..] {
+            let x: f64 = v.parse().expect("number");
+            assert!(x.is_finite(), "{r:?}");
+        }
+    }
+    let svg = d.join("holed.svg");
+    run_ok([
+        "plot".as_ref(),
+        "segmentation".as_ref(),
+        model.as_os_str(),
+        holed.as_os_str(),
+        "-o".as_ref(),
+        svg.as_os_str(),
+    ]);
+    let svg = std::fs::read_to_string(&svg).expect("svg");
+    assert!(svg.starts_with("<svg") && !svg.contains("NaN"));
+
+    // still errors: infinity, and an output with no value at all
+    let bad = write(d, "inf.csv", "a,b\n1,2\n3,inf\n");
+    let out = run(["fit".as_ref(), bad.as_os_str()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("inf.csv:3: column \"b\": inf is not a finite number"));
+    let rows: String = (0..40).map(|i| format!("{},\n", i as f64 * 0.1)).collect();
+    let empty = write(d, "empty_b.csv", format!("a,b\n{rows}"));
+    let out = run(["fit".as_ref(), empty.as_os_str()]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("output b has no observed value"),
+        "{}",
+        stderr(&out)
+    );
 }

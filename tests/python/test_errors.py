@@ -77,9 +77,9 @@ def good(t=40, d=4):
         (np.zeros((40, 0)), "Y has shape (40, 0)"),
         (np.zeros((10, 4)), "Y has 10 frames (rows), fewer than one segment of 20 frames"),
         (np.zeros((0, 4)), "Y has 0 frames (rows), fewer than one segment of 20 frames"),
-        (np.where(np.eye(40, 4) > 0, np.nan, 0.0), "Y must contain finite numbers, found NaN at "
-                                                   "row 0, column 0"),
-        (np.full((40, 4), np.inf), "Y must contain finite numbers, found inf at row 0, column 0"),
+        (np.full((40, 4), np.inf), "Y must contain finite numbers or NaN (a missing value), found "
+                                   "inf at row 0, column 0"),
+        (np.where(np.eye(40, 4) > 0, -np.inf, 0.0), "found -inf at row 0, column 0"),
         ("abc", "Y must be a 2-D array of real numbers of shape (T, D), got str"),
         (None, "Y must be a 2-D array of real numbers of shape (T, D), got NoneType"),
         ({"a": 1}, "Y must be a 2-D array of real numbers of shape (T, D), got dict of dtype"),
@@ -99,10 +99,10 @@ def test_bad_trajectories(thesis_model, y, message):
         assert message in str(e.value), method.__name__
 
 
-def test_nan_position_is_reported(thesis_model):
+def test_infinity_position_is_reported(thesis_model):
     y = good()
-    y[17, 2] = np.nan
-    with pytest.raises(Error, match="found NaN at row 17, column 2"):
+    y[17, 2] = np.inf
+    with pytest.raises(Error, match="found inf at row 17, column 2"):
         thesis_model.score(y)
 
 
@@ -114,7 +114,9 @@ def test_nan_position_is_reported(thesis_model):
         ("abc", "X must be a 2-D array of real numbers"),
         ([good(), good(40, 3)], "X[1] has 3 columns (outputs), expected 4 (like X[0])"),
         ([good(), good(12)], "X[1] has 12 frames (rows), fewer than one segment of 20 frames"),
-        ([good(), np.full((40, 4), np.nan)], "X[1] must contain finite numbers"),
+        ([good(), np.full((40, 4), np.inf)], "X[1] must contain finite numbers or NaN"),
+        ([np.where(np.arange(4) == 2, np.nan, good())], "output y2 has no observed value in any "
+                                                        "trajectory"),
         ([good(), "x"], "X[1] must be a 2-D array of real numbers"),
         ([np.zeros((40, 4))], "zero variance"),
     ],

@@ -110,7 +110,11 @@ restarts, keeping the best. The defaults reproduce the thesis: 3 states, segment
 observed at 20 sample locations spread over 0.1…5.1. A progress bar (restart, iteration,
 log-likelihood, relative improvement, elapsed time) is drawn on stderr when stderr is a
 terminal; a summary (states used, log-likelihood, AIC/BIC, time) is printed at the end. The same
---seed gives the same model whatever --threads is.";
+--seed gives the same model whatever --threads is.
+
+An empty cell or NaN in a CSV file is a missing value: densities use what is observed and EM its
+expected statistics, and the summary counts them (docs/model.md, *Missing values*); segment,
+score, predict and plot take them the same way.";
 
 const FIT_EXAMPLES: &str = "\
 Examples:
@@ -150,7 +154,8 @@ Outputs named in --missing are unobserved in every frame: the Viterbi path uses 
 only, and a missing output's value at a segment's start is the previous segment's prediction
 (the first segment's comes from the model's learned start, or is 0 for a model without one), so
 its sd grows along the trajectory (docs/model.md, *Prediction*). The missing outputs need not
-be in the files: without --columns/--joints only the observed ones are read.";
+be in the files: without --columns/--joints only the observed ones are read. Missing values (an
+empty or NaN cell) are predicted like any other value, from what their segment observes.";
 
 const PREDICT_EXAMPLES: &str = "\
 Examples:

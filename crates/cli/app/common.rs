@@ -19,6 +19,18 @@ pub fn plural(n: usize, word: &str) -> String {
     }
 }
 
+/// `; N missing values (P %)` when there are any, for the lines that describe the data.
+pub fn missing_note(n_missing: usize, n_data: usize) -> String {
+    if n_missing == 0 {
+        return String::new();
+    }
+    format!(
+        "; {} ({:.1} % of the values)",
+        plural(n_missing, "missing value"),
+        100.0 * n_missing as f64 / n_data.max(1) as f64
+    )
+}
+
 /// Prints a note for the user on stderr.
 pub fn note(message: impl std::fmt::Display) {
     eprintln!("hmmlfm: {message}");
@@ -94,11 +106,12 @@ pub fn load_inputs(
         }
         let trailing = t - (n * (segment_len - 1) + 1);
         note(format!(
-            "{}: {}{skipped} -> {} of {segment_len}; {} dropped",
+            "{}: {}{skipped} -> {} of {segment_len}; {} dropped{}",
             s.name,
             plural(t, "frame"),
             plural(n, "segment"),
             plural(trailing, "trailing frame"),
+            missing_note(s.trajectory.n_missing(), s.trajectory.as_slice().len())
         ));
     }
     Ok(inputs)

@@ -9,7 +9,9 @@ use lfm_kernel::io::ReadOptions;
 use lfm_kernel::{Constraints, FitOptions, FitWarning, HmmLfm, Termination, Trajectory};
 
 use super::args::{FitArgs, TrainArgs};
-use super::common::{any_amc, in_pool, load_inputs, note, plural, read_options, warn};
+use super::common::{
+    any_amc, in_pool, load_inputs, missing_note, note, plural, read_options, warn,
+};
 use super::progress::FitProgress;
 
 /// The validated configuration of `fit`.
@@ -200,13 +202,16 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
         .map(|s| s.trajectory.clone())
         .collect();
     let n_segments: usize = trajectories.iter().map(|t| t.n_segments(s)).sum();
+    let n_missing: usize = trajectories.iter().map(Trajectory::n_missing).sum();
+    let n_data: usize = trajectories.iter().map(|t| t.as_slice().len()).sum();
     note(format!(
-        "fitting {} x {} to {} ({}, outputs {})",
+        "fitting {} x {} to {} ({}, outputs {}){}",
         plural(cfg.options.get_n_states(), "state"),
         plural(cfg.options.get_n_forces(), "force"),
         plural(trajectories.len(), "sequence"),
         plural(n_segments, "segment"),
-        inputs.outputs.join(", ")
+        inputs.outputs.join(", "),
+        missing_note(n_missing, n_data)
     ));
     let mut progress = FitProgress::new(cfg.options.get_n_init(), cfg.options.get_max_iter());
     let options = &cfg.options;

@@ -389,12 +389,50 @@ fn draw_panels<DB: DrawingBackend>(
             } else {
                 state_colour(z).stroke_width(2)
             };
-            chart
-                .draw_series(LineSeries::new((a..=b).map(|f| (x(f), truth[f])), style))
-                .map_err(err)?;
+            // a missing value breaks the line; a value between two missing ones is a dot
+            for run in observed_runs(a..=b, |f| truth[f]) {
+                if let [f] = run[..] {
+                    chart
+                        .draw_series(std::iter::once(Circle::new(
+                            (x(f), truth[f]),
+                            2,
+                            style.filled(),
+                        )))
+                        .map_err(err)?;
+                } else {
+                    chart
+                        .draw_series(LineSeries::new(
+                            run.iter().map(|&f| (x(f), truth[f])),
+                            style,
+                        ))
+                        .map_err(err)?;
+                }
+            }
         }
     }
     Ok(())
+}
+
+/// The runs of consecutive frames of `frames` whose value is not missing.
+fn observed_runs(
+    frames: std::ops::RangeInclusive<usize>,
+    value: impl Fn(usize) -> f64,
+) -> Vec<Vec<usize>> {
+    let mut runs: Vec<Vec<usize>> = Vec::new();
+    let mut current = Vec::new();
+    for f in frames {
+        if value(f).is_nan() {
+            if !current.is_empty() {
+                runs.push(std::mem::take(&mut current));
+            }
+        } else {
+            current.push(f);
+        }
+    }
+    if !current.is_empty() {
+        runs.push(current);
+    }
+    runs
 }
 
 /// A row of legend entries (a line or a swatch, then the label) across `area`.
@@ -625,4 +663,19 @@ fn draw_fit<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, f: &FitFigure) ->
         )
         .map_err(err)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::observed_runs;
+
+    #[test]
+    fn missing_values_split_the_data_into_runs() {
+        let v = [1.0, f64::NAN, 2.0, 3.0, f64::NAN, f64::NAN, 4.0];
+        assert_eq!(
+            observed_runs(0..=6, |f| v[f]),
+            vec![vec![0], vec![2, 3], vec![6]]
+        );
+        assert!(observed_runs(1..=1, |f| v[f]).is_empty());
+    }
 }

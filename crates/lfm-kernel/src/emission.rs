@@ -22,6 +22,7 @@ use crate::error::KernelError;
 use crate::gp::{Cholesky, stats_objective};
 use crate::kernel::{Layout, kyy};
 use crate::lfm_error::LfmError;
+use crate::missing::{Expected, Projected, SegmentObs};
 use crate::params::{LfmParams, NoiseVar};
 use crate::trajectory::Trajectory;
 
@@ -95,11 +96,13 @@ pub struct StartDist {
 }
 
 impl StartDist {
-    /// `Σ_d ln N(y_d; mean_d, var_d)`.
+    /// `Σ_d ln N(y_d; mean_d, var_d)` over the outputs observed (a missing `y_d`, `NaN`, is
+    /// left out: the marginal of the others).
     pub fn log_density(&self, y: &[f64]) -> f64 {
         y.iter()
             .zip(&self.mean)
             .zip(&self.var)
+            .filter(|((y, _), _)| !y.is_nan())
             .map(|((&y, &m), &v)| -0.5 * ((y - m) * (y - m) / v + v.ln() + LN_2PI))
             .sum()
     }
@@ -227,6 +230,8 @@ pub struct LfmEmission {
     first_point: FirstPoint,
     states: Vec<LfmState>,
     factors: Vec<Cholesky>,
+    /// `K_yy` per state (what `factors` factorise), for segments with missing values.
+    kmats: Vec<Mat<f64>>,
     m_step: MStepOptions,
     noise_floor: f64,
     warm: WarmStarts,
@@ -342,10 +347,12 @@ impl LfmEmission {
             }
         }
         let layout = Layout::grid(d, &chi)?;
-        let factors = states
+        let (kmats, factors): (Vec<_>, Vec<_>) = states
             .iter()
             .map(|s| factor(s, &layout))
-            .collect::<Result<Vec<_>, _>>()?;
+            .collect::<Result<Vec<_>, _>>()?
+            .into_iter()
+            .unzip();
         let n = first.n_free_params();
         Ok(Self {
             chi,
@@ -356,6 +363,7 @@ impl LfmEmission {
             coordinate_priors: vec![vec![None; n]; states.len()],
             states,
             factors,
+            kmats,
             m_step: MStepOptions::default(),
             noise_floor: 0.0,
             constraints: Constraints::default(),
@@ -376,6 +384,16 @@ impl LfmEmission {
         } else {
             0
         }
+    }
+
+    /// The number of values each segment's density covers (a log-likelihood in the user's
+    /// units adds `−ln c` per value): `(S−1)·D` in condition mode and `S·D` in joint mode for a
+    /// complete segment; with missing values one per observed value after its output's first,
+    /// or per difference where that first value is missing (`docs/model.md`, *Missing
+    /// values*); the first segment also covers the observed values of the first frame under a
+    /// learned start.
+    pub fn segment_values(&self, t: &Trajectory) -> Vec<usize> {
+        segment_values(t, self.segment_len(), self.first_point, self.has_start())
     }
 
     /// The same emission with fixed and tied parameters (model units; `docs/model.md`,
@@ -557,7 +575,8 @@ impl LfmEmission {
             }
             .into());
         }
-        let r = seq.residuals(self.segment_len());
+        let s = self.segment_len();
+        let (r, holed) = complete_residuals(seq, s);
         let d = self.n_outputs();
         for (k, chol) in self.factors.iter().enumerate() {
             let ll = chol.log_density_many(r.as_ref())?;
@@ -567,6 +586,10 @@ impl LfmEmission {
             };
             for (n, v) in ll.iter().enumerate() {
                 out.row_mut(n)[k] = v + extra;
+            }
+            for (n, obs) in &holed {
+                let p = Projected::new(obs, self.kmats[k].as_ref())?;
+                out.row_mut(*n)[k] = p.log_density(obs)? + extra;
             }
             if let Some(st) = &self.states[k].start
                 && !ll.is_empty()
@@ -603,22 +626,69 @@ impl LfmEmission {
     }
 }
 
-/// Per-output mean and variance over every frame of the sequences.
-fn frame_moments(seqs: &[&Trajectory], d: usize) -> (Vec<f64>, Vec<f64>) {
-    let (mut n, mut s1, mut s2) = (0usize, vec![0.0; d], vec![0.0; d]);
-    for t in seqs {
-        for frame in t.as_slice().chunks(d) {
-            n += 1;
-            for (o, &y) in frame.iter().enumerate() {
-                s1[o] += y;
-                s2[o] += y * y;
+/// [`LfmEmission::segment_values`] for segment length `s`, a first-point mode and whether
+/// the model has a learned start.
+pub(crate) fn segment_values(
+    t: &Trajectory,
+    s: usize,
+    first_point: FirstPoint,
+    has_start: bool,
+) -> Vec<usize> {
+    let d = t.n_outputs();
+    let lead = match first_point {
+        FirstPoint::Condition => d,
+        FirstPoint::Joint => 0,
+    };
+    let mut v: Vec<usize> = (0..t.n_segments(s))
+        .map(|n| {
+            if t.segment_has_missing(n, s) {
+                SegmentObs::of_segment(t, n, s).len() - lead
+            } else {
+                s * d - lead
+            }
+        })
+        .collect();
+    if let (true, Some(first)) = (has_start, v.first_mut()) {
+        *first += t.frame(0).iter().filter(|y| !y.is_nan()).count();
+    }
+    v
+}
+
+/// The residuals of `t`'s segments (columns) with the columns of segments that have a missing
+/// value set to zero, and those segments' observations (`crate::missing`).
+fn complete_residuals(t: &Trajectory, s: usize) -> (Mat<f64>, Vec<(usize, SegmentObs)>) {
+    let mut r = t.residuals(s);
+    let mut holed = Vec::new();
+    if t.n_missing() > 0 {
+        for n in 0..r.ncols() {
+            if t.segment_has_missing(n, s) {
+                for i in 0..r.nrows() {
+                    r[(i, n)] = 0.0;
+                }
+                holed.push((n, SegmentObs::of_segment(t, n, s)));
             }
         }
     }
-    let n = n.max(1) as f64;
-    let mean: Vec<f64> = s1.iter().map(|v| v / n).collect();
+    (r, holed)
+}
+
+/// Per-output mean and variance over every frame of the sequences (observed values only).
+fn frame_moments(seqs: &[&Trajectory], d: usize) -> (Vec<f64>, Vec<f64>) {
+    let (mut n, mut s1, mut s2) = (vec![0usize; d], vec![0.0; d], vec![0.0; d]);
+    for t in seqs {
+        for frame in t.as_slice().chunks(d) {
+            for (o, &y) in frame.iter().enumerate() {
+                if !y.is_nan() {
+                    n[o] += 1;
+                    s1[o] += y;
+                    s2[o] += y * y;
+                }
+            }
+        }
+    }
+    let mean: Vec<f64> = (0..d).map(|o| s1[o] / n[o].max(1) as f64).collect();
     let var = (0..d)
-        .map(|o| (s2[o] / n - mean[o] * mean[o]).max(0.0))
+        .map(|o| (s2[o] / n[o].max(1) as f64 - mean[o] * mean[o]).max(0.0))
         .collect();
     (mean, var)
 }
@@ -671,9 +741,10 @@ fn of_natural(d: usize, q: usize, v: &[f64]) -> Result<LfmState, LfmError> {
     })
 }
 
-fn factor(s: &LfmState, layout: &Layout) -> Result<Cholesky, LfmError> {
+fn factor(s: &LfmState, layout: &Layout) -> Result<(Mat<f64>, Cholesky), LfmError> {
     let k = kyy(&s.params, &s.noise, layout)?;
-    Ok(Cholesky::new(k.as_ref())?)
+    let c = Cholesky::new(k.as_ref())?;
+    Ok((k, c))
 }
 
 impl Emission for LfmEmission {
@@ -1189,7 +1260,24 @@ impl LearnEmission for LfmEmission {
         }
         let chi = options.sample_locations.clone();
         let s = chi.len();
-        let (end_var, all_var) = residual_scale(sequences, s, d);
+        // the heuristics below (scales, clusters) see missing values filled in
+        let filled_seqs: Vec<Trajectory>;
+        let heuristic: Vec<&Trajectory> = if sequences.iter().any(|t| t.n_missing() > 0) {
+            if let Some(output) = (0..d).find(|&o| {
+                sequences
+                    .iter()
+                    .all(|t| (0..t.n_frames()).all(|f| t.frame(f)[o].is_nan()))
+            }) {
+                return Err(LfmError::NeverObserved {
+                    output: output.to_string(),
+                });
+            }
+            filled_seqs = sequences.iter().map(|t| t.filled()).collect();
+            filled_seqs.iter().collect()
+        } else {
+            sequences.to_vec()
+        };
+        let (end_var, all_var) = residual_scale(&heuristic, s, d);
         if all_var <= 0.0 || !all_var.is_finite() {
             return Err(LfmError::ConstantData);
         }
@@ -1232,7 +1320,7 @@ impl LearnEmission for LfmEmission {
             em.set_state(k, st)?;
         }
         if options.strategy == InitStrategy::Cluster {
-            let cols: Vec<Mat<f64>> = sequences.iter().map(|t| t.residuals(s)).collect();
+            let cols: Vec<Mat<f64>> = heuristic.iter().map(|t| t.residuals(s)).collect();
             let total: usize = cols.iter().map(|c| c.ncols()).sum();
             if total >= n_states {
                 let mut x = Mat::<f64>::zeros(s * d, total);
@@ -1307,21 +1395,39 @@ impl LearnEmission for LfmEmission {
         gamma: &RowMatrix,
         _log_likelihoods: &RowMatrix,
     ) -> Result<(), LfmError> {
-        let r = sequence.residuals(self.segment_len());
+        let (r, holed) = complete_residuals(sequence, self.segment_len());
         let y0 = &sequence.as_slice()[..self.n_outputs()];
         for k in 0..self.n_states() {
             let g: Vec<f64> = (0..r.ncols()).map(|n| gamma.row(n)[k]).collect();
             stats.weights[k] += g.iter().sum::<f64>();
-            if self.has_start() && !g.is_empty() {
+            if let (true, Some(g0), Some(st)) = (self.has_start(), g.first(), &self.states[k].start)
+            {
+                // a missing first value enters with its expectation under the current start
                 let (w, s1, s2) = &mut stats.start[k];
-                *w += g[0];
+                *w += g0;
                 for (o, &y) in y0.iter().enumerate() {
-                    s1[o] += g[0] * y;
-                    s2[o] += g[0] * y * y;
+                    let (e1, e2) = if y.is_nan() {
+                        (st.mean[o], st.mean[o] * st.mean[o] + st.var[o])
+                    } else {
+                        (y, y * y)
+                    };
+                    s1[o] += g0 * e1;
+                    s2[o] += g0 * e2;
                 }
             }
+            // segments with missing values have zero columns in `r`
             let rw = Mat::<f64>::from_fn(r.nrows(), r.ncols(), |i, n| r[(i, n)] * g[n]);
             stats.scatter[k] += &rw * r.transpose();
+            if holed.iter().any(|(n, _)| g[*n] != 0.0) {
+                let kk = self.kmats[k].as_ref();
+                let mut e = Expected::new(r.nrows());
+                for (n, obs) in &holed {
+                    if g[*n] != 0.0 {
+                        e.add(obs, &Projected::new(obs, kk)?, g[*n]);
+                    }
+                }
+                stats.scatter[k] += e.scatter(kk);
+            }
         }
         Ok(())
     }
@@ -1431,9 +1537,10 @@ impl LearnEmission for LfmEmission {
         if params.start.is_none() {
             params.start.clone_from(&self.states[state].start);
         }
-        let f = factor(&params, &self.layout)?;
+        let (k, f) = factor(&params, &self.layout)?;
         self.states[state] = params;
         self.factors[state] = f;
+        self.kmats[state] = k;
         Ok(())
     }
 }

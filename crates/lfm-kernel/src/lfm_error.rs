@@ -19,6 +19,12 @@ pub enum LfmError {
     /// The data have no variation at all: nothing to learn.
     #[error("the trajectories' segments have zero variance (constant data)")]
     ConstantData,
+    /// An output has no observed value in any training trajectory (every value missing).
+    #[error("output {output} has no observed value in any trajectory; drop it or add data")]
+    NeverObserved {
+        /// The output: its name where known, else its index.
+        output: String,
+    },
     /// A trajectory is shorter than one segment.
     #[error("trajectory {index} has {frames} frames, fewer than one segment of {segment_len}")]
     TooShort {

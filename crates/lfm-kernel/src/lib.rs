@@ -127,6 +127,8 @@ pub mod io;
 #[cfg(feature = "model")]
 mod lfm_error;
 #[cfg(feature = "model")]
+mod missing;
+#[cfg(feature = "model")]
 pub mod model;
 #[cfg(feature = "model")]
 mod options;

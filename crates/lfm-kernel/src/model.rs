@@ -62,6 +62,9 @@ pub struct FitInfo {
     /// Values the density covers (version 2; `None` in version-1 files).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub n_values: Option<usize>,
+    /// Missing values in the training data (written only when there were any).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub n_missing: usize,
     /// EM iterations of the kept restart.
     pub iterations: usize,
     /// How the fit ended.
@@ -79,6 +82,11 @@ pub struct FitInfo {
     /// figures are in model units).
     #[serde(default = "units_model")]
     pub units: String,
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's signature
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 fn units_model() -> String {
@@ -169,6 +177,8 @@ pub struct FitReport {
     pub n_segments: usize,
     /// Values the density covers.
     pub n_values: usize,
+    /// Missing values in the training data (`NaN`; `docs/model.md`, *Missing values*).
+    pub n_missing: usize,
     /// Akaike information criterion, `2k − 2 log L`.
     pub aic: f64,
     /// Bayesian information criterion, `k ln(segments) − 2 log L`.
@@ -185,7 +195,8 @@ pub struct ScoreDetails {
     pub n_segments: usize,
     /// Frames scored: `N(S−1)` in condition mode, `N·S` in joint mode.
     pub n_frames: usize,
-    /// Values the density covers: frames scored × outputs.
+    /// Values the density covers: frames scored × outputs, less the missing values (and, for
+    /// an output whose first value in a segment is missing, its first observed one there).
     pub n_values: usize,
     /// `log p(y_n | y_<n)` of every segment (user units); they sum to `log_likelihood`.
     pub per_segment: Vec<f64>,
@@ -258,7 +269,8 @@ impl HmmLfm {
     /// # Errors
     /// [`LfmError::InvalidOption`] for options out of range ([`FitOptions::check`]),
     /// [`KernelError::Empty`] without trajectories, [`LfmError::TooShort`] for a trajectory
-    /// shorter than one segment, [`LfmError::ConstantData`], and engine errors
+    /// shorter than one segment, [`LfmError::NeverObserved`] for an output whose every value
+    /// is missing, [`LfmError::ConstantData`], and engine errors
     /// ([`LfmError::Hmm`]). Reaching `max_iter` is not an error.
     pub fn fit<F, C>(
         trajectories: &[Trajectory],
@@ -288,6 +300,15 @@ impl HmmLfm {
             }
             None => (0..d).map(|i| format!("y{i}")).collect(),
         };
+        if let Some(o) = (0..d).find(|&o| {
+            trajectories
+                .iter()
+                .all(|t| (0..t.n_frames()).all(|f| t.frame(f)[o].is_nan()))
+        }) {
+            return Err(LfmError::NeverObserved {
+                output: outputs[o].clone(),
+            });
+        }
         let input_scale = match options.scale {
             Scale::None => 1.0,
             Scale::Value(v) => v,
@@ -339,12 +360,15 @@ impl HmmLfm {
             .build()?;
         let n_segments: usize = trajectories.iter().map(|t| t.n_segments(s)).sum();
         let learns_start = options.learn_start && options.first_point == FirstPoint::Condition;
-        let n_values = n_segments * values_per_segment(options.first_point, s, d)
-            + if learns_start {
-                d * trajectories.len()
-            } else {
-                0
-            };
+        let n_values: usize = trajectories
+            .iter()
+            .map(|t| {
+                crate::emission::segment_values(t, s, options.first_point, learns_start)
+                    .iter()
+                    .sum::<usize>()
+            })
+            .sum();
+        let n_missing: usize = trajectories.iter().map(Trajectory::n_missing).sum();
         let shift = -(n_values as f64) * input_scale.ln();
         let (hmm, report) = fitter.fit_from_data::<LfmEmission, _, _, _>(
             &init,
@@ -414,12 +438,14 @@ impl HmmLfm {
             n_free_params: report.n_free_params,
             n_segments,
             n_values,
+            n_missing,
             aic: 2.0 * k - 2.0 * log_likelihood,
             bic: k * (n_segments as f64).ln() - 2.0 * log_likelihood,
         };
         let fit = FitInfo {
             log_likelihood,
             n_values: Some(n_values),
+            n_missing,
             iterations: report.iterations,
             termination: report.termination,
             history: report.history.clone(),
@@ -547,15 +573,18 @@ impl HmmLfm {
     /// A trajectory of the wrong width or shorter than one segment.
     pub fn emission_log_densities(&self, t: &Trajectory) -> Result<RowMatrix, LfmError> {
         let per_value = self.log_jacobian_per_value();
-        let shift = self.values_per_segment() as f64 * per_value;
-        let mut m = self
-            .hmm
-            .log_likelihoods(&self.to_model_units(t)?)?
-            .map(|v| v + shift);
+        let model = self.to_model_units(t)?;
+        let mut m = self.hmm.log_likelihoods(&model)?;
         // the first segment's density also covers the first frame under a learned start
-        let start = self.emission().start_values() as f64 * per_value;
-        for v in m.row_mut(0) {
-            *v += start;
+        for (n, values) in self
+            .emission()
+            .segment_values(&model)
+            .into_iter()
+            .enumerate()
+        {
+            for v in m.row_mut(n) {
+                *v += values as f64 * per_value;
+            }
         }
         Ok(m)
     }
@@ -565,12 +594,13 @@ impl HmmLfm {
     /// # Errors
     /// As [`HmmLfm::emission_log_densities`].
     pub fn segment(&self, t: &Trajectory) -> Result<Segmentation, LfmError> {
-        let v = self.hmm.viterbi(&self.to_model_units(t)?)?;
+        let model = self.to_model_units(t)?;
+        let v = self.hmm.viterbi(&model)?;
         let s = self.emission().segment_len();
         let start_frames = (0..v.states.len())
             .map(|n| Trajectory::segment_start(n, s))
             .collect();
-        let n_values = v.states.len() * self.values_per_segment() + self.emission().start_values();
+        let n_values: usize = self.emission().segment_values(&model).iter().sum();
         Ok(Segmentation {
             log_probability: v.log_probability + n_values as f64 * self.log_jacobian_per_value(),
             states: v.states,
@@ -607,8 +637,7 @@ impl HmmLfm {
     /// As [`HmmLfm::emission_log_densities`].
     pub fn score(&self, t: &Trajectory) -> Result<f64, LfmError> {
         let model = self.to_model_units(t)?;
-        let n_values = model.n_segments(self.emission().segment_len()) * self.values_per_segment()
-            + self.emission().start_values();
+        let n_values: usize = self.emission().segment_values(&model).iter().sum();
         Ok(self.hmm.score(&model)? + n_values as f64 * self.log_jacobian_per_value())
     }
 
@@ -622,20 +651,21 @@ impl HmmLfm {
         let em = self.emission();
         let n_segments = model.n_segments(em.segment_len());
         let per_value = self.log_jacobian_per_value();
-        let seg_values = self.values_per_segment();
-        let start = em.start_values();
+        let values = em.segment_values(&model);
         let per_segment: Vec<f64> = self
             .hmm
             .step_scores(&model)?
             .into_iter()
-            .enumerate()
-            .map(|(n, v)| v + (seg_values + if n == 0 { start } else { 0 }) as f64 * per_value)
+            .zip(&values)
+            .map(|(v, &n)| v + n as f64 * per_value)
             .collect();
-        let n_values = n_segments * seg_values + start;
+        let n_values: usize = values.iter().sum();
+        let n_frames =
+            n_segments * self.values_per_segment() / em.n_outputs() + usize::from(em.has_start());
         Ok(ScoreDetails {
             log_likelihood: self.hmm.score(&model)? + n_values as f64 * per_value,
             n_segments,
-            n_frames: n_values / em.n_outputs(),
+            n_frames,
             n_values,
             per_segment,
         })

@@ -1,12 +1,13 @@
 //! Predictions of every frame and output of a trajectory after conditioning on its Viterbi
-//! path and its observed values, with outputs that may be missing entirely
-//! (`docs/model.md`, *Prediction*).
+//! path and its observed values, with missing values and outputs that may be missing
+//! entirely (`docs/model.md`, *Prediction*).
 
-use faer::{Mat, MatRef};
+use faer::Mat;
 
 use crate::emission::{LfmEmission, LfmState, StartDist};
 use crate::gp::Cholesky;
 use crate::lfm_error::LfmError;
+use crate::missing::SegmentObs;
 use crate::model::HmmLfm;
 use crate::options::{FitOption, OptionError};
 use crate::params::{LfmParams, NoiseVar};
@@ -52,48 +53,55 @@ impl OutputPrediction {
     }
 }
 
-/// One state's conditional of a segment's noise-free residual given its observed entries:
-/// `mean_f = A r_obs`, variances `var_f` (model units, `S·D`, time-major).
-struct Conditional {
-    observed: Vec<usize>,
-    /// `A`, `S·D × |observed|`.
-    gain: Mat<f64>,
-    var: Vec<f64>,
+/// One state's covariances of a segment: `K_ff` (noise-free) and `K_yy` (observed), model
+/// units, `S·D`, time-major.
+struct StateCov {
+    kff: Mat<f64>,
+    kyy: Mat<f64>,
 }
 
-impl Conditional {
-    fn new(st: &LfmState, chi: &[f64], observed: Vec<usize>) -> Result<Self, LfmError> {
-        let kff = crate::kernel::kff_grid(&st.params, chi)?;
-        let kyy = crate::kernel::kyy_grid(&st.params, &st.noise, chi)?;
-        let n = kff.nrows();
-        let m = observed.len();
-        let koo = Mat::<f64>::from_fn(m, m, |a, b| kyy[(observed[a], observed[b])]);
-        let kof = Mat::<f64>::from_fn(m, n, |a, j| kff[(observed[a], j)]);
-        let chol = Cholesky::new(koo.as_ref())?;
-        // A = K_fo K_oo⁻¹, i.e. Aᵀ = K_oo⁻¹ K_of
-        let at = chol.solve(kof.as_ref());
-        let gain = at.transpose().to_owned();
-        // var_f = diag(K_ff) − ‖L⁻¹ K_of‖² per column
-        let mut v = kof;
-        chol.solve_lower_in_place(v.as_mut());
-        let var = (0..n)
-            .map(|j| {
-                let q: f64 = (0..m).map(|a| v[(a, j)] * v[(a, j)]).sum();
-                (kff[(j, j)] - q).max(0.0)
-            })
-            .collect();
+impl StateCov {
+    fn new(st: &LfmState, chi: &[f64]) -> Result<Self, LfmError> {
         Ok(Self {
-            observed,
-            gain,
-            var,
+            kff: crate::kernel::kff_grid(&st.params, chi)?,
+            kyy: crate::kernel::kyy_grid(&st.params, &st.noise, chi)?,
         })
     }
 
-    fn mean(&self, r_obs: &[f64]) -> Vec<f64> {
-        let g: MatRef<'_, f64> = self.gain.as_ref();
-        (0..g.nrows())
-            .map(|j| (0..g.ncols()).map(|a| g[(j, a)] * r_obs[a]).sum())
-            .collect()
+    /// The conditional mean and variance, given what `obs` observes, of every entry's
+    /// noise-free value measured from the segment's level: `f[j]` for an output whose level
+    /// is its observed first value, `c_d + f[j]` for one whose level is interpolated (the
+    /// interpolation error `c_d`, `crate::missing`).
+    fn predict(&self, obs: &SegmentObs) -> Result<(Vec<f64>, Vec<f64>), LfmError> {
+        let n = self.kff.nrows();
+        let d = obs.level_var.len();
+        let chol = Cholesky::new(obs.project(self.kyy.as_ref()).as_ref())?;
+        let m = obs.len();
+        // Cov(target j, z_a): K_ff[j, row a], plus v_d where both are output d's values
+        // measured from an interpolated level
+        let shared = |j: usize, a: usize| -> f64 {
+            let row = obs.rows[a];
+            if row >= d && row % d == j % d {
+                obs.level_var[j % d]
+            } else {
+                0.0
+            }
+        };
+        let mut ct = Mat::<f64>::from_fn(m, n, |a, j| self.kff[(j, obs.rows[a])] + shared(j, a));
+        chol.solve_lower_in_place(ct.as_mut());
+        let mut z = Mat::<f64>::from_fn(m, 1, |a, _| obs.values[a]);
+        chol.solve_lower_in_place(z.as_mut());
+        let mean = (0..n)
+            .map(|j| (0..m).map(|a| ct[(a, j)] * z[(a, 0)]).sum())
+            .collect();
+        let var = (0..n)
+            .map(|j| {
+                let prior = self.kff[(j, j)] + obs.level_var[j % d];
+                let q: f64 = (0..m).map(|a| ct[(a, j)] * ct[(a, j)]).sum();
+                (prior - q).max(0.0)
+            })
+            .collect();
+        Ok((mean, var))
     }
 }
 
@@ -142,17 +150,19 @@ impl HmmLfm {
         )
     }
 
-    /// Predicts every frame and output of `t` (user units) with the outputs `missing`
-    /// (indices) treated as unobserved in every frame (`docs/model.md`, *Prediction*):
+    /// Predicts every frame and output of `t` (user units), whose missing values (`NaN`) and
+    /// whose outputs `missing` (indices, treated as missing in every frame) are unobserved
+    /// (`docs/model.md`, *Prediction* and *Missing values*):
     ///
-    /// 1. The Viterbi path on the observed outputs only ([`HmmLfm::restrict_outputs`]).
+    /// 1. The Viterbi path on what is observed ([`HmmLfm::segment`] handles missing values).
     /// 2. Each segment's noise-free residual conditioned, under its state's GP, on the
     ///    segment's observed values (the residual is 0 at the first sample for every output).
-    /// 3. An observed output at a frame: its segment's start plus the conditional residual;
-    ///    a missing one: its value at the segment's start is not observed, so it is the
-    ///    previous segment's prediction of the shared frame (mean and variance carried
-    ///    forward), and for the first segment the learned start of its state (or 0, where the
-    ///    model has none, as in sampling).
+    /// 3. An output with a level in the segment (its first value, or where that is missing
+    ///    the value interpolated from its neighbours, with that error): the level plus the
+    ///    conditional residual; an output with no value in the segment and its first value
+    ///    missing: the previous segment's prediction of the shared frame (mean and variance
+    ///    carried forward), and for the first segment the learned start of its state (or 0,
+    ///    where the model has none, as in sampling).
     ///
     /// Standard deviations: `sd_noise_free` of the conditional noise-free output (for a missing
     /// output including the variance of its start) and `sd` of an observation (plus the state's
@@ -179,38 +189,38 @@ impl HmmLfm {
             .into());
         }
         crate::model::check_trajectories(std::slice::from_ref(t), d, s)?;
-        let is_missing: Vec<bool> = (0..d).map(|o| missing.contains(&o)).collect();
-        let observed: Vec<usize> = (0..d).filter(|&o| !is_missing[o]).collect();
-        let path = if missing.is_empty() {
-            self.segment(t)?
+        // the outputs named missing are missing in every frame
+        let t = if missing.is_empty() {
+            t.clone()
         } else {
-            let sub = self.restrict_outputs(&observed)?;
-            let data: Vec<f64> = (0..t.n_frames())
-                .flat_map(|f| observed.iter().map(move |&o| t.frame(f)[o]))
-                .collect();
-            sub.segment(&Trajectory::new(observed.len(), data)?)?
+            let mut data = t.as_slice().to_vec();
+            for (j, v) in data.iter_mut().enumerate() {
+                if missing.contains(&(j % d)) {
+                    *v = f64::NAN;
+                }
+            }
+            Trajectory::new(d, data)?
         };
-        // the residual's entries conditioned on: every output's first sample (0 by
-        // definition) and the observed outputs' other samples
-        let obs_index: Vec<usize> = (0..s * d)
-            .filter(|&j| j < d || !is_missing[j % d])
-            .collect();
+        let path = self.segment(&t)?;
         let chi = em.sample_locations();
-        let mut cond: Vec<Option<Conditional>> = (0..self.n_states()).map(|_| None).collect();
+        let mut cov: Vec<Option<StateCov>> = (0..self.n_states()).map(|_| None).collect();
         for &k in &path.states {
-            if cond[k].is_none() {
-                cond[k] = Some(Conditional::new(&em.states()[k], chi, obs_index.clone())?);
+            if cov[k].is_none() {
+                cov[k] = Some(StateCov::new(&em.states()[k], chi)?);
             }
         }
         let c = self.input_scale();
         let c2 = c * c;
+        let model = t.scaled(1.0 / c);
         let n_seg = path.states.len();
         let n_frames = n_seg * (s - 1) + 1;
         let mut mean = vec![0.0; n_frames * d];
         let mut var_obs = vec![0.0; n_frames * d];
         let mut var_nf = vec![0.0; n_frames * d];
         let mut states = vec![0usize; n_frames];
-        // a missing output's start: mean, observation variance, noise-free variance
+        // the level of an output with no value in a segment and its first value missing: the
+        // previous segment's prediction of the shared frame (mean, observation variance,
+        // noise-free variance), and for the first segment the learned start of its state
         let first = &em.states()[path.states[0]];
         let mut start: Vec<(f64, f64, f64)> = (0..d)
             .map(|o| match &first.start {
@@ -227,40 +237,29 @@ impl HmmLfm {
             .collect();
         for (n, &k) in path.states.iter().enumerate() {
             let f0 = n * (s - 1);
-            let cd = cond[k]
+            let obs = SegmentObs::of_segment(&model, n, s);
+            let (mf, vf) = cov[k]
                 .as_ref()
-                .expect("conditional of every state on the path");
-            let y0 = t.frame(f0);
-            let r_obs: Vec<f64> = cd
-                .observed
-                .iter()
-                .map(|&j| {
-                    let (i, o) = (j / d, j % d);
-                    if i == 0 {
-                        0.0
-                    } else {
-                        (t.frame(f0 + i)[o] - y0[o]) / c
-                    }
-                })
-                .collect();
-            let mf = cd.mean(&r_obs);
+                .expect("covariances of every state on the path")
+                .predict(&obs)?;
             let noise = em.states()[k].noise.as_slice();
             for i in 0..s {
                 let f = f0 + i;
                 states[f] = k;
                 for o in 0..d {
                     let j = i * d + o;
-                    let (m, vo, vn) = if is_missing[o] {
+                    let (m, vo, vn) = if obs.level[o].is_nan() {
+                        // measured from the previous prediction of the shared frame
                         let (ms, vs, vsn) = start[o];
                         if i == 0 {
                             (ms, vs, vsn)
                         } else {
-                            let vn = vs + c2 * cd.var[j];
+                            let vn = vs + c2 * vf[j];
                             (ms + c * mf[j], vn + c2 * noise[o], vn)
                         }
                     } else {
-                        let vn = c2 * cd.var[j];
-                        (y0[o] + c * mf[j], vn + c2 * noise[o], vn)
+                        let vn = c2 * vf[j];
+                        (c * (obs.level[o] + mf[j]), vn + c2 * noise[o], vn)
                     };
                     mean[f * d + o] = m;
                     var_obs[f * d + o] = vo;

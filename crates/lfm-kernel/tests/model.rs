@@ -721,3 +721,72 @@ fn the_learned_start_models_the_first_frame_and_starts_samples() {
         assert_eq!(r.n_values, 4 * 6 * per_segment);
     }
 }
+
+/// Deletes a share `p` of the values of `t` at random (`NaN`), seeded.
+fn with_holes(t: &Trajectory, p: f64, seed: u64) -> Trajectory {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let data = t
+        .as_slice()
+        .iter()
+        .map(|&v| if rng.random::<f64>() < p { f64::NAN } else { v })
+        .collect();
+    Trajectory::new(t.n_outputs(), data).expect("trajectory")
+}
+
+/// With a tenth of the values deleted: EM is monotone in both modes (its statistics are the
+/// expected ones), the fit reports the missing values, the true model's Viterbi paths on the
+/// holed data agree with those on the complete data, and a fit from scratch on holed data
+/// still finds the primitives.
+#[test]
+fn missing_values_keep_em_monotone_and_the_segmentation() {
+    let truth = generating_model();
+    let (train, _) = sample_set(&truth, 10, 20, 1001);
+    let (test, test_states) = sample_set(&truth, 10, 20, 2001);
+    let holed: Vec<Trajectory> = train
+        .iter()
+        .enumerate()
+        .map(|(i, t)| with_holes(t, 0.1, i as u64))
+        .collect();
+    let n_missing: usize = holed.iter().map(Trajectory::n_missing).sum();
+    assert!(n_missing > 0);
+    for fp in [FirstPoint::Condition, FirstPoint::Joint] {
+        let opts = FitOptions::new()
+            .first_point(fp)
+            .n_init(1)
+            .max_iter(8)
+            .seed(3);
+        let (_, report) = HmmLfm::fit(&holed[..3], &opts, |_| {}).expect("fit");
+        assert!(
+            monotone_between_repairs(&report),
+            "{fp}: {:?}",
+            report.objective_history
+        );
+        let in_three: usize = holed[..3].iter().map(Trajectory::n_missing).sum();
+        assert_eq!(report.n_missing, in_three);
+    }
+    let (mut same, mut total) = (0, 0);
+    for (t, h) in train.iter().zip(&holed) {
+        let a = truth.segment(t).expect("viterbi").states;
+        let b = truth.segment(h).expect("viterbi").states;
+        same += a.iter().zip(&b).filter(|(x, y)| x == y).count();
+        total += a.len();
+    }
+    let agreement = same as f64 / total as f64;
+    eprintln!("true model, holed against complete data: {agreement:.3} of segments agree");
+    assert!(agreement >= 0.95, "{agreement}");
+    let (model, report) = HmmLfm::fit(&holed, &FitOptions::new().seed(1), |_| {}).expect("fit");
+    assert!(monotone_between_repairs(&report));
+    let decoded: Vec<Vec<usize>> = test
+        .iter()
+        .map(|t| with_holes(t, 0.1, 99))
+        .map(|t| model.segment(&t).expect("viterbi").states)
+        .collect();
+    let (acc, _) = best_permutation_accuracy(&decoded, &test_states, 3);
+    eprintln!(
+        "fit on holed data: held-out (holed) accuracy {:.1} %, {} iterations",
+        100.0 * acc,
+        report.iterations
+    );
+    assert!(acc >= 0.95, "held-out accuracy {acc}");
+}

@@ -78,62 +78,14 @@ fn conditional(
 fn a_missing_output_is_predicted_as_the_joint_gaussian_of_the_whole_trajectory_says() {
     let model = tiny_model();
     let c = model.input_scale();
-    let (d, s) = (2, 3);
+    let d = 2;
     let y = Trajectory::new(d, vec![0.7, -0.3, 0.9, -0.1, 1.4, 0.2, 1.1, 0.5, 0.8, 0.4]).unwrap();
     let p = model.predict_outputs(&y, &[1]).unwrap();
     assert_eq!(p.n_frames(), 5);
     assert_eq!(p.states, vec![0; 5]);
 
-    // the latent vector: y0 (2), then each segment's residual after its first sample (4 + 4);
-    // a frame value is y0 plus the residuals up to it (model units)
-    let st = &model.emission().states()[0];
-    let kyy = kyy_grid(&st.params, &st.noise, &[0.5, 1.0, 1.5]).unwrap();
-    let rest: Vec<usize> = (d..s * d).collect();
-    let first: Vec<usize> = (0..d).collect();
-    let k00 = Mat::<f64>::from_fn(d, d, |a, b| kyy[(a, b)]);
-    let c00 = Cholesky::new(k00.as_ref()).unwrap();
-    let k0r = Mat::<f64>::from_fn(d, rest.len(), |a, b| kyy[(first[a], rest[b])]);
-    let w = c00.solve(k0r.as_ref());
-    let kc = Mat::<f64>::from_fn(rest.len(), rest.len(), |a, b| {
-        kyy[(rest[a], rest[b])] - (0..d).map(|i| k0r[(i, a)] * w[(i, b)]).sum::<f64>()
-    });
-    let n_lat = d + 2 * rest.len();
-    let mut cov_lat = Mat::<f64>::zeros(n_lat, n_lat);
-    let start = st.start.as_ref().unwrap();
-    for o in 0..d {
-        cov_lat[(o, o)] = start.var[o];
-    }
-    for blk in 0..2 {
-        let o0 = d + blk * rest.len();
-        for a in 0..rest.len() {
-            for b in 0..rest.len() {
-                cov_lat[(o0 + a, o0 + b)] = kc[(a, b)];
-            }
-        }
-    }
-    let mut mean_lat = vec![0.0; n_lat];
-    mean_lat[..d].copy_from_slice(&start.mean);
-    // frame f, output o as a sum of latent entries
-    let n_obs = 5 * d;
-    let mut map = Mat::<f64>::zeros(n_obs, n_lat);
-    for f in 0..5 {
-        for o in 0..d {
-            let row = f * d + o;
-            map[(row, o)] = 1.0;
-            // segment 1 covers frames 0..2, segment 2 frames 2..4
-            let (i1, i2) = (f.min(2), f.saturating_sub(2));
-            if i1 >= 1 {
-                map[(row, d + (i1 - 1) * d + o)] = 1.0;
-            }
-            if i2 >= 1 {
-                map[(row, d + rest.len() + (i2 - 1) * d + o)] = 1.0;
-            }
-        }
-    }
-    let mean_y: Vec<f64> = (0..n_obs)
-        .map(|r| (0..n_lat).map(|j| map[(r, j)] * mean_lat[j]).sum())
-        .collect();
-    let cov_y = &map * &cov_lat * map.transpose();
+    // the joint Gaussian of every frame (model units)
+    let (mean_y, cov_y) = tiny_joint(&model);
     let obs: Vec<usize> = (0..5).map(|f| f * d).collect();
     let values: Vec<f64> = (0..5).map(|f| y.frame(f)[0] / c).collect();
     let free: Vec<usize> = (0..5).map(|f| f * d + 1).collect();
@@ -159,6 +111,95 @@ fn a_missing_output_is_predicted_as_the_joint_gaussian_of_the_whole_trajectory_s
             c * c * 0.02,
             1e-10,
             "noise share",
+        );
+    }
+}
+
+/// The joint Gaussian (model units) of every frame of a 5-frame trajectory of
+/// [`tiny_model`]: the first frame from the learned start, then each segment's residual
+/// after its first sample from its conditional given the first (`mean`, `cov`, frame-major).
+fn tiny_joint(model: &HmmLfm) -> (Vec<f64>, Mat<f64>) {
+    let (d, s) = (2, 3);
+    let st = &model.emission().states()[0];
+    let kyy = kyy_grid(&st.params, &st.noise, &[0.5, 1.0, 1.5]).unwrap();
+    let rest: Vec<usize> = (d..s * d).collect();
+    let k00 = Mat::<f64>::from_fn(d, d, |a, b| kyy[(a, b)]);
+    let c00 = Cholesky::new(k00.as_ref()).unwrap();
+    let k0r = Mat::<f64>::from_fn(d, rest.len(), |a, b| kyy[(a, rest[b])]);
+    let w = c00.solve(k0r.as_ref());
+    let kc = Mat::<f64>::from_fn(rest.len(), rest.len(), |a, b| {
+        kyy[(rest[a], rest[b])] - (0..d).map(|i| k0r[(i, a)] * w[(i, b)]).sum::<f64>()
+    });
+    let n_lat = d + 2 * rest.len();
+    let mut cov_lat = Mat::<f64>::zeros(n_lat, n_lat);
+    let start = st.start.as_ref().unwrap();
+    for o in 0..d {
+        cov_lat[(o, o)] = start.var[o];
+    }
+    for blk in 0..2 {
+        let o0 = d + blk * rest.len();
+        for a in 0..rest.len() {
+            for b in 0..rest.len() {
+                cov_lat[(o0 + a, o0 + b)] = kc[(a, b)];
+            }
+        }
+    }
+    let mut mean_lat = vec![0.0; n_lat];
+    mean_lat[..d].copy_from_slice(&start.mean);
+    let mut map = Mat::<f64>::zeros(5 * d, n_lat);
+    for f in 0..5 {
+        for o in 0..d {
+            let row = f * d + o;
+            map[(row, o)] = 1.0;
+            let (i1, i2) = (f.min(2), f.saturating_sub(2));
+            if i1 >= 1 {
+                map[(row, d + (i1 - 1) * d + o)] = 1.0;
+            }
+            if i2 >= 1 {
+                map[(row, d + rest.len() + (i2 - 1) * d + o)] = 1.0;
+            }
+        }
+    }
+    let mean = (0..5 * d)
+        .map(|r| (0..n_lat).map(|j| map[(r, j)] * mean_lat[j]).sum())
+        .collect();
+    (mean, &map * &cov_lat * map.transpose())
+}
+
+/// Missing values away from segment boundaries: the log-likelihood is the marginal density
+/// of the observed values under the joint Gaussian of the whole trajectory (user units), and
+/// the predictions of the missing values are its conditional.
+#[test]
+fn missing_values_are_the_marginal_and_conditional_of_the_joint_gaussian() {
+    let model = tiny_model();
+    let c = model.input_scale();
+    let d = 2;
+    let nan = f64::NAN;
+    let y = Trajectory::new(d, vec![0.7, -0.3, nan, -0.1, 1.4, 0.2, 1.1, nan, 0.8, 0.4]).unwrap();
+    let (mean, cov) = tiny_joint(&model);
+    let obs: Vec<usize> = (0..5 * d).filter(|&j| !y.as_slice()[j].is_nan()).collect();
+    let free = vec![2, 7];
+    let values: Vec<f64> = obs.iter().map(|&j| y.as_slice()[j] / c).collect();
+    let koo = Mat::<f64>::from_fn(obs.len(), obs.len(), |a, b| cov[(obs[a], obs[b])]);
+    let dev: Vec<f64> = obs.iter().zip(&values).map(|(&j, v)| v - mean[j]).collect();
+    let want = Cholesky::new(koo.as_ref())
+        .unwrap()
+        .log_density(&dev)
+        .unwrap()
+        - obs.len() as f64 * c.ln();
+    let got = model.score(&y).unwrap();
+    close(got, want, 1e-11, "log-likelihood with missing values");
+    let details = model.score_details(&y).unwrap();
+    assert_eq!(details.n_values, obs.len());
+    let p = model.predict_outputs(&y, &[]).unwrap();
+    let (m, v) = conditional(&mean, &cov, &obs, &values, &free);
+    for (a, &j) in free.iter().enumerate() {
+        close(p.mean[j], c * m[a], 1e-10, &format!("mean of entry {j}"));
+        close(
+            p.sd[j].powi(2),
+            c * c * v[a],
+            1e-10,
+            &format!("variance of entry {j}"),
         );
     }
 }

@@ -65,6 +65,17 @@ fn position_text(shape: &[usize], flat: usize) -> String {
 /// [`Error::Invalid`] when `obj` is not an array-like of real numbers, has another number of
 /// dimensions, or contains NaN or infinity.
 pub fn real_array(obj: &Bound<'_, PyAny>, name: &str, ndim: usize, shape: &str) -> Result<Array> {
+    real_array_of(obj, name, ndim, shape, false)
+}
+
+/// [`real_array`], with NaN allowed (a missing value) when `missing_ok`.
+fn real_array_of(
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+    ndim: usize,
+    shape: &str,
+    missing_ok: bool,
+) -> Result<Array> {
     let py = obj.py();
     let expected = format!("a {ndim}-D array of real numbers of shape {shape}");
     if obj.is_none() || obj.is_instance_of::<PyString>() {
@@ -112,9 +123,17 @@ pub fn real_array(obj: &Bound<'_, PyAny>, name: &str, ndim: usize, shape: &str) 
     let ro = arr.readonly();
     // `iter` walks in logical (row-major) order whatever the strides.
     let data: Vec<f64> = ro.as_array().iter().copied().collect();
-    if let Some(bad) = data.iter().position(|v| !v.is_finite()) {
+    if let Some(bad) = data
+        .iter()
+        .position(|v| !(v.is_finite() || (missing_ok && v.is_nan())))
+    {
+        let what = if missing_ok {
+            "finite numbers or NaN (a missing value)"
+        } else {
+            "finite numbers"
+        };
         return Err(Error::invalid(format!(
-            "{name} must contain finite numbers, found {} at {}",
+            "{name} must contain {what}, found {} at {}",
             data[bad],
             position_text(&got_shape, bad)
         )));
@@ -129,15 +148,15 @@ pub fn real_array(obj: &Bound<'_, PyAny>, name: &str, ndim: usize, shape: &str) 
 /// `n_outputs` when given; `like` names where that number comes from, for the message).
 ///
 /// # Errors
-/// As [`real_array`]; [`Error::Invalid`] for zero or the wrong number of columns and for fewer
-/// frames than one segment.
+/// As [`real_array`], except that NaN is a missing value; [`Error::Invalid`] for zero or the
+/// wrong number of columns and for fewer frames than one segment.
 pub fn trajectory(
     obj: &Bound<'_, PyAny>,
     name: &str,
     n_outputs: Option<(usize, &str)>,
     segment_len: usize,
 ) -> Result<Trajectory> {
-    let a = real_array(obj, name, 2, "(T, D)")?;
+    let a = real_array_of(obj, name, 2, "(T, D)", true)?;
     let (t, d) = (a.shape[0], a.shape[1]);
     if d == 0 {
         return Err(Error::invalid(format!(

@@ -477,6 +477,7 @@ fn report_dict<'py>(
     d.set_item("n_segments", report.n_segments)?;
     d.set_item("n_observations", report.n_segments)?;
     d.set_item("n_values", report.n_values)?;
+    d.set_item("n_missing", report.n_missing)?;
     d.set_item("restart", report.restart)?;
     let restarts = PyList::empty(py);
     for r in &report.restarts {
@@ -521,6 +522,7 @@ fn fit_info_dict<'py>(py: Python<'py>, f: &lfm_kernel::FitInfo) -> PyResult<Boun
     d.set_item("iterations", f.iterations)?;
     d.set_item("termination", f.termination.name())?;
     d.set_item("n_values", f.n_values)?;
+    d.set_item("n_missing", f.n_missing)?;
     d.set_item("units", &f.units)?;
     d.set_item("history", f.history.clone())?;
     d.set_item("seed", f.seed)?;

@@ -48,6 +48,15 @@ fn sniff_delimiter(bytes: &[u8]) -> u8 {
     }
 }
 
+/// An output's cell: a finite number, or a missing value (`NaN`) for an empty cell or `NaN`
+/// (any case; `docs/model.md`, *Missing values*).
+fn parse_value(file: &str, line: u64, column: &str, cell: &str) -> Result<f64, ReadError> {
+    if cell.is_empty() || cell.eq_ignore_ascii_case("nan") {
+        return Ok(f64::NAN);
+    }
+    parse_number(file, line, column, cell)
+}
+
 fn parse_number(file: &str, line: u64, column: &str, cell: &str) -> Result<f64, ReadError> {
     if cell.is_empty() {
         return Err(ReadError::at_line(
@@ -288,7 +297,7 @@ pub fn parse_csv(
             times.push(t);
         }
         for (&c, name) in output_cols.iter().zip(&outputs) {
-            seq.values.push(parse_number(file, line, name, &record[c])?);
+            seq.values.push(parse_value(file, line, name, &record[c])?);
         }
         seq.frame_lines.push(line);
     }
@@ -338,8 +347,8 @@ mod tests {
                 "f.csv:3: column \"b\": \"x\" is not a number",
             ),
             (
-                b"a,b\n1,NaN\n",
-                "f.csv:2: column \"b\": NaN is not a finite number",
+                b"a,b\n1,inf\n",
+                "f.csv:2: column \"b\": inf is not a finite number",
             ),
             (
                 b"a,b\n1,2\n1\n",
@@ -356,6 +365,22 @@ mod tests {
             let e = parse_csv("f.csv", text, None).unwrap_err();
             assert!(e.message().starts_with(want), "{e} (wanted {want})");
         }
+    }
+
+    #[test]
+    fn empty_cells_and_nan_are_missing_values_but_not_in_the_time_column() {
+        let s = parse_csv("f.csv", b"a,b\n1,\n,NaN\nnan,2\n", None).unwrap();
+        let v = &s[0].values;
+        assert_eq!(v.len(), 6);
+        assert_eq!((v[0], v[5]), (1.0, 2.0));
+        assert!([v[1], v[2], v[3], v[4]].iter().all(|x| x.is_nan()));
+        let e = parse_csv("f.csv", b"time,a\n0,1\n,2\n", None).unwrap_err();
+        assert!(
+            e.to_string().contains("f.csv:3: column \"time\" is empty"),
+            "{e}"
+        );
+        let e = parse_csv("f.csv", b"a\n-inf\n", None).unwrap_err();
+        assert!(e.to_string().contains("-inf is not a finite number"), "{e}");
     }
 
     #[test]

@@ -221,7 +221,8 @@ pub fn check_uniform(file: &str, times: &[f64], lines: &[u64]) -> Result<(), Rea
 pub const MAX_RESAMPLED_VALUES: usize = 50_000_000;
 
 /// Linear interpolation of `values` (`T × D`, at increasing `times`) onto `t_0 + k / hz` for
-/// every `k ≥ 0` up to the last time.
+/// every `k ≥ 0` up to the last time. A value between two samples is missing (`NaN`) when
+/// either of them is.
 ///
 /// # Errors
 /// A message when the grid would hold more than [`MAX_RESAMPLED_VALUES`] values.
@@ -256,7 +257,14 @@ pub fn resample(values: &[f64], d: usize, times: &[f64], hz: f64) -> Result<Vec<
         };
         for o in 0..d {
             let (a, b) = (values[j * d + o], values[jb * d + o]);
-            out.push(a + w * (b - a));
+            // a missing neighbour makes the value missing, unless it has no weight
+            out.push(if w == 0.0 {
+                a
+            } else if w == 1.0 {
+                b
+            } else {
+                a + w * (b - a)
+            });
         }
     }
     Ok(out)
@@ -627,5 +635,16 @@ mod tests {
         // found by cargo-fuzz: a time column spanning 71 million seconds at 7 Hz
         assert!(resample(&v[..4], 2, &[0.0, 71_224_910.2], 7.0).is_err());
         assert_eq!(resample(&v[..2], 2, &[3.0], 10.0).unwrap(), [0.0, 10.0]);
+        // a missing sample makes the values between it and its neighbours missing, not the
+        // values on the samples next to it
+        let nan = f64::NAN;
+        let v = [0.0, 1.0, nan, 2.0, 4.0];
+        let r = resample(&v, 1, &[0.0, 0.2, 0.4, 0.6, 0.8], 10.0).unwrap();
+        let missing: Vec<bool> = r.iter().map(|x| x.is_nan()).collect();
+        assert_eq!(
+            missing,
+            [false, false, false, true, true, true, false, false, false]
+        );
+        assert_eq!((r[2], r[6], r[8]), (1.0, 2.0, 4.0));
     }
 }

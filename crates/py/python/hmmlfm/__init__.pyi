@@ -69,6 +69,7 @@ class _FitReport(TypedDict):
     n_segments: int
     n_observations: int
     n_values: int
+    n_missing: int
     restart: int
     restarts: list[_RestartSummary]
     repairs: list[_Repair]
@@ -80,6 +81,7 @@ class _FitInfo(TypedDict):
 
     log_likelihood: float
     n_values: Optional[int]
+    n_missing: int
     iterations: int
     termination: _Termination
     history: list[float]
