@@ -14,6 +14,9 @@ pub enum Operand {
     EmissionLogLikelihoods,
     /// The emission model (its [`Emission::n_states`](crate::Emission::n_states)).
     Emission,
+    /// The duration log-probabilities of an explicit-duration model (`K × durations`,
+    /// [`semi`](crate::semi)).
+    Durations,
 }
 
 impl fmt::Display for Operand {
@@ -23,6 +26,7 @@ impl fmt::Display for Operand {
             Operand::TransitionMatrix => "transition matrix",
             Operand::EmissionLogLikelihoods => "emission log-likelihood matrix",
             Operand::Emission => "emission",
+            Operand::Durations => "duration log-probability matrix",
         })
     }
 }
@@ -43,6 +47,9 @@ pub enum Setting {
     CovarianceFloor,
     /// Share of an even split below which a state is repaired (finite, in `[0, 1)`).
     RepairShare,
+    /// A segment-duration range `min … max` (`2 ≤ min ≤ max`; the value is the offending
+    /// bound).
+    Durations,
 }
 
 impl fmt::Display for Setting {
@@ -54,6 +61,7 @@ impl fmt::Display for Setting {
             Setting::Restarts => "number of restarts",
             Setting::CovarianceFloor => "covariance floor",
             Setting::RepairShare => "repair share",
+            Setting::Durations => "segment duration range bound",
         })
     }
 }

@@ -12,6 +12,9 @@
 //!   ordered reductions (results independent of the number of threads), optional Dirichlet
 //!   pseudo-count, dead-state handling, restarts, a [`FitReport`] and an observer callback.
 //! - [`GaussianEmission`]: a full-covariance Gaussian emission.
+//! - [`semi`]: explicit-duration (hidden semi-Markov) inference over segmentations whose
+//!   segments have a number of frames drawn per state (forward–backward, Viterbi), for
+//!   variable-length segments.
 //!
 //! # Layouts
 //! Matrices are [`RowMatrix`]: dense, row-major, contiguous. Emission log-likelihoods and
@@ -76,6 +79,7 @@ mod gaussian;
 pub mod inference;
 mod matrix;
 mod model;
+pub mod semi;
 
 pub use compare::agreement;
 pub use emission::{Emission, LearnEmission, MStep};
