@@ -559,6 +559,16 @@ impl LfmEmission {
         &self.states
     }
 
+    /// State `k`'s Cholesky factor of `K_yy` on the sample locations.
+    pub(crate) fn factor(&self, k: usize) -> &Cholesky {
+        &self.factors[k]
+    }
+
+    /// State `k`'s `K_yy` on the sample locations.
+    pub(crate) fn kmat(&self, k: usize) -> &Mat<f64> {
+        &self.kmats[k]
+    }
+
     /// The grid layout on `χ` (time-major interleaved, `S·D` points).
     pub fn layout(&self) -> &Layout {
         &self.layout

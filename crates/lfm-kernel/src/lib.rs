@@ -137,6 +137,8 @@ mod prediction;
 #[cfg(feature = "model")]
 pub mod select;
 #[cfg(feature = "model")]
+pub mod semi;
+#[cfg(feature = "model")]
 mod trajectory;
 
 #[cfg(feature = "model")]

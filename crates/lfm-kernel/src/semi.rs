@@ -1,0 +1,702 @@
+//! Variable-length segments: an explicit-duration HMM whose states are latent force models
+//! (`docs/model.md`, *Variable-length segments*).
+//!
+//! Each state `k` has a distribution `p_k(d)` of a segment's number of frames on
+//! `min … max` (categorical: any shape, learnt by EM from expected counts with a pseudo-count).
+//! A segment of `d` frames is the state's LFM at the first `d` of the `max` sample locations,
+//! conditioned on its first sample as in the fixed-length model; consecutive segments share
+//! their boundary frame. With time-major ordering the covariance of a `d`-frame segment is the
+//! leading `dD × dD` block of the `max`-frame one, so one Cholesky factor `L` per state serves
+//! every duration and one triangular solve `z = L⁻¹ r` per start frame and state gives the
+//! log-densities of all durations at once by cumulative sums of `z²` and `log L_ii`.
+//!
+//! **Learning.** EM treats a `d`-frame segment as a `max`-frame window whose frames after the
+//! `d`-th are unobserved (their distribution given the segment is the GP's, so the window's
+//! marginal is the segment's density: an exact data augmentation), and accumulates the expected
+//! scatter of the windows. With `X = L⁻¹`, `z_b = X r_b` and `τ_b(f) = Σ_{d > f} w(b, d)` the
+//! posterior weight of the segments starting at `b` that cover frame `f`,
+//!
+//! ```text
+//! Σ_k = L (M − diag(c)) Lᵀ + N_k K,   M_ij = Σ_b τ_b(f_i) z_bi z_bj (j ≤ i),   c_i = Σ_b τ_b(f_i)
+//! ```
+//!
+//! (`f_i` the frame of entry `i`), one product per state and sequence; the M-step of the LFM
+//! parameters is the fixed-length one on `(N_k, Σ_k)`, so EM is monotone. A complete window
+//! (`d = max`) gives `r rᵀ` exactly.
+
+use faer::Mat;
+use faer::linalg::triangular_solve::solve_lower_triangular_in_place;
+use hmm::semi::{SegmentTable, SemiPosteriors, semi_forward_backward, semi_viterbi};
+use hmm::{Emission, LearnEmission, MStep, RowMatrix};
+use rand::Rng;
+use rand::SeedableRng;
+use rayon::prelude::*;
+
+use crate::emission::{FirstPoint, LfmEmission, LfmInit, LfmStats};
+use crate::error::KernelError;
+use crate::lfm_error::LfmError;
+use crate::trajectory::Trajectory;
+
+const LN_2PI: f64 = 1.837_877_066_409_345_5;
+
+/// Per-state segment durations: a categorical distribution on `min … max` frames.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Durations {
+    /// Shortest segment (frames, `≥ 2`).
+    pub min: usize,
+    /// Longest segment (frames, `≥ min`).
+    pub max: usize,
+    /// Per state, `p_k(d)` for `d = min … max` (each row sums to 1).
+    pub pmf: Vec<Vec<f64>>,
+}
+
+impl Durations {
+    /// Every duration equally likely, for `n_states` states.
+    ///
+    /// # Errors
+    /// [`KernelError::ShapeMismatch`] for `min < 2` or `max < min`.
+    pub fn uniform(n_states: usize, min: usize, max: usize) -> Result<Self, LfmError> {
+        if min < 2 || max < min {
+            return Err(KernelError::ShapeMismatch {
+                name: "segment durations (2 <= min <= max)",
+                expected: min.max(2),
+                found: if min < 2 { min } else { max },
+            }
+            .into());
+        }
+        let w = max - min + 1;
+        Ok(Self {
+            min,
+            max,
+            pmf: vec![vec![1.0 / w as f64; w]; n_states],
+        })
+    }
+
+    /// `log p_k(d)` as a `K × (max − min + 1)` matrix.
+    pub fn log_matrix(&self) -> RowMatrix {
+        let w = self.max - self.min + 1;
+        let data = self.pmf.iter().flatten().map(|p| p.ln()).collect();
+        RowMatrix::from_vec(self.pmf.len(), w, data).expect("shape")
+    }
+
+    /// The mean duration of each state (frames).
+    pub fn means(&self) -> Vec<f64> {
+        self.pmf
+            .iter()
+            .map(|row| {
+                row.iter()
+                    .enumerate()
+                    .map(|(i, p)| p * (self.min + i) as f64)
+                    .sum()
+            })
+            .collect()
+    }
+}
+
+/// An explicit-duration HMM-LFM in model units: `π`, `A`, durations and an emission on the
+/// `max`-frame sample locations.
+#[derive(Debug, Clone)]
+pub struct SemiLfm {
+    /// Initial state probabilities.
+    pub initial: Vec<f64>,
+    /// Transition probabilities (row = from-state; self-transitions allowed).
+    pub transition: Vec<Vec<f64>>,
+    /// Segment durations.
+    pub durations: Durations,
+    /// The states' LFMs on the `max` sample locations.
+    pub emission: LfmEmission,
+}
+
+/// The result of [`SemiLfm::fit`].
+#[derive(Debug, Clone)]
+pub struct SemiFitReport {
+    /// Log-likelihood after each iteration (entry 0: the starting model), model units.
+    pub history: Vec<f64>,
+    /// The objective EM increases: the log-likelihood plus the log prior of the LFM
+    /// parameters and of the durations (the pseudo-count's Dirichlet), model units.
+    pub objective: Vec<f64>,
+    /// EM iterations of the kept restart.
+    pub iterations: usize,
+    /// Whether the relative improvement fell below the tolerance.
+    pub converged: bool,
+    /// Index of the kept restart.
+    pub restart: usize,
+}
+
+/// Settings of [`SemiLfm::fit`].
+#[derive(Debug, Clone)]
+pub struct SemiFitOptions {
+    /// Number of states.
+    pub n_states: usize,
+    /// Shortest and longest segment (frames).
+    pub min: usize,
+    /// Longest segment (frames).
+    pub max: usize,
+    /// The emission's initialisation (its sample locations are the `max`-frame grid).
+    pub init: LfmInit,
+    /// Restarts.
+    pub n_init: usize,
+    /// EM iterations per restart.
+    pub max_iter: usize,
+    /// Relative tolerance on the log-likelihood.
+    pub tol: f64,
+    /// Seed.
+    pub seed: u64,
+    /// Pseudo-count added to every duration's expected count in the M-step.
+    pub duration_pseudo_count: f64,
+}
+
+impl SemiLfm {
+    fn log_initial(&self) -> Vec<f64> {
+        self.initial.iter().map(|p| p.ln()).collect()
+    }
+
+    fn log_transition(&self) -> RowMatrix {
+        let k = self.initial.len();
+        RowMatrix::from_vec(
+            k,
+            k,
+            self.transition.iter().flatten().map(|p| p.ln()).collect(),
+        )
+        .expect("shape")
+    }
+
+    /// The log-density of every possible segment of `t` (model units) under every state.
+    ///
+    /// # Errors
+    /// A trajectory of the wrong width, with missing values (not supported with variable
+    /// lengths yet) or shorter than the shortest segment.
+    pub fn segment_table(&self, t: &Trajectory) -> Result<SegmentTable, LfmError> {
+        let em = &self.emission;
+        let (d, smax) = (em.n_outputs(), em.segment_len());
+        if t.n_outputs() != d {
+            return Err(KernelError::ShapeMismatch {
+                name: "trajectory outputs",
+                expected: d,
+                found: t.n_outputs(),
+            }
+            .into());
+        }
+        if t.n_missing() > 0 {
+            return Err(LfmError::InvalidSpec {
+                what: "data",
+                item: format!("{} missing values", t.n_missing()),
+                reason: "variable-length segments need complete data for now".into(),
+            });
+        }
+        let (min, max) = (self.durations.min, self.durations.max);
+        debug_assert_eq!(max, smax);
+        let n_frames = t.n_frames();
+        let mut table = SegmentTable::new(n_frames, em.n_states(), min, max)?;
+        let z_all = windows(t, smax);
+        for k in 0..em.n_states() {
+            let l = em.factor(k).factor();
+            let mut z = z_all.clone();
+            solve_lower_triangular_in_place(l.as_ref(), z.as_mut(), faer::Par::Seq);
+            let lead = match em.first_point() {
+                FirstPoint::Condition => {
+                    em.factor(k).log_det_leading(d) * 0.5 + 0.5 * d as f64 * LN_2PI
+                }
+                FirstPoint::Joint => 0.0,
+            };
+            let start = em.states()[k]
+                .start
+                .as_ref()
+                .map(|st| st.log_density(t.frame(0)));
+            for b in 0..n_frames {
+                let avail = smax.min(n_frames - b);
+                if avail < min {
+                    break;
+                }
+                let (mut q, mut logdet) = (0.0, 0.0);
+                for f in 0..avail {
+                    for o in 0..d {
+                        let i = f * d + o;
+                        q += z[(i, b)] * z[(i, b)];
+                        logdet += l[(i, i)].ln();
+                    }
+                    let frames = f + 1;
+                    if frames >= min {
+                        let n = (frames * d) as f64;
+                        let mut v = -0.5 * q - logdet - 0.5 * n * LN_2PI + lead;
+                        if b == 0
+                            && let Some(s) = start
+                        {
+                            v += s;
+                        }
+                        table.set(b, frames, k, v);
+                    }
+                }
+            }
+        }
+        Ok(table)
+    }
+
+    /// `log p(Y)` (model units).
+    ///
+    /// # Errors
+    /// As [`SemiLfm::segment_table`], and the engine's errors.
+    pub fn score(&self, t: &Trajectory) -> Result<f64, LfmError> {
+        let table = self.segment_table(t)?;
+        Ok(hmm::semi::semi_log_likelihood(
+            &self.log_initial(),
+            &self.log_transition(),
+            &self.durations.log_matrix(),
+            &table,
+        )?)
+    }
+
+    /// The most probable segmentation of `t` (model units).
+    ///
+    /// # Errors
+    /// As [`SemiLfm::score`].
+    pub fn segment(&self, t: &Trajectory) -> Result<hmm::semi::SemiPath, LfmError> {
+        let table = self.segment_table(t)?;
+        Ok(semi_viterbi(
+            &self.log_initial(),
+            &self.log_transition(),
+            &self.durations.log_matrix(),
+            &table,
+        )?)
+    }
+
+    /// Posteriors of `t`'s segments (model units).
+    ///
+    /// # Errors
+    /// As [`SemiLfm::score`].
+    pub fn posteriors(&self, t: &Trajectory) -> Result<SemiPosteriors, LfmError> {
+        let table = self.segment_table(t)?;
+        Ok(semi_forward_backward(
+            &self.log_initial(),
+            &self.log_transition(),
+            &self.durations.log_matrix(),
+            &table,
+        )?)
+    }
+
+    /// Samples `n_segments` segments: states from `π` and `A`, durations from the states'
+    /// distributions, each segment the first `d` frames of a draw of its state's `max`-frame
+    /// segment given the previous segment's last frame. Returns the trajectory and its
+    /// segments. Deterministic given `seed`.
+    ///
+    /// # Errors
+    /// The emission's sampling errors.
+    pub fn sample(
+        &self,
+        n_segments: usize,
+        seed: u64,
+    ) -> Result<(Trajectory, Vec<hmm::semi::Segment>), LfmError> {
+        use hmm::Emission;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let d = self.emission.n_outputs();
+        let draw = |p: &[f64], rng: &mut rand_chacha::ChaCha8Rng| -> usize {
+            let u: f64 = rng.random();
+            let mut acc = 0.0;
+            for (i, &x) in p.iter().enumerate() {
+                acc += x;
+                if u < acc {
+                    return i;
+                }
+            }
+            p.len() - 1
+        };
+        let mut data: Vec<f64> = Vec::new();
+        let mut segments = Vec::new();
+        let mut prev: Option<Vec<f64>> = None;
+        let mut state = draw(&self.initial, &mut rng);
+        let mut start = 0;
+        for n in 0..n_segments {
+            if n > 0 {
+                state = draw(&self.transition[state], &mut rng);
+            }
+            let frames = self.durations.min + draw(&self.durations.pmf[state], &mut rng);
+            let seg = self.emission.sample(state, prev.as_ref(), &mut rng)?;
+            let seg: Vec<f64> = seg[..frames * d].to_vec();
+            let skip = if n == 0 { 0 } else { d };
+            data.extend_from_slice(&seg[skip..]);
+            segments.push(hmm::semi::Segment {
+                start,
+                frames,
+                state,
+            });
+            start += frames - 1;
+            prev = Some(seg);
+        }
+        Ok((Trajectory::new(d, data)?, segments))
+    }
+
+    /// Fits by EM (module documentation) from `options.n_init` restarts, keeping the best.
+    ///
+    /// # Errors
+    /// Initialisation and engine errors.
+    pub fn fit(
+        trajectories: &[Trajectory],
+        options: &SemiFitOptions,
+    ) -> Result<(Self, SemiFitReport), LfmError> {
+        let mut best: Option<(Self, SemiFitReport)> = None;
+        for restart in 0..options.n_init.max(1) {
+            let (m, mut rep) = Self::fit_once(trajectories, options, restart)?;
+            rep.restart = restart;
+            let better = match &best {
+                None => true,
+                Some((_, b)) => rep.objective.last() > b.objective.last(),
+            };
+            if better {
+                best = Some((m, rep));
+            }
+        }
+        Ok(best.expect("at least one restart"))
+    }
+
+    fn fit_once(
+        trajectories: &[Trajectory],
+        options: &SemiFitOptions,
+        restart: usize,
+    ) -> Result<(Self, SemiFitReport), LfmError> {
+        let k = options.n_states;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+            options.seed.wrapping_add(0x5EED * restart as u64),
+        );
+        let refs: Vec<&Trajectory> = trajectories.iter().collect();
+        let mut emission = LfmEmission::initialize(&options.init, &refs, k, &mut rng)?;
+        // the states start from clusters of the shortest segments (a longest window spans
+        // several segments of different states); priors and constraints stay the longest
+        // grid's
+        if options.min < options.max {
+            let mut short = options.init.clone();
+            short.sample_locations.truncate(options.min);
+            let start = LfmEmission::initialize(&short, &refs, k, &mut rng)?;
+            for s in 0..k {
+                let mut st = start.states()[s].clone();
+                st.start.clone_from(&emission.states()[s].start);
+                emission.set_state(s, st)?;
+            }
+        }
+        let mut model = Self {
+            initial: vec![1.0 / k as f64; k],
+            transition: vec![vec![1.0 / k as f64; k]; k],
+            durations: Durations::uniform(k, options.min, options.max)?,
+            emission,
+        };
+        let mut history = Vec::new();
+        let mut objective: Vec<f64> = Vec::new();
+        let mut converged = false;
+        let mut iterations = 0;
+        loop {
+            let (ll, stats) = model.e_step(trajectories)?;
+            let obj = ll
+                + model.emission.log_prior()
+                + options.duration_pseudo_count
+                    * model
+                        .durations
+                        .pmf
+                        .iter()
+                        .flatten()
+                        .map(|p| p.ln())
+                        .sum::<f64>();
+            history.push(ll);
+            let last = objective.last().copied();
+            objective.push(obj);
+            if let Some(last) = last {
+                let rel = (obj - last) / f64::abs(last).max(1e-300);
+                if rel.abs() < options.tol {
+                    converged = true;
+                    break;
+                }
+            }
+            if iterations >= options.max_iter {
+                break;
+            }
+            model.m_step(&stats, options.duration_pseudo_count)?;
+            iterations += 1;
+        }
+        Ok((
+            model,
+            SemiFitReport {
+                history,
+                objective,
+                iterations,
+                converged,
+                restart,
+            },
+        ))
+    }
+
+    /// One E-step over every trajectory (in parallel, reduced in order): the log-likelihood
+    /// and the expected statistics.
+    fn e_step(&self, trajectories: &[Trajectory]) -> Result<(f64, SemiStats), LfmError> {
+        let parts: Vec<Result<(f64, SemiStats), LfmError>> = trajectories
+            .par_iter()
+            .map(|t| {
+                let post = self.posteriors(t)?;
+                let mut st = SemiStats::new(self);
+                st.add(self, t, &post)?;
+                Ok((post.log_likelihood, st))
+            })
+            .collect();
+        let mut total = 0.0;
+        let mut stats = SemiStats::new(self);
+        for p in parts {
+            let (ll, st) = p?;
+            total += ll;
+            stats.merge(st);
+        }
+        Ok((total, stats))
+    }
+
+    fn m_step(&mut self, stats: &SemiStats, pseudo: f64) -> Result<(), LfmError> {
+        let k = self.initial.len();
+        let norm = |v: &[f64]| -> Vec<f64> {
+            let s: f64 = v.iter().sum();
+            if s > 0.0 {
+                v.iter().map(|x| x / s).collect()
+            } else {
+                vec![1.0 / v.len() as f64; v.len()]
+            }
+        };
+        self.initial = norm(&stats.initial);
+        for j in 0..k {
+            self.transition[j] = norm(&stats.transitions[j]);
+        }
+        for s in 0..k {
+            let counts: Vec<f64> = stats.durations[s].iter().map(|c| c + pseudo).collect();
+            self.durations.pmf[s] = norm(&counts);
+        }
+        let steps: Vec<Result<MStep<_>, LfmError>> = (0..k)
+            .into_par_iter()
+            .map(|s| self.emission.m_step_state(s, &stats.lfm))
+            .collect();
+        for (s, step) in steps.into_iter().enumerate() {
+            match step? {
+                MStep::Update(p)
+                | MStep::SolverFailed {
+                    params: Some(p), ..
+                } => self.emission.set_state(s, p)?,
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The residuals of every window of `smax` frames starting at each frame of `t` (columns;
+/// zero past the end of the trajectory), time-major.
+fn windows(t: &Trajectory, smax: usize) -> Mat<f64> {
+    let d = t.n_outputs();
+    let n_frames = t.n_frames();
+    Mat::from_fn(smax * d, n_frames, |row, b| {
+        let (f, o) = (row / d, row % d);
+        if b + f < n_frames {
+            t.frame(b + f)[o] - t.frame(b)[o]
+        } else {
+            0.0
+        }
+    })
+}
+
+/// Expected statistics of an explicit-duration E-step.
+struct SemiStats {
+    initial: Vec<f64>,
+    transitions: Vec<Vec<f64>>,
+    durations: Vec<Vec<f64>>,
+    lfm: LfmStats,
+}
+
+impl SemiStats {
+    fn new(m: &SemiLfm) -> Self {
+        let k = m.initial.len();
+        let w = m.durations.max - m.durations.min + 1;
+        Self {
+            initial: vec![0.0; k],
+            transitions: vec![vec![0.0; k]; k],
+            durations: vec![vec![0.0; w]; k],
+            lfm: m.emission.new_stats(),
+        }
+    }
+
+    fn merge(&mut self, other: SemiStats) {
+        let k = self.initial.len();
+        for s in 0..k {
+            self.initial[s] += other.initial[s];
+            for j in 0..k {
+                self.transitions[s][j] += other.transitions[s][j];
+            }
+            for (a, b) in self.durations[s].iter_mut().zip(&other.durations[s]) {
+                *a += b;
+            }
+            self.lfm.weights[s] += other.lfm.weights[s];
+            self.lfm.scatter[s] += &other.lfm.scatter[s];
+            let (w, s1, s2) = &mut self.lfm.start[s];
+            let (pw, p1, p2) = &other.lfm.start[s];
+            *w += pw;
+            for o in 0..s1.len() {
+                s1[o] += p1[o];
+                s2[o] += p2[o];
+            }
+        }
+    }
+
+    fn add(&mut self, m: &SemiLfm, t: &Trajectory, post: &SemiPosteriors) -> Result<(), LfmError> {
+        let em = &m.emission;
+        let k = em.n_states();
+        let (d, smax, min) = (em.n_outputs(), em.segment_len(), m.durations.min);
+        let n = smax * d;
+        for s in 0..k {
+            self.initial[s] += post.initial[s];
+            for j in 0..k {
+                self.transitions[s][j] += post.transitions.row(s)[j];
+            }
+            for (a, b) in self.durations[s].iter_mut().zip(post.durations.row(s)) {
+                *a += b;
+            }
+        }
+        let z_all = windows(t, smax);
+        let n_frames = t.n_frames();
+        for s in 0..k {
+            let l = em.factor(s).factor();
+            let mut z = z_all.clone();
+            solve_lower_triangular_in_place(l.as_ref(), z.as_mut(), faer::Par::Seq);
+            // τ_b(f) per entry, the columns of Z scaled by it
+            let mut zt = Mat::<f64>::zeros(n, n_frames);
+            let mut c = vec![0.0; n];
+            let mut weight = 0.0;
+            for b in 0..n_frames {
+                let mut tail = 0.0;
+                let mut taus = vec![0.0; smax];
+                for f in (0..smax).rev() {
+                    // segments of f + 1 frames or more cover frame f
+                    let frames = f + 1;
+                    if frames >= min && b + frames <= n_frames {
+                        tail += post.segments.get(b, frames, s).max(0.0);
+                    }
+                    taus[f] = tail;
+                }
+                if taus[0] == 0.0 {
+                    continue;
+                }
+                weight += taus[0];
+                for i in 0..n {
+                    let tau = taus[i / d];
+                    c[i] += tau;
+                    zt[(i, b)] = tau * z[(i, b)];
+                }
+            }
+            if weight == 0.0 {
+                continue;
+            }
+            // M (lower triangle exact; M_ij = Σ_b τ_b(f_i) z_bi z_bj for j ≤ i)
+            let full = &zt * z.transpose();
+            let mut mm = Mat::<f64>::from_fn(n, n, |i, j| if j <= i { full[(i, j)] } else { 0.0 });
+            for i in 0..n {
+                for j in 0..i {
+                    mm[(j, i)] = mm[(i, j)];
+                }
+                mm[(i, i)] -= c[i];
+            }
+            let mut scatter = l * &mm * l.transpose();
+            let kyy = em.kmat(s);
+            for i in 0..n {
+                for j in 0..n {
+                    scatter[(i, j)] += weight * kyy[(i, j)];
+                }
+            }
+            for i in 0..n {
+                for j in 0..i {
+                    let v = 0.5 * (scatter[(i, j)] + scatter[(j, i)]);
+                    scatter[(i, j)] = v;
+                    scatter[(j, i)] = v;
+                }
+            }
+            self.lfm.weights[s] += weight;
+            self.lfm.scatter[s] += &scatter;
+            if em.states()[s].start.is_some() {
+                let g0 = post.initial[s];
+                let (w, s1, s2) = &mut self.lfm.start[s];
+                *w += g0;
+                for (o, &y) in t.frame(0).iter().enumerate() {
+                    s1[o] += g0 * y;
+                    s2[o] += g0 * y * y;
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Draws a random model for tests and benchmarks: `SemiLfm` from an emission and durations.
+#[doc(hidden)]
+pub fn with_emission(emission: LfmEmission, durations: Durations) -> SemiLfm {
+    let k = emission.n_states();
+    SemiLfm {
+        initial: vec![1.0 / k as f64; k],
+        transition: vec![vec![1.0 / k as f64; k]; k],
+        durations,
+        emission,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::emission::LfmState;
+    use crate::params::{LfmParams, NoiseVar};
+
+    fn emission(s: usize) -> LfmEmission {
+        let states = (0..2)
+            .map(|k| {
+                let p = LfmParams::new(
+                    vec![2.0 + k as f64, 1.0],
+                    vec![1.0, 2.0 + k as f64],
+                    vec![vec![1.0], vec![0.5]],
+                    vec![1.5],
+                )
+                .unwrap();
+                LfmState::new(p, NoiseVar::new(vec![1e-2, 2e-2]).unwrap())
+            })
+            .collect();
+        LfmEmission::new(
+            crate::model::linspace(0.1, 2.0, s),
+            FirstPoint::Condition,
+            states,
+        )
+        .unwrap()
+    }
+
+    /// With one duration the windows are the segments: the expected scatter is
+    /// `Σ γ r rᵀ`, as the fixed-length E-step accumulates it.
+    #[test]
+    fn complete_windows_give_the_fixed_length_statistics() {
+        let s = 5;
+        let m = with_emission(emission(s), Durations::uniform(2, s, s).unwrap());
+        let (t, _) = m.sample(6, 3).unwrap();
+        let post = m.posteriors(&t).unwrap();
+        let mut st = SemiStats::new(&m);
+        st.add(&m, &t, &post).unwrap();
+        let n = t.n_segments(s);
+        let mut gamma = RowMatrix::zeros(n, 2);
+        for i in 0..n {
+            for k in 0..2 {
+                gamma.row_mut(i)[k] = post.segments.get(i * (s - 1), s, k);
+            }
+        }
+        let mut fixed = m.emission.new_stats();
+        m.emission
+            .accumulate(&mut fixed, &t, &gamma, &RowMatrix::zeros(n, 2))
+            .unwrap();
+        for k in 0..2 {
+            assert!((st.lfm.weights[k] - fixed.weights[k]).abs() < 1e-12);
+            let (a, b) = (&st.lfm.scatter[k], &fixed.scatter[k]);
+            let scale = (0..a.nrows()).map(|i| b[(i, i)].abs()).fold(0.0, f64::max);
+            for i in 0..a.nrows() {
+                for j in 0..a.ncols() {
+                    assert!(
+                        (a[(i, j)] - b[(i, j)]).abs() < 1e-10 * scale,
+                        "state {k} ({i}, {j}): {} vs {}",
+                        a[(i, j)],
+                        b[(i, j)]
+                    );
+                }
+            }
+        }
+    }
+}

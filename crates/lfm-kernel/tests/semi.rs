@@ -1,0 +1,210 @@
+//! Variable-length segments (`lfm_kernel::semi`): the segment table against direct densities
+//! of the leading blocks, the fixed-length model as a special case, monotone EM, and recovery
+//! of a variable-duration model from scratch.
+
+#![allow(clippy::print_stderr, clippy::needless_range_loop)]
+
+mod common;
+
+use common::thesis::{best_permutation_accuracy, generating_model};
+use lfm_kernel::semi::{Durations, SemiFitOptions, SemiLfm, with_emission};
+use lfm_kernel::{
+    Cholesky, FirstPoint, InitStrategy, LfmEmission, LfmInit, MStepOptions, PriorChoice,
+    Trajectory, kyy_grid,
+};
+
+/// The thesis' three primitives on `max` sample locations spaced as the thesis' 20 over
+/// 0.1…5.1.
+fn emission(max: usize, start: bool) -> LfmEmission {
+    let truth = generating_model();
+    let dt = 5.0 / 19.0;
+    let chi: Vec<f64> = (0..max).map(|i| 0.1 + dt * i as f64).collect();
+    let mut states = truth.emission().states().to_vec();
+    if start {
+        for s in &mut states {
+            s.start = Some(lfm_kernel::emission::StartDist {
+                mean: vec![0.1, -0.2, 0.0, 0.3],
+                var: vec![0.05; 4],
+            });
+        }
+    }
+    LfmEmission::new(chi, FirstPoint::Condition, states).unwrap()
+}
+
+fn model(min: usize, max: usize, start: bool) -> SemiLfm {
+    let mut m = with_emission(
+        emission(max, start),
+        Durations::uniform(3, min, max).unwrap(),
+    );
+    m.initial = vec![0.2, 0.3, 0.5];
+    m.transition = vec![
+        vec![0.1, 0.6, 0.3],
+        vec![0.3, 0.1, 0.6],
+        vec![0.6, 0.3, 0.1],
+    ];
+    m
+}
+
+#[test]
+fn every_duration_has_the_density_of_its_leading_block() {
+    let m = model(4, 9, true);
+    let (t, _) = m.sample(6, 11).unwrap();
+    let table = m.segment_table(&t).unwrap();
+    let chi = m.emission.sample_locations().to_vec();
+    let d = 4;
+    for (b, frames, k) in [
+        (0, 4, 0),
+        (0, 9, 2),
+        (5, 6, 1),
+        (12, 9, 0),
+        (t.n_frames() - 5, 5, 2),
+    ] {
+        let st = &m.emission.states()[k];
+        let kyy = kyy_grid(&st.params, &st.noise, &chi[..frames]).unwrap();
+        let chol = Cholesky::new(kyy.as_ref()).unwrap();
+        let r: Vec<f64> = (0..frames * d)
+            .map(|j| t.frame(b + j / d)[j % d] - t.frame(b)[j % d])
+            .collect();
+        let mut want = chol.log_density(&r).unwrap()
+            + 0.5 * (chol.log_det_leading(d) + d as f64 * (2.0 * std::f64::consts::PI).ln());
+        if b == 0 {
+            want += st.start.as_ref().unwrap().log_density(t.frame(0));
+        }
+        let got = table.get(b, frames, k);
+        assert!(
+            (got - want).abs() < 1e-9 * want.abs().max(1.0),
+            "({b}, {frames}, {k}): {got} vs {want}"
+        );
+    }
+    // too long for what is left of the trajectory
+    assert_eq!(table.get(t.n_frames() - 3, 4, 0), f64::NEG_INFINITY);
+}
+
+#[test]
+fn one_duration_is_the_fixed_length_model() {
+    let truth = generating_model();
+    let mut m = with_emission(
+        truth.emission().clone(),
+        Durations::uniform(3, 20, 20).unwrap(),
+    );
+    m.initial = truth.hmm().initial_probs().to_vec();
+    m.transition = truth.hmm().transition_matrix().to_rows();
+    let (t, states) = truth.sample(7, 5).unwrap();
+    let semi = m.score(&t).unwrap();
+    let fixed = truth.score(&t).unwrap();
+    assert!(
+        (semi - fixed).abs() < 1e-9 * fixed.abs(),
+        "{semi} vs {fixed}"
+    );
+    let path = m.segment(&t).unwrap();
+    let got: Vec<usize> = path.segments.iter().map(|s| s.state).collect();
+    assert_eq!(got, truth.segment(&t).unwrap().states);
+    assert_eq!(got.len(), states.len());
+}
+
+/// Frame labels of a segmentation (a shared frame takes the later segment's state).
+fn frame_states(segments: &[hmm::semi::Segment], n: usize) -> Vec<usize> {
+    let mut out = vec![0; n];
+    for s in segments {
+        for f in s.start..(s.start + s.frames).min(n) {
+            out[f] = s.state;
+        }
+    }
+    out
+}
+
+#[test]
+fn em_recovers_a_variable_duration_model_from_scratch() {
+    let (min, max) = (10, 40);
+    let mut truth = model(min, max, false);
+    // peaked durations: state 0 short, 1 medium, 2 long
+    let centres = [14.0, 25.0, 35.0];
+    truth.durations.pmf = centres
+        .iter()
+        .map(|&c| {
+            let w: Vec<f64> = (min..=max)
+                .map(|d| (-0.5 * ((d as f64 - c) / 2.5).powi(2)).exp())
+                .collect();
+            let s: f64 = w.iter().sum();
+            w.iter().map(|x| x / s).collect()
+        })
+        .collect();
+    let data: Vec<(Trajectory, Vec<hmm::semi::Segment>)> =
+        (0..8).map(|i| truth.sample(14, 100 + i).unwrap()).collect();
+    let train: Vec<Trajectory> = data.iter().map(|x| x.0.clone()).collect();
+    let options = SemiFitOptions {
+        n_states: 3,
+        min,
+        max,
+        init: LfmInit {
+            n_forces: 1,
+            sample_locations: truth.emission.sample_locations().to_vec(),
+            first_point: FirstPoint::Condition,
+            strategy: InitStrategy::Cluster,
+            m_step: MStepOptions::default(),
+            constraints: Default::default(),
+            priors: PriorChoice::Default,
+            learn_start: false,
+        },
+        n_init: 2,
+        max_iter: 60,
+        tol: 1e-6,
+        seed: 3,
+        duration_pseudo_count: 0.1,
+    };
+    let t0 = std::time::Instant::now();
+    let (fitted, report) = SemiLfm::fit(&train, &options).unwrap();
+    eprintln!(
+        "fit: {} iterations, converged {}, {:.1} s, log-likelihood {:.1}",
+        report.iterations,
+        report.converged,
+        t0.elapsed().as_secs_f64(),
+        report.history.last().unwrap()
+    );
+    assert!(
+        report
+            .objective
+            .windows(2)
+            .all(|w| w[1] >= w[0] - 1e-8 * w[0].abs()),
+        "EM decreased: {:?}",
+        report.objective
+    );
+    // held-out sequences
+    let test: Vec<(Trajectory, Vec<hmm::semi::Segment>)> =
+        (0..4).map(|i| truth.sample(14, 900 + i).unwrap()).collect();
+    let mut decoded = Vec::new();
+    let mut want = Vec::new();
+    let mut boundary_errors = Vec::new();
+    for (t, segs) in &test {
+        let path = fitted.segment(t).unwrap();
+        let n = t.n_frames();
+        decoded.push(frame_states(&path.segments, n));
+        want.push(frame_states(segs, n));
+        for s in &segs[1..] {
+            let e = path
+                .segments
+                .iter()
+                .map(|p| (p.start as i64 - s.start as i64).abs())
+                .min()
+                .unwrap();
+            boundary_errors.push(e);
+        }
+    }
+    let (acc, perm) = best_permutation_accuracy(&decoded, &want, 3);
+    boundary_errors.sort_unstable();
+    let median = boundary_errors[boundary_errors.len() / 2];
+    let means = fitted.durations.means();
+    eprintln!(
+        "frames right {:.1} %, median boundary error {median}, mean durations {:?} (truth {:?} after relabelling {:?})",
+        100.0 * acc,
+        means,
+        centres,
+        perm
+    );
+    assert!(acc >= 0.95, "{acc}");
+    assert!(median <= 1, "{median}");
+    for (k, &c) in centres.iter().enumerate() {
+        let m = means[perm[k]];
+        assert!((m - c).abs() < 3.0, "state {k}: mean duration {m} vs {c}");
+    }
+}
