@@ -953,10 +953,24 @@ fn bad_input_fails_cleanly_with_one_line_naming_the_place() {
         ),
         (
             "duration.json",
-            mutate(&|v| v["states"][2]["duration"] = serde_json::json!({"family": "poisson"})),
+            mutate(&|v| v["states"][2]["duration"] = serde_json::json!({"family": "uniform"})),
             &[
                 "duration.json:",
-                "states[2].duration: is reserved for a newer hmmlfm",
+                "states[0].duration: missing; every state or none has a duration",
+            ],
+        ),
+        (
+            "family.json",
+            mutate(&|v| {
+                let s = v["sample_locations"].as_array().map_or(0, Vec::len);
+                for st in v["states"].as_array_mut().expect("states") {
+                    st["duration"] =
+                        serde_json::json!({"family": "poisson", "min": 2, "max": s, "rate": 5});
+                }
+            }),
+            &[
+                "family.json:",
+                "states[0].duration.family: \"poisson\"; this build reads \"categorical\" and \"uniform\"",
             ],
         ),
         (
@@ -2149,4 +2163,118 @@ fn a_recording_with_a_tenth_of_its_values_missing_is_segmented_as_the_complete_o
         "{}",
         stderr(&out)
     );
+}
+
+/// Variable-length segments (issue 15): `fit --segment-len MIN:MAX` writes a model with
+/// durations; `segment` reports segments of MIN…MAX frames that share their boundaries (CSV and
+/// JSON end frames), `score` and `sample` work, and what needs fixed lengths says so.
+#[test]
+fn variable_length_segments_from_the_command_line() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    let data = example("synthetic.csv");
+    let model = d.join("semi.json");
+    let out = run([
+        "fit".as_ref(),
+        data.as_os_str(),
+        "--segment-len".as_ref(),
+        "10:30".as_ref(),
+        "--times".as_ref(),
+        "0.1:7.73".as_ref(),
+        "--n-init".as_ref(),
+        "1".as_ref(),
+        "--max-iter".as_ref(),
+        "8".as_ref(),
+        "-o".as_ref(),
+        model.as_os_str(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stderr(&out).contains("in segments of 10-30 frames"));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&model).expect("model")).expect("json");
+    assert_eq!(json["states"][0]["duration"]["family"], "categorical");
+    assert_eq!(json["sample_locations"].as_array().map(Vec::len), Some(30));
+    let csv = run_ok([
+        "segment".as_ref(),
+        model.as_os_str(),
+        data.as_os_str(),
+        "-o".as_ref(),
+        "-".as_ref(),
+    ]);
+    let (header, rows) = read_csv(&csv);
+    let col = |n: &str| header.iter().position(|h| h == n).expect(n);
+    let (cs, cb, ce) = (col("sequence"), col("start_frame"), col("end_frame"));
+    let mut prev: Option<(String, usize)> = None;
+    for r in &rows {
+        let (b, e): (usize, usize) = (r[cb].parse().unwrap(), r[ce].parse().unwrap());
+        assert!((10..=30).contains(&(e + 1 - b)), "{r:?}");
+        match &prev {
+            Some((s, end)) if *s == r[cs] => assert_eq!(b, *end),
+            _ => assert_eq!(b, 0),
+        }
+        prev = Some((r[cs].clone(), e));
+    }
+    let j = run_ok([
+        "segment".as_ref(),
+        model.as_os_str(),
+        data.as_os_str(),
+        "--format".as_ref(),
+        "json".as_ref(),
+    ]);
+    let j: serde_json::Value = serde_json::from_str(&j).expect("json");
+    assert!(j["sequences"][0]["end_frames"].as_array().is_some());
+    run_ok(["score".as_ref(), model.as_os_str(), data.as_os_str()]);
+    let sample = run_ok([
+        "sample".as_ref(),
+        model.as_os_str(),
+        "--segments".as_ref(),
+        "4".as_ref(),
+    ]);
+    let (_, srows) = read_csv(&sample);
+    assert!(
+        (4 * 9 + 1..=4 * 29 + 1).contains(&srows.len()),
+        "{}",
+        srows.len()
+    );
+    for (args, want) in [
+        (
+            vec!["predict", "M", "D"],
+            "predictions need fixed-length segments",
+        ),
+        (
+            vec!["segment", "M", "D", "--posteriors"],
+            "posteriors need fixed-length",
+        ),
+        (
+            vec!["fit", "D", "--segment-len", "30:10"],
+            "--segment-len 30:10",
+        ),
+        (
+            vec![
+                "fit",
+                "D",
+                "--segment-len",
+                "10:30",
+                "--first-point",
+                "joint",
+            ],
+            "condition with variable-length segments",
+        ),
+        (
+            vec!["fit", "D", "--segment-len", "10:x"],
+            "expected S or MIN:MAX",
+        ),
+    ] {
+        let args: Vec<std::ffi::OsString> = args
+            .iter()
+            .map(|a| match *a {
+                "M" => model.clone().into_os_string(),
+                "D" => data.clone().into_os_string(),
+                other => other.into(),
+            })
+            .collect();
+        let out = run(&args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
+        assert!(stderr(&out).contains(want), "{args:?}: {}", stderr(&out));
+    }
 }

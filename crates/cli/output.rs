@@ -204,14 +204,16 @@ pub struct SegmentResult {
     pub log_probability: f64,
     /// First frame of every segment (0-based, after `--skip-frames`).
     pub start_frames: Vec<usize>,
+    /// Last frame of every segment (inclusive; the next segment's first).
+    pub end_frames: Vec<usize>,
     /// Posterior state probabilities (`N × K`), with `--posteriors`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub posteriors: Option<Vec<Vec<f64>>>,
 }
 
 /// Segmentation CSV: `sequence,segment,start_frame,end_frame,state[,p_0…p_{K−1}]`;
-/// `end_frame = start_frame + S − 1` (inclusive).
-pub fn segmentation_csv(results: &[SegmentResult], segment_len: usize, n_states: usize) -> Vec<u8> {
+/// `end_frame` inclusive (`start_frame + S − 1` for fixed-length segments).
+pub fn segmentation_csv(results: &[SegmentResult], n_states: usize) -> Vec<u8> {
     let posteriors = results.iter().any(|r| r.posteriors.is_some());
     let mut header: Vec<String> = ["sequence", "segment", "start_frame", "end_frame", "state"]
         .map(String::from)
@@ -225,7 +227,7 @@ pub fn segmentation_csv(results: &[SegmentResult], segment_len: usize, n_states:
                 r.sequence.clone(),
                 n.to_string(),
                 r.start_frames[n].to_string(),
-                (r.start_frames[n] + segment_len - 1).to_string(),
+                r.end_frames[n].to_string(),
                 r.states[n].to_string(),
             ];
             if let Some(p) = &r.posteriors {
@@ -238,7 +240,7 @@ pub fn segmentation_csv(results: &[SegmentResult], segment_len: usize, n_states:
 }
 
 /// Segmentation JSON: `{"sequences": [{"sequence", "states", "log_probability",
-/// "start_frames", "posteriors"?}]}`.
+/// "start_frames", "end_frames", "posteriors"?}]}`.
 pub fn segmentation_json(results: &[SegmentResult]) -> Vec<u8> {
     #[derive(Serialize)]
     struct File<'a> {
@@ -368,21 +370,22 @@ pub fn scores_json(results: &[ScoreResult]) -> Vec<u8> {
     })
 }
 
-/// Samples CSV: `sequence,frame,state,<outputs>` (values as given, i.e. user units). Frame
-/// `f` of a sequence carries the state of segment `min(⌊f/(S−1)⌋, N−1)`: a frame shared by
-/// two segments carries the later one's.
+/// Samples CSV: `sequence,frame,state,<outputs>` (values as given, i.e. user units). Each
+/// frame carries its segment's state; a frame shared by two segments carries the later one's.
 pub fn samples_csv(
     outputs: &[String],
-    samples: &[(lfm_kernel::Trajectory, Vec<usize>)],
-    segment_len: usize,
+    samples: &[(lfm_kernel::Trajectory, Vec<lfm_kernel::Segment>)],
 ) -> Vec<u8> {
     let mut header: Vec<String> = ["sequence", "frame", "state"].map(String::from).to_vec();
     header.extend(outputs.iter().cloned());
-    let step = segment_len - 1;
-    let rows = samples.iter().enumerate().flat_map(|(i, (y, z))| {
+    let rows = samples.iter().enumerate().flat_map(|(i, (y, segs))| {
+        let mut z = vec![0usize; y.n_frames()];
+        for s in segs {
+            let end = (s.start + s.frames).min(z.len());
+            z[s.start.min(end)..end].fill(s.state);
+        }
         (0..y.n_frames()).map(move |f| {
-            let seg = (f / step).min(z.len() - 1);
-            let mut row = vec![i.to_string(), f.to_string(), z[seg].to_string()];
+            let mut row = vec![i.to_string(), f.to_string(), z[f].to_string()];
             row.extend(y.frame(f).iter().map(|&x| num(x)));
             row
         })

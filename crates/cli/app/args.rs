@@ -465,6 +465,35 @@ pub fn parse_scale(s: &str) -> Result<Scale, String> {
     }
 }
 
+/// `--segment-len S` (`S:S`) or `MIN:MAX`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SegmentLens(pub usize, pub usize);
+
+impl std::fmt::Display for SegmentLens {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.0 == self.1 {
+            write!(f, "{}", self.0)
+        } else {
+            write!(f, "{}:{}", self.0, self.1)
+        }
+    }
+}
+
+pub fn parse_segment_lens(s: &str) -> Result<SegmentLens, String> {
+    let bad = || format!("{s:?}: expected S or MIN:MAX, whole numbers (e.g. 20 or 10:40)");
+    match s.split_once(':') {
+        None => s
+            .trim()
+            .parse()
+            .map(|v| SegmentLens(v, v))
+            .map_err(|_| bad()),
+        Some((a, b)) => Ok(SegmentLens(
+            a.trim().parse().map_err(|_| bad())?,
+            b.trim().parse().map_err(|_| bad())?,
+        )),
+    }
+}
+
 /// Parses `--times FIRST:LAST`.
 /// `--times FIRST:LAST`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -564,9 +593,13 @@ pub struct FitArgs {
 /// the numbers of states and forces).
 #[derive(Debug, Args)]
 pub struct TrainArgs {
-    /// Segment length S in frames (consecutive segments share one frame), e.g. `--segment-len 20`.
-    #[arg(long, value_name = "S", default_value_t = defaults::SEGMENT_LEN, value_parser = whole, help_heading = "Model", allow_negative_numbers = true)]
-    pub segment_len: usize,
+    /// Segment length S in frames (consecutive segments share one frame), e.g.
+    /// `--segment-len 20`; or MIN:MAX for variable-length segments whose durations each state
+    /// learns, e.g. `--segment-len 10:40` (then --times spans the longest segment and a
+    /// segment of d frames uses the first d sample locations; docs/model.md, *Variable-length
+    /// segments*).
+    #[arg(long, value_name = "S|MIN:MAX", default_value_t = SegmentLens(defaults::SEGMENT_LEN, defaults::SEGMENT_LEN), value_parser = parse_segment_lens, help_heading = "Model", allow_negative_numbers = true)]
+    pub segment_len: SegmentLens,
     /// First and last sample location of a segment: χ = linspace(FIRST, LAST, S), e.g. `--times 0.1:5.1`.
     #[arg(long, value_name = "FIRST:LAST", default_value_t = Times(defaults::TIMES.0, defaults::TIMES.1), value_parser = parse_times, help_heading = "Model", allow_hyphen_values = true)]
     pub times: Times,
@@ -1070,7 +1103,10 @@ mod tests {
         let d = lfm_kernel::FitOptions::new();
         assert_eq!(a.states, d.get_n_states());
         assert_eq!(a.forces, d.get_n_forces());
-        assert_eq!(a.train.segment_len, d.get_segment_len());
+        assert_eq!(
+            a.train.segment_len,
+            SegmentLens(d.get_segment_len(), d.get_segment_len())
+        );
         assert_eq!((a.train.times.0, a.train.times.1), d.get_times());
         assert_eq!(a.train.scale, d.get_scale());
         assert_eq!(FirstPoint::from(a.train.first_point), d.get_first_point());

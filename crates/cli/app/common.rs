@@ -78,12 +78,18 @@ pub fn any_amc(files: &[PathBuf]) -> bool {
     files.iter().any(|f| FileKind::of(f) == FileKind::Amc)
 }
 
+/// The shortest and longest segment of a model (equal for fixed-length segments).
+pub fn segment_lengths(model: &HmmLfm) -> (usize, usize) {
+    let s = model.emission().segment_len();
+    model.durations().map_or((s, s), |d| (d.min, d.max))
+}
+
 /// Reads the inputs, prints the readers' warnings and what every sequence gives (frames,
 /// segments, trailing frames dropped), and refuses a sequence shorter than one segment.
 pub fn load_inputs(
     files: &[PathBuf],
     read: &ReadOptions,
-    segment_len: usize,
+    (segment_len, max_len): (usize, usize),
 ) -> Result<Inputs, CliError> {
     let inputs = read_inputs(files, read)?;
     for w in &inputs.warnings {
@@ -103,6 +109,15 @@ pub fn load_inputs(
                 &s.name,
                 format!("{t} frames{skipped}, fewer than one segment of {segment_len} frames"),
             ));
+        }
+        if max_len > segment_len {
+            note(format!(
+                "{}: {}{skipped}, in segments of {segment_len}-{max_len} frames{}",
+                s.name,
+                plural(t, "frame"),
+                missing_note(s.trajectory.n_missing(), s.trajectory.as_slice().len())
+            ));
+            continue;
         }
         let trailing = t - (n * (segment_len - 1) + 1);
         note(format!(
@@ -135,8 +150,7 @@ pub fn inputs_for_model(
     if read.selection.is_none() {
         read.selection = Some(model.outputs().to_vec());
     }
-    let s = model.emission().segment_len();
-    let inputs = load_inputs(files, &read, s)?;
+    let inputs = load_inputs(files, &read, segment_lengths(model))?;
     if inputs.outputs.len() != model.outputs().len() {
         return Err(CliError::usage(format!(
             "the inputs give {} outputs ({}), the model has {} ({})",

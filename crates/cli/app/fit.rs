@@ -28,7 +28,7 @@ pub fn fit_options(states: usize, forces: usize, t: TrainArgs) -> Result<FitOpti
     let options = FitOptions::new()
         .n_states(states)
         .n_forces(forces)
-        .segment_len(t.segment_len)
+        .segment_lengths(t.segment_len.0, t.segment_len.1)
         .times((t.times.0, t.times.1))
         .first_point(t.first_point.into())
         .scale(t.scale)
@@ -192,7 +192,11 @@ fn summarise(warnings: &[FitWarning]) -> Vec<String> {
 pub fn run(mut cfg: Config) -> Result<(), CliError> {
     let start = Instant::now();
     let s = cfg.options.get_segment_len();
-    let inputs = load_inputs(&cfg.files, &cfg.read, s)?;
+    let inputs = load_inputs(
+        &cfg.files,
+        &cfg.read,
+        (s, cfg.options.get_max_segment_len().unwrap_or(s)),
+    )?;
     cfg.output
         .check_destination(inputs.files_read.iter().map(PathBuf::as_path))?;
     cfg.options = cfg.options.outputs(Some(inputs.outputs.clone()));
@@ -266,6 +270,8 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
                 },
                 if i == report.restart {
                     ", kept".to_string()
+                } else if r.agreement.is_nan() {
+                    String::new()
                 } else {
                     format!(", segments agree {:.2} with the kept", r.agreement)
                 }

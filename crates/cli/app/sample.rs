@@ -42,18 +42,25 @@ pub fn run(cfg: Config) -> Result<(), CliError> {
     let samples = (0..cfg.sequences)
         .map(|i| {
             model
-                .sample(cfg.segments, sequence_seed(cfg.seed, i))
+                .sample_segments(cfg.segments, sequence_seed(cfg.seed, i))
                 .map_err(|e| CliError::from_lfm(&format!("sequence {i}"), &e))
         })
         .collect::<Result<Vec<_>, _>>()?;
-    let s = model.emission().segment_len();
-    cfg.output
-        .write(&samples_csv(model.outputs(), &samples, s))?;
+    cfg.output.write(&samples_csv(model.outputs(), &samples))?;
+    let frames: Vec<usize> = samples.iter().map(|(t, _)| t.n_frames()).collect();
+    let (lo, hi) = (
+        frames.iter().copied().min().unwrap_or(0),
+        frames.iter().copied().max().unwrap_or(0),
+    );
     note(format!(
         "sampled {} of {} ({} frames each, outputs {})",
         plural(cfg.sequences, "sequence"),
         plural(cfg.segments, "segment"),
-        cfg.segments * (s - 1) + 1,
+        if lo == hi {
+            lo.to_string()
+        } else {
+            format!("{lo}-{hi}")
+        },
         model.outputs().join(", ")
     ));
     Ok(())

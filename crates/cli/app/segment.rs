@@ -72,13 +72,14 @@ pub fn run(cfg: Config) -> Result<(), CliError> {
                     states: seg.states,
                     log_probability: seg.log_probability,
                     start_frames: seg.start_frames,
+                    end_frames: seg.end_frames,
                     posteriors: post,
                 })
             })
             .collect::<Result<Vec<_>, CliError>>()
     })??;
     let bytes = match cfg.format {
-        Format::Csv => segmentation_csv(&results, model.emission().segment_len(), model.n_states()),
+        Format::Csv => segmentation_csv(&results, model.n_states()),
         Format::Json => segmentation_json(&results),
     };
     cfg.output.write(&bytes)?;

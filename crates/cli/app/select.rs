@@ -136,7 +136,11 @@ fn print_table(s: &lfm_kernel::select::Summary, folds: usize) {
 pub fn run(cfg: Config) -> Result<(), CliError> {
     let start = Instant::now();
     let s = cfg.options.get_segment_len();
-    let inputs = load_inputs(&cfg.files, &cfg.read, s)?;
+    let inputs = load_inputs(
+        &cfg.files,
+        &cfg.read,
+        (s, cfg.options.get_max_segment_len().unwrap_or(s)),
+    )?;
     let read_files = || inputs.files_read.iter().map(PathBuf::as_path);
     cfg.output.check_destination(read_files())?;
     if let Some(t) = &cfg.table {

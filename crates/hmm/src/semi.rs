@@ -282,7 +282,8 @@ fn end_frame(alpha: &RowMatrix) -> Result<usize, HmmError> {
         })
 }
 
-/// `log p(Y)` under the explicit-duration model (module documentation).
+/// `log p(Y)` under the explicit-duration model (module documentation), and the last frame
+/// the segmentations cover.
 ///
 /// # Errors
 /// Shape mismatches ([`HmmError::StateCountMismatch`]), NaN or `+∞` entries
@@ -294,11 +295,11 @@ pub fn semi_log_likelihood(
     log_transition: &RowMatrix,
     log_duration: &RowMatrix,
     table: &SegmentTable,
-) -> Result<f64, HmmError> {
+) -> Result<(f64, usize), HmmError> {
     check(log_initial, log_transition, log_duration, table)?;
     let (alpha, _) = forward(log_initial, log_transition, log_duration, table);
     let e = end_frame(&alpha)?;
-    Ok(lse(alpha.row(e).iter().copied()))
+    Ok((lse(alpha.row(e).iter().copied()), e))
 }
 
 /// Posteriors of segments, first states, transitions, durations and boundaries (module
@@ -595,8 +596,9 @@ mod tests {
             let all = brute_force(&c, want_end);
             let log_z = lse(all.iter().map(|x| x.0));
             assert!((post.log_likelihood - log_z).abs() < 1e-12, "{seed}");
-            let ll = semi_log_likelihood(&c.pi, &c.a, &c.dur, &c.table).unwrap();
+            let (ll, e) = semi_log_likelihood(&c.pi, &c.a, &c.dur, &c.table).unwrap();
             assert!((ll - log_z).abs() < 1e-12);
+            assert_eq!(e, want_end);
             // marginals
             let mut seg = std::collections::HashMap::new();
             let mut init = vec![0.0; k];

@@ -12,7 +12,8 @@
 //!   ([`FitOptions`], [`defaults`]), reports ([`FitReport`], [`ScoreDetails`]) and JSON form,
 //!   the CSV and CMU Acclaim AMC/ASF readers and an atomic writer ([`io`]), predictions of
 //!   every frame with outputs missing ([`HmmLfm::predict_outputs`]), a state's covariance of a
-//!   segment ([`HmmLfm::segment_covariance`]), classification by model likelihoods
+//!   segment ([`HmmLfm::segment_covariance`]), variable-length segments ([`semi`],
+//!   [`FitOptions::segment_lengths`]), classification by model likelihoods
 //!   ([`classify()`]), and its error type [`LfmError`]. Every type its public API uses is re-exported here (the HMM engine's
 //!   [`Termination`], [`FitWarning`], [`FitControl`], [`RowMatrix`], [`Pairwise`],
 //!   [`Posteriors`]), so a program needs this crate alone.
@@ -148,6 +149,7 @@ pub use constraints::{Constraints, ParamPath, Prior, PriorChoice};
 #[cfg(feature = "model")]
 pub use emission::{FirstPoint, InitStrategy, LfmEmission, LfmInit, LfmState, MStepOptions};
 #[cfg(feature = "model")]
+pub use hmm::semi::Segment;
 pub use hmm::{FitControl, FitWarning, HmmError, Pairwise, Posteriors, RowMatrix, Termination};
 #[cfg(feature = "model")]
 pub use lfm_error::LfmError;

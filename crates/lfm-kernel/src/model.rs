@@ -14,6 +14,7 @@ use crate::error::KernelError;
 use crate::lfm_error::LfmError;
 use crate::options::{FitOption, FitOptions, OptionError};
 use crate::params::{LfmParams, NoiseVar};
+use crate::semi::{Durations, SemiFitOptions, SemiLfm};
 use crate::trajectory::Trajectory;
 
 /// The format tag and version of the model JSON.
@@ -218,6 +219,8 @@ pub struct Segmentation {
     pub log_probability: f64,
     /// First frame of every segment (0-based).
     pub start_frames: Vec<usize>,
+    /// Last frame of every segment (0-based, inclusive: the next segment's first).
+    pub end_frames: Vec<usize>,
 }
 
 /// An HMM whose states are latent force models, with its output names and input scale.
@@ -229,6 +232,8 @@ pub struct HmmLfm {
     fit: Option<FitInfo>,
     /// The Dirichlet pseudo-count of π and A the model was fitted with.
     pseudo_count: f64,
+    /// Per-state segment durations (variable-length segments), or `None` (fixed length).
+    durations: Option<Durations>,
 }
 
 /// Values one segment's density covers: `(S−1)·D` in condition mode, `S·D` in joint mode.
@@ -348,6 +353,18 @@ impl HmmLfm {
             priors: options.priors.clone(),
             learn_start: options.learn_start,
         };
+        if let Some(max) = options.get_max_segment_len() {
+            return Self::fit_variable(
+                trajectories,
+                &scaled,
+                options,
+                init,
+                max,
+                outputs,
+                input_scale,
+                &mut observer,
+            );
+        }
         let fitter = BaumWelchParams::new()
             .max_iter(options.max_iter)
             .tol(options.tol)
@@ -398,6 +415,7 @@ impl HmmLfm {
             hmm,
             fit: None,
             pseudo_count: options.pseudo_count,
+            durations: None,
         };
         let log_likelihood = report.log_likelihood + shift;
         let k = report.n_free_params as f64;
@@ -463,6 +481,153 @@ impl HmmLfm {
         ))
     }
 
+    /// [`HmmLfm::fit`] with variable-length segments (`docs/model.md`, *Variable-length
+    /// segments*).
+    #[allow(clippy::too_many_arguments)]
+    fn fit_variable<F, C>(
+        trajectories: &[Trajectory],
+        scaled: &[Trajectory],
+        options: &FitOptions,
+        init: LfmInit,
+        max: usize,
+        outputs: Vec<String>,
+        input_scale: f64,
+        observer: &mut F,
+    ) -> Result<(Self, FitReport), LfmError>
+    where
+        F: FnMut(&FitProgress) -> C,
+        C: FitControl,
+    {
+        let min = options.segment_len;
+        if let Some(t) = trajectories.iter().find(|t| t.n_missing() > 0) {
+            return Err(LfmError::InvalidSpec {
+                what: "data",
+                item: format!("{} missing values", t.n_missing()),
+                reason: "variable-length segments need complete data for now".into(),
+            });
+        }
+        let semi_options = SemiFitOptions {
+            n_states: options.n_states,
+            min,
+            max,
+            init,
+            n_init: options.n_init,
+            max_iter: options.max_iter,
+            tol: options.tol,
+            seed: options.seed,
+            duration_pseudo_count: crate::semi::DURATION_PSEUDO_COUNT,
+        };
+        let d = trajectories[0].n_outputs();
+        let learns_start = options.learn_start;
+        let ln_c = input_scale.ln();
+        // the values of the data: every frame after the first (and the first with a start);
+        // a segmentation covers every frame when the durations allow it
+        let mut shift = 0.0;
+        let mut n_values = 0usize;
+        for t in trajectories {
+            let v = (t.n_frames() - 1 + usize::from(learns_start)) * d;
+            n_values += v;
+            shift -= v as f64 * ln_c;
+        }
+        let (semi, rep) = SemiLfm::fit(scaled, &semi_options, &mut |restart, it, ll, obj| {
+            observer(&FitProgress {
+                restart,
+                iteration: it,
+                log_likelihood: ll + shift,
+                objective: obj + shift,
+                relative_improvement: None,
+            })
+            .stop()
+        })?;
+        let emission = semi.emission.without_m_step_memory();
+        let model = Self::from_parts(
+            outputs,
+            input_scale,
+            semi.initial.clone(),
+            &semi.transition,
+            emission,
+        )?
+        .with_durations(semi.durations.clone())?;
+        // the exact figures of the returned model (a segmentation may end before the last
+        // frame when the durations cannot reach it)
+        let mut log_likelihood = 0.0;
+        let mut n_values_exact = 0usize;
+        let mut n_segments = 0usize;
+        for t in trajectories {
+            let sc = model.score_details(t)?;
+            log_likelihood += sc.log_likelihood;
+            n_values_exact += sc.n_values;
+            n_segments += sc.n_segments;
+        }
+        debug_assert!(n_values_exact <= n_values);
+        let termination = if rep.stopped {
+            Termination::Stopped
+        } else if rep.converged {
+            Termination::Converged
+        } else {
+            Termination::MaxIterations
+        };
+        let w = max - min + 1;
+        let k_states = options.n_states;
+        let n_free = model.hmm.n_free_params() + k_states * (w - 1);
+        let k = n_free as f64;
+        let report = FitReport {
+            termination,
+            iterations: rep.iterations,
+            log_likelihood,
+            log_prior: rep.objective.last().copied().unwrap_or(0.0)
+                - rep.history.last().copied().unwrap_or(0.0),
+            history: rep.history.iter().map(|v| v + shift).collect(),
+            objective_history: rep.objective.iter().map(|v| v + shift).collect(),
+            warnings: Vec::new(),
+            repairs: Vec::new(),
+            restart: rep.restart,
+            restarts: rep
+                .restarts
+                .iter()
+                .map(|r| RestartReport {
+                    termination: if r.converged {
+                        Termination::Converged
+                    } else {
+                        Termination::MaxIterations
+                    },
+                    iterations: r.iterations,
+                    objective: r.objective + shift,
+                    state_weights: r.state_weights.clone(),
+                    repairs: Vec::new(),
+                    rejected_splits: 0,
+                    agreement: f64::NAN,
+                })
+                .collect(),
+            n_free_params: n_free,
+            n_segments,
+            n_values: n_values_exact,
+            n_missing: 0,
+            aic: 2.0 * k - 2.0 * log_likelihood,
+            bic: k * (n_segments.max(1) as f64).ln() - 2.0 * log_likelihood,
+        };
+        let fit = FitInfo {
+            log_likelihood,
+            n_values: Some(n_values_exact),
+            n_missing: 0,
+            iterations: report.iterations,
+            termination: report.termination,
+            history: report.history.clone(),
+            seed: options.seed,
+            aic: report.aic,
+            bic: report.bic,
+            units: "data".into(),
+        };
+        Ok((
+            Self {
+                fit: Some(fit),
+                pseudo_count: options.pseudo_count,
+                ..model
+            },
+            report,
+        ))
+    }
+
     /// Builds a model from its parts (values in model units).
     ///
     /// # Errors
@@ -496,6 +661,7 @@ impl HmmLfm {
             hmm,
             fit: None,
             pseudo_count: 0.0,
+            durations: None,
         })
     }
 
@@ -552,8 +718,104 @@ impl HmmLfm {
 
     fn to_model_units(&self, t: &Trajectory) -> Result<Trajectory, LfmError> {
         let d = self.emission().n_outputs();
-        check_trajectories(std::slice::from_ref(t), d, self.emission().segment_len())?;
+        let s = self
+            .durations
+            .as_ref()
+            .map_or(self.emission().segment_len(), |x| x.min);
+        if self.durations.is_some() && self.emission().first_point() != FirstPoint::Condition {
+            return Err(OptionError::new(
+                FitOption::FirstPoint,
+                self.emission().first_point(),
+                "condition with variable-length segments",
+            )
+            .into());
+        }
+        check_trajectories(std::slice::from_ref(t), d, s)?;
         Ok(t.scaled(1.0 / self.input_scale))
+    }
+
+    /// The segment durations of a model with variable-length segments (`None`: fixed).
+    pub fn durations(&self) -> Option<&Durations> {
+        self.durations.as_ref()
+    }
+
+    /// The same model with variable-length segments of the given durations (`docs/model.md`,
+    /// *Variable-length segments*): the longest must be the emission's segment length.
+    ///
+    /// # Errors
+    /// [`LfmError::InvalidModel`] for durations that do not fit the model (another number of
+    /// states, a longest segment other than the sample locations', probabilities that are
+    /// negative or do not sum to 1, joint mode).
+    pub fn with_durations(mut self, durations: Durations) -> Result<Self, LfmError> {
+        let bad = |reason: String| LfmError::InvalidModel {
+            field: "states[].duration".into(),
+            reason,
+        };
+        let em = self.emission();
+        if durations.max != em.segment_len() || durations.min < 2 || durations.min > durations.max {
+            return Err(bad(format!(
+                "min {} and max {}; expected 2 <= min <= max = {} (the sample locations)",
+                durations.min,
+                durations.max,
+                em.segment_len()
+            )));
+        }
+        if durations.pmf.len() != self.n_states() {
+            return Err(bad(format!(
+                "{} distributions for {} states",
+                durations.pmf.len(),
+                self.n_states()
+            )));
+        }
+        let w = durations.max - durations.min + 1;
+        for (k, row) in durations.pmf.iter().enumerate() {
+            let sum: f64 = row.iter().sum();
+            if row.len() != w
+                || row.iter().any(|p| !(p.is_finite() && *p >= 0.0))
+                || (sum - 1.0).abs() > 1e-9
+            {
+                return Err(bad(format!(
+                    "state {k}: {} probabilities summing to {sum}; expected {w} in [0, 1] \
+                     summing to 1",
+                    row.len()
+                )));
+            }
+        }
+        if em.first_point() != FirstPoint::Condition {
+            return Err(bad("variable-length segments need condition mode".into()));
+        }
+        self.durations = (durations.min < durations.max).then_some(durations);
+        Ok(self)
+    }
+
+    /// The explicit-duration view of the model (variable-length segments only).
+    fn semi(&self) -> Option<SemiLfm> {
+        let d = self.durations.as_ref()?;
+        Some(SemiLfm {
+            initial: self.hmm.initial_probs().to_vec(),
+            transition: self.hmm.transition_matrix().to_rows(),
+            durations: d.clone(),
+            emission: self.emission().clone(),
+        })
+    }
+
+    /// The values a variable-length segmentation ending at `end` covers: every frame after
+    /// the first, and the first under a learned start.
+    fn semi_values(&self, end: usize) -> usize {
+        let em = self.emission();
+        (end + usize::from(em.has_start())) * em.n_outputs()
+    }
+
+    /// [`LfmError::InvalidOption`] for a call that needs fixed-length segments.
+    pub(crate) fn fixed_only(&self, what: &str) -> Result<(), LfmError> {
+        match &self.durations {
+            None => Ok(()),
+            Some(d) => Err(LfmError::InvalidSpec {
+                what: "model",
+                item: format!("with segments of {}-{} frames", d.min, d.max),
+                reason: format!("{what} need fixed-length segments in this version"),
+            }),
+        }
     }
 
     /// Values one segment's density covers in this model's first-point mode.
@@ -572,6 +834,7 @@ impl HmmLfm {
     /// # Errors
     /// A trajectory of the wrong width or shorter than one segment.
     pub fn emission_log_densities(&self, t: &Trajectory) -> Result<RowMatrix, LfmError> {
+        self.fixed_only("per-segment emission densities")?;
         let per_value = self.log_jacobian_per_value();
         let model = self.to_model_units(t)?;
         let mut m = self.hmm.log_likelihoods(&model)?;
@@ -595,15 +858,31 @@ impl HmmLfm {
     /// As [`HmmLfm::emission_log_densities`].
     pub fn segment(&self, t: &Trajectory) -> Result<Segmentation, LfmError> {
         let model = self.to_model_units(t)?;
+        if let Some(semi) = self.semi() {
+            let path = semi.segment(&model)?;
+            let end = path.segments.last().map_or(0, |x| x.start + x.frames - 1);
+            return Ok(Segmentation {
+                log_probability: path.log_probability
+                    + self.semi_values(end) as f64 * self.log_jacobian_per_value(),
+                states: path.segments.iter().map(|x| x.state).collect(),
+                start_frames: path.segments.iter().map(|x| x.start).collect(),
+                end_frames: path
+                    .segments
+                    .iter()
+                    .map(|x| x.start + x.frames - 1)
+                    .collect(),
+            });
+        }
         let v = self.hmm.viterbi(&model)?;
         let s = self.emission().segment_len();
-        let start_frames = (0..v.states.len())
+        let start_frames: Vec<usize> = (0..v.states.len())
             .map(|n| Trajectory::segment_start(n, s))
             .collect();
         let n_values: usize = self.emission().segment_values(&model).iter().sum();
         Ok(Segmentation {
             log_probability: v.log_probability + n_values as f64 * self.log_jacobian_per_value(),
             states: v.states,
+            end_frames: start_frames.iter().map(|b| b + s - 1).collect(),
             start_frames,
         })
     }
@@ -613,6 +892,7 @@ impl HmmLfm {
     /// # Errors
     /// As [`HmmLfm::emission_log_densities`].
     pub fn posteriors(&self, t: &Trajectory) -> Result<RowMatrix, LfmError> {
+        self.fixed_only("per-segment posteriors")?;
         Ok(self
             .hmm
             .posteriors(&self.to_model_units(t)?, Pairwise::None)?
@@ -628,6 +908,7 @@ impl HmmLfm {
         t: &Trajectory,
         pairwise: Pairwise,
     ) -> Result<hmm::Posteriors, LfmError> {
+        self.fixed_only("per-segment posteriors")?;
         Ok(self.hmm.posteriors(&self.to_model_units(t)?, pairwise)?)
     }
 
@@ -637,6 +918,10 @@ impl HmmLfm {
     /// As [`HmmLfm::emission_log_densities`].
     pub fn score(&self, t: &Trajectory) -> Result<f64, LfmError> {
         let model = self.to_model_units(t)?;
+        if let Some(semi) = self.semi() {
+            let (ll, end) = semi.score(&model)?;
+            return Ok(ll + self.semi_values(end) as f64 * self.log_jacobian_per_value());
+        }
         let n_values: usize = self.emission().segment_values(&model).iter().sum();
         Ok(self.hmm.score(&model)? + n_values as f64 * self.log_jacobian_per_value())
     }
@@ -649,6 +934,19 @@ impl HmmLfm {
     pub fn score_details(&self, t: &Trajectory) -> Result<ScoreDetails, LfmError> {
         let model = self.to_model_units(t)?;
         let em = self.emission();
+        if let Some(semi) = self.semi() {
+            // segments: those of the Viterbi path; no per-segment figures (the segmentation
+            // is uncertain)
+            let (ll, end) = semi.score(&model)?;
+            let n_values = self.semi_values(end);
+            return Ok(ScoreDetails {
+                log_likelihood: ll + n_values as f64 * self.log_jacobian_per_value(),
+                n_segments: semi.segment(&model)?.segments.len(),
+                n_frames: n_values / em.n_outputs(),
+                n_values,
+                per_segment: Vec::new(),
+            });
+        }
         let n_segments = model.n_segments(em.segment_len());
         let per_value = self.log_jacobian_per_value();
         let values = em.segment_values(&model);
@@ -684,8 +982,40 @@ impl HmmLfm {
         if n_segments == 0 {
             return Err(OptionError::new(FitOption::Segments, 0, "a whole number >= 1").into());
         }
+        let (t, segments) = self.sample_segments(n_segments, seed)?;
+        Ok((t, segments.iter().map(|x| x.state).collect()))
+    }
+
+    /// [`HmmLfm::sample`] with every segment's first frame and number of frames (drawn from
+    /// its state's durations with variable-length segments).
+    ///
+    /// # Errors
+    /// As [`HmmLfm::sample`].
+    pub fn sample_segments(
+        &self,
+        n_segments: usize,
+        seed: u64,
+    ) -> Result<(Trajectory, Vec<hmm::semi::Segment>), LfmError> {
+        if n_segments == 0 {
+            return Err(OptionError::new(FitOption::Segments, 0, "a whole number >= 1").into());
+        }
+        if let Some(semi) = self.semi() {
+            let (t, segs) = semi.sample(n_segments, seed)?;
+            return Ok((t.scaled(self.input_scale), segs));
+        }
         let s = self.hmm.sample_seeded(n_segments, seed)?;
-        Ok((s.sequence.scaled(self.input_scale), s.states))
+        let len = self.emission().segment_len();
+        let segments = s
+            .states
+            .iter()
+            .enumerate()
+            .map(|(n, &state)| hmm::semi::Segment {
+                start: n * (len - 1),
+                frames: len,
+                state,
+            })
+            .collect();
+        Ok((s.sequence.scaled(self.input_scale), segments))
     }
 
     /// Predictive mean and variance of the noise-free outputs at `times` (each in
@@ -790,6 +1120,18 @@ impl HmmLfm {
                         duration: None,
                     }
                 })
+                .enumerate()
+                .map(|(k, mut st)| {
+                    st.duration = self.durations.as_ref().map(|d| {
+                        serde_json::json!({
+                            "family": "categorical",
+                            "min": d.min,
+                            "max": d.max,
+                            "pmf": d.pmf[k],
+                        })
+                    });
+                    st
+                })
                 .collect(),
             start: em
                 .has_start()
@@ -861,9 +1203,7 @@ impl HmmLfm {
             reserved("priors", file.priors.is_some())?;
             reserved("constraints", file.constraints.is_some())?;
         }
-        for (i, st) in file.states.iter().enumerate() {
-            reserved(&format!("states[{i}].duration"), st.duration.is_some())?;
-        }
+        let durations = read_durations(&file.states, file.sample_locations.len(), &bad)?;
         let k = file.states.len();
         if k == 0 {
             return Err(bad(
@@ -1027,14 +1367,102 @@ impl HmmLfm {
         {
             f.units = "model".into();
         }
-        Ok(Self {
+        let model = Self {
             outputs: file.outputs,
             input_scale: file.input_scale,
             hmm,
             fit,
             pseudo_count,
-        })
+            durations: None,
+        };
+        match durations {
+            None => Ok(model),
+            Some(d) => model
+                .with_durations(d)
+                .map_err(|e| bad("states[].duration".into(), e.to_string())),
+        }
     }
+}
+
+/// The states' `duration` objects (`docs/format.md`): all or none, the same `min` and `max`
+/// (`max` = the number of sample locations), family `categorical` (`pmf`, one probability
+/// per duration) or `uniform`.
+fn read_durations(
+    states: &[StateFile],
+    n_locations: usize,
+    bad: &dyn Fn(String, String) -> LfmError,
+) -> Result<Option<Durations>, LfmError> {
+    if states.iter().all(|s| s.duration.is_none()) {
+        return Ok(None);
+    }
+    let mut min_max = None;
+    let mut pmf = Vec::with_capacity(states.len());
+    for (i, st) in states.iter().enumerate() {
+        let field = format!("states[{i}].duration");
+        let Some(v) = &st.duration else {
+            return Err(bad(
+                field,
+                "missing; every state or none has a duration".into(),
+            ));
+        };
+        let obj = v
+            .as_object()
+            .ok_or_else(|| bad(field.clone(), "expected an object".into()))?;
+        let get_usize = |name: &str| -> Result<usize, LfmError> {
+            obj.get(name)
+                .and_then(serde_json::Value::as_u64)
+                .map(|x| x as usize)
+                .ok_or_else(|| bad(format!("{field}.{name}"), "expected a whole number".into()))
+        };
+        let (min, max) = (get_usize("min")?, get_usize("max")?);
+        if min < 2 || max < min || max != n_locations {
+            return Err(bad(
+                field,
+                format!(
+                    "min {min}, max {max}; expected 2 <= min <= max = {n_locations} (the \
+                     sample locations)"
+                ),
+            ));
+        }
+        if min_max.is_some_and(|m| m != (min, max)) {
+            return Err(bad(field, "every state needs the same min and max".into()));
+        }
+        min_max = Some((min, max));
+        let w = max - min + 1;
+        let family = obj.get("family").and_then(serde_json::Value::as_str);
+        let row: Vec<f64> = match family {
+            Some("categorical") => {
+                let p = obj
+                    .get("pmf")
+                    .and_then(serde_json::Value::as_array)
+                    .ok_or_else(|| bad(format!("{field}.pmf"), "expected an array".into()))?;
+                p.iter()
+                    .map(|x| {
+                        x.as_f64()
+                            .ok_or_else(|| bad(format!("{field}.pmf"), "expected numbers".into()))
+                    })
+                    .collect::<Result<_, _>>()?
+            }
+            Some("uniform") => vec![1.0 / w as f64; w],
+            other => {
+                return Err(bad(
+                    format!("{field}.family"),
+                    format!(
+                        "{}; this build reads \"categorical\" and \"uniform\"",
+                        other.map_or("missing".to_string(), |f| format!("{f:?}"))
+                    ),
+                ));
+            }
+        };
+        for key in obj.keys() {
+            if !["family", "min", "max", "pmf"].contains(&key.as_str()) {
+                return Err(bad(format!("{field}.{key}"), "unknown field".into()));
+            }
+        }
+        pmf.push(row);
+    }
+    let (min, max) = min_max.expect("at least one state");
+    Ok(Some(Durations { min, max, pmf }))
 }
 
 /// The model-file field an engine validation error is about, and the reason.

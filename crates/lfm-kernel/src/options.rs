@@ -67,6 +67,8 @@ pub enum FitOption {
     SegmentLen,
     /// `times` / `--times`.
     Times,
+    /// `first_point` / `--first-point`.
+    FirstPoint,
     /// `scale` / `--scale`.
     Scale,
     /// `n_init` / `--n-init`.
@@ -125,6 +127,7 @@ impl FitOption {
             Self::NForces => "n_forces",
             Self::SegmentLen => "segment_len",
             Self::Times | Self::PredictTimes => "times",
+            Self::FirstPoint => "first_point",
             Self::Scale => "scale",
             Self::NInit => "n_init",
             Self::MaxIter => "max_iter",
@@ -159,6 +162,7 @@ impl FitOption {
             Self::NForces => "--forces",
             Self::SegmentLen => "--segment-len",
             Self::Times => "--times",
+            Self::FirstPoint => "--first-point",
             Self::Scale => "--scale",
             Self::NInit => "--n-init",
             Self::MaxIter => "--max-iter",
@@ -247,6 +251,7 @@ pub struct FitOptions {
     pub(crate) n_states: usize,
     pub(crate) n_forces: usize,
     pub(crate) segment_len: usize,
+    pub(crate) max_segment_len: Option<usize>,
     pub(crate) times: (f64, f64),
     pub(crate) first_point: FirstPoint,
     pub(crate) scale: crate::model::Scale,
@@ -272,6 +277,7 @@ impl Default for FitOptions {
             n_states: defaults::N_STATES,
             n_forces: defaults::N_FORCES,
             segment_len: defaults::SEGMENT_LEN,
+            max_segment_len: None,
             times: defaults::TIMES,
             first_point: defaults::FIRST_POINT,
             scale: defaults::SCALE,
@@ -387,9 +393,25 @@ impl FitOptions {
     pub fn get_n_forces(&self) -> usize {
         self.n_forces
     }
-    /// Segment length.
+    /// Segment length (the shortest, with variable-length segments).
     pub fn get_segment_len(&self) -> usize {
         self.segment_len
+    }
+    /// The longest segment (frames), with variable-length segments
+    /// ([`FitOptions::segment_lengths`]); `None` for fixed-length segments.
+    pub fn get_max_segment_len(&self) -> Option<usize> {
+        self.max_segment_len.filter(|&m| m != self.segment_len)
+    }
+
+    /// Variable-length segments of `min … max` frames (`docs/model.md`, *Variable-length
+    /// segments*); `min == max` is the fixed-length model of that length, exactly. The sample
+    /// locations span the longest segment: `max` of them from the first to the last time, and
+    /// a `d`-frame segment uses the first `d`.
+    #[must_use]
+    pub fn segment_lengths(mut self, min: usize, max: usize) -> Self {
+        self.segment_len = min;
+        self.max_segment_len = Some(max);
+        self
     }
     /// First and last sample location.
     pub fn get_times(&self) -> (f64, f64) {
@@ -460,9 +482,10 @@ impl FitOptions {
         self.outputs.as_deref()
     }
 
-    /// The sample locations `χ = linspace(first, last, S)`.
+    /// The sample locations `χ = linspace(first, last, S)` (`S` the longest segment).
     pub fn sample_locations(&self) -> Vec<f64> {
-        crate::model::linspace(self.times.0, self.times.1, self.segment_len)
+        let s = self.max_segment_len.unwrap_or(self.segment_len);
+        crate::model::linspace(self.times.0, self.times.1, s)
     }
 
     /// Validates every option; the first one out of range is named in the error.
@@ -491,6 +514,25 @@ impl FitOptions {
         at_least(FitOption::NStates, self.n_states, 1)?;
         at_least(FitOption::NForces, self.n_forces, 1)?;
         at_least(FitOption::SegmentLen, self.segment_len, 2)?;
+        if let Some(max) = self.max_segment_len {
+            if max < self.segment_len {
+                return Err(OptionError::new(
+                    FitOption::SegmentLen,
+                    format!("{}:{max}", self.segment_len),
+                    "MIN:MAX with 2 <= MIN <= MAX",
+                )
+                .into());
+            }
+            if max != self.segment_len && self.first_point != FirstPoint::Condition {
+                return Err(OptionError::new(
+                    FitOption::FirstPoint,
+                    self.first_point,
+                    "condition with variable-length segments (a joint-mode density of a \
+                     segmentation would count its boundary frames twice)",
+                )
+                .into());
+            }
+        }
         let (t0, t1) = self.times;
         if !(t0 >= 0.0 && t1 > t0 && t1.is_finite()) {
             return Err(OptionError::new(

@@ -177,6 +177,7 @@ impl HmmLfm {
         t: &Trajectory,
         missing: &[usize],
     ) -> Result<OutputPrediction, LfmError> {
+        self.fixed_only("predictions")?;
         let em = self.emission();
         let (d, s) = (em.n_outputs(), em.segment_len());
         check_outputs(missing, d, FitOption::Missing, "missing", true)?;

@@ -39,6 +39,10 @@ use crate::trajectory::Trajectory;
 
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
 
+/// The pseudo-count added to every duration's expected count in the M-step: a weak
+/// Dirichlet prior that keeps durations never seen in a fit possible.
+pub const DURATION_PSEUDO_COUNT: f64 = 0.1;
+
 /// Per-state segment durations: a categorical distribution on `min … max` frames.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Durations {
@@ -107,6 +111,19 @@ pub struct SemiLfm {
     pub emission: LfmEmission,
 }
 
+/// One restart of [`SemiLfm::fit`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct SemiRestart {
+    /// Its final objective (model units).
+    pub objective: f64,
+    /// Its EM iterations.
+    pub iterations: usize,
+    /// Whether it converged.
+    pub converged: bool,
+    /// Expected number of segments per state at its last evaluation.
+    pub state_weights: Vec<f64>,
+}
+
 /// The result of [`SemiLfm::fit`].
 #[derive(Debug, Clone)]
 pub struct SemiFitReport {
@@ -121,6 +138,12 @@ pub struct SemiFitReport {
     pub converged: bool,
     /// Index of the kept restart.
     pub restart: usize,
+    /// Every restart, in order.
+    pub restarts: Vec<SemiRestart>,
+    /// Whether the observer stopped the fit.
+    pub stopped: bool,
+    /// Expected number of segments per state at the last evaluation.
+    pub state_weights: Vec<f64>,
 }
 
 /// Settings of [`SemiLfm::fit`].
@@ -232,11 +255,11 @@ impl SemiLfm {
         Ok(table)
     }
 
-    /// `log p(Y)` (model units).
+    /// `log p(Y)` (model units) and the last frame the segmentations cover.
     ///
     /// # Errors
     /// As [`SemiLfm::segment_table`], and the engine's errors.
-    pub fn score(&self, t: &Trajectory) -> Result<f64, LfmError> {
+    pub fn score(&self, t: &Trajectory) -> Result<(f64, usize), LfmError> {
         let table = self.segment_table(t)?;
         Ok(hmm::semi::semi_log_likelihood(
             &self.log_initial(),
@@ -326,17 +349,29 @@ impl SemiLfm {
     }
 
     /// Fits by EM (module documentation) from `options.n_init` restarts, keeping the best.
+    /// `observer(restart, iteration, log-likelihood, objective)` sees every evaluation and
+    /// returns `true` to stop (the best model so far is returned).
     ///
     /// # Errors
     /// Initialisation and engine errors.
     pub fn fit(
         trajectories: &[Trajectory],
         options: &SemiFitOptions,
+        observer: &mut dyn FnMut(usize, usize, f64, f64) -> bool,
     ) -> Result<(Self, SemiFitReport), LfmError> {
         let mut best: Option<(Self, SemiFitReport)> = None;
+        let mut restarts = Vec::new();
+        let mut stopped = false;
         for restart in 0..options.n_init.max(1) {
-            let (m, mut rep) = Self::fit_once(trajectories, options, restart)?;
+            let (m, mut rep) = Self::fit_once(trajectories, options, restart, observer)?;
             rep.restart = restart;
+            restarts.push(SemiRestart {
+                objective: *rep.objective.last().expect("one evaluation"),
+                iterations: rep.iterations,
+                converged: rep.converged,
+                state_weights: rep.state_weights.clone(),
+            });
+            stopped = rep.stopped;
             let better = match &best {
                 None => true,
                 Some((_, b)) => rep.objective.last() > b.objective.last(),
@@ -344,14 +379,21 @@ impl SemiLfm {
             if better {
                 best = Some((m, rep));
             }
+            if stopped {
+                break;
+            }
         }
-        Ok(best.expect("at least one restart"))
+        let (m, mut rep) = best.expect("at least one restart");
+        rep.restarts = restarts;
+        rep.stopped = stopped;
+        Ok((m, rep))
     }
 
     fn fit_once(
         trajectories: &[Trajectory],
         options: &SemiFitOptions,
         restart: usize,
+        observer: &mut dyn FnMut(usize, usize, f64, f64) -> bool,
     ) -> Result<(Self, SemiFitReport), LfmError> {
         let k = options.n_states;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
@@ -381,9 +423,12 @@ impl SemiLfm {
         let mut history = Vec::new();
         let mut objective: Vec<f64> = Vec::new();
         let mut converged = false;
+        let mut stopped = false;
         let mut iterations = 0;
+        let mut state_weights;
         loop {
             let (ll, stats) = model.e_step(trajectories)?;
+            state_weights = stats.lfm.weights.clone();
             let obj = ll
                 + model.emission.log_prior()
                 + options.duration_pseudo_count
@@ -397,6 +442,10 @@ impl SemiLfm {
             history.push(ll);
             let last = objective.last().copied();
             objective.push(obj);
+            if observer(restart, iterations, ll, obj) {
+                stopped = true;
+                break;
+            }
             if let Some(last) = last {
                 let rel = (obj - last) / f64::abs(last).max(1e-300);
                 if rel.abs() < options.tol {
@@ -418,6 +467,9 @@ impl SemiLfm {
                 iterations,
                 converged,
                 restart,
+                restarts: Vec::new(),
+                stopped,
+                state_weights,
             },
         ))
     }

@@ -90,7 +90,8 @@ fn one_duration_is_the_fixed_length_model() {
     m.initial = truth.hmm().initial_probs().to_vec();
     m.transition = truth.hmm().transition_matrix().to_rows();
     let (t, states) = truth.sample(7, 5).unwrap();
-    let semi = m.score(&t).unwrap();
+    let (semi, end) = m.score(&t).unwrap();
+    assert_eq!(end, t.n_frames() - 1);
     let fixed = truth.score(&t).unwrap();
     assert!(
         (semi - fixed).abs() < 1e-9 * fixed.abs(),
@@ -153,7 +154,7 @@ fn em_recovers_a_variable_duration_model_from_scratch() {
         duration_pseudo_count: 0.1,
     };
     let t0 = std::time::Instant::now();
-    let (fitted, report) = SemiLfm::fit(&train, &options).unwrap();
+    let (fitted, report) = SemiLfm::fit(&train, &options, &mut |_, _, _, _| false).unwrap();
     eprintln!(
         "fit: {} iterations, converged {}, {:.1} s, log-likelihood {:.1}",
         report.iterations,
@@ -207,4 +208,77 @@ fn em_recovers_a_variable_duration_model_from_scratch() {
         let m = means[perm[k]];
         assert!((m - c).abs() < 3.0, "state {k}: mean duration {m} vs {c}");
     }
+}
+
+/// The model type users call: `FitOptions::segment_lengths` fits variable-length segments;
+/// the model segments with start and end frames, scores in the data's units, saves and loads
+/// with its durations; `segment_lengths(S, S)` is the fixed-length fit, to the bit.
+#[test]
+fn hmm_lfm_fits_segments_scores_and_saves_variable_lengths() {
+    use lfm_kernel::{FitOptions, HmmLfm, Scale};
+    let (min, max) = (6, 14);
+    let truth = model(min, max, false);
+    let train: Vec<Trajectory> = (0..4)
+        .map(|i| truth.sample(10, 40 + i).unwrap().0)
+        .collect();
+    let opts = FitOptions::new()
+        .segment_lengths(min, max)
+        .times((0.1, 0.1 + 5.0 / 19.0 * (max - 1) as f64))
+        .n_init(1)
+        .max_iter(15)
+        .scale(Scale::Value(2.0))
+        .seed(4);
+    let (m, report) = HmmLfm::fit(&train, &opts, |_| {}).unwrap();
+    let d = m.durations().expect("variable-length model");
+    assert_eq!((d.min, d.max), (min, max));
+    assert_eq!(m.emission().segment_len(), max);
+    assert!(
+        report
+            .objective_history
+            .windows(2)
+            .all(|w| w[1] >= w[0] - 1e-8 * w[0].abs())
+    );
+    // the reported log-likelihood is the sum of the scores, in the data's units
+    let total: f64 = train.iter().map(|t| m.score(t).unwrap()).sum();
+    assert!((total - report.log_likelihood).abs() < 1e-8 * total.abs());
+    let t = &train[0];
+    let seg = m.segment(t).unwrap();
+    assert_eq!(seg.start_frames[0], 0);
+    assert_eq!(*seg.end_frames.last().unwrap(), t.n_frames() - 1);
+    for i in 0..seg.states.len() {
+        let frames = seg.end_frames[i] + 1 - seg.start_frames[i];
+        assert!((min..=max).contains(&frames));
+        if i > 0 {
+            assert_eq!(seg.start_frames[i], seg.end_frames[i - 1]);
+        }
+    }
+    let details = m.score_details(t).unwrap();
+    // every frame after the first, and the first under the learned start (on by default)
+    assert_eq!(details.n_values, t.n_frames() * 4);
+    let json = lfm_kernel::io::model_json(&m);
+    assert!(json.contains("\"family\": \"categorical\""));
+    let again = lfm_kernel::io::parse_model("m.json", json.as_bytes()).unwrap();
+    assert_eq!(again.score(t).unwrap(), m.score(t).unwrap());
+    assert_eq!(again.segment(t).unwrap(), seg);
+    assert!(m.posteriors(t).is_err() && m.predict_outputs(t, &[]).is_err());
+    let (sampled, segs) = m.sample_segments(5, 1).unwrap();
+    assert_eq!(
+        sampled.n_frames(),
+        segs.last().map(|x| x.start + x.frames).unwrap()
+    );
+
+    // one length: the fixed-length fit exactly
+    let fixed = FitOptions::new()
+        .segment_len(8)
+        .n_init(1)
+        .max_iter(3)
+        .seed(2);
+    let same = fixed.clone().segment_lengths(8, 8);
+    let (a, _) = HmmLfm::fit(&train, &fixed, |_| {}).unwrap();
+    let (b, _) = HmmLfm::fit(&train, &same, |_| {}).unwrap();
+    assert!(b.durations().is_none());
+    assert_eq!(
+        lfm_kernel::io::model_json(&a),
+        lfm_kernel::io::model_json(&b)
+    );
 }
