@@ -26,7 +26,8 @@ type Sample<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<i64>>);
 struct Settings {
     n_states: usize,
     n_forces: usize,
-    segment_len: usize,
+    /// The shortest and longest segment (equal: fixed-length segments).
+    segment_len: (usize, usize),
     times: (f64, f64),
     first_point: FirstPoint,
     scale: Scale,
@@ -50,7 +51,7 @@ impl Settings {
         FitOptions::new()
             .n_states(self.n_states)
             .n_forces(self.n_forces)
-            .segment_len(self.segment_len)
+            .segment_lengths(self.segment_len.0, self.segment_len.1)
             .times(self.times)
             .first_point(self.first_point)
             .scale(self.scale)
@@ -74,7 +75,7 @@ impl Settings {
         Self {
             n_states: model.n_states(),
             n_forces: em.n_forces(),
-            segment_len: em.segment_len(),
+            segment_len: shortest_longest(model),
             times: (chi[0], chi[chi.len() - 1]),
             first_point: em.first_point(),
             scale: Scale::MaxAbs,
@@ -212,6 +213,56 @@ fn prior_of(obj: &Bound<'_, PyAny>) -> Result<PriorChoice> {
 /// shared by two segments to the later one, trailing frames to the last.
 fn frame_segment(frame: usize, n_segments: usize, segment_len: usize) -> usize {
     (frame / (segment_len - 1)).min(n_segments - 1)
+}
+
+/// The segment of every frame of a trajectory of `n_frames` frames given the segments' first
+/// frames: a frame shared by two segments to the later one, trailing frames to the last.
+fn frame_segments(start_frames: &[usize], n_frames: usize) -> Vec<usize> {
+    let mut out = Vec::with_capacity(n_frames);
+    let mut seg = 0;
+    for f in 0..n_frames {
+        while seg + 1 < start_frames.len() && start_frames[seg + 1] <= f {
+            seg += 1;
+        }
+        out.push(seg);
+    }
+    out
+}
+
+/// The shortest and longest segment of a model (equal for fixed-length segments).
+pub(crate) fn shortest_longest(model: &HmmLfm) -> (usize, usize) {
+    let s = model.emission().segment_len();
+    model.durations().map_or((s, s), |d| (d.min, d.max))
+}
+
+/// `segment_len` as Python sees it: an int, or `(min, max)` for variable-length segments.
+fn segment_len_object<'py>(py: Python<'py>, (a, b): (usize, usize)) -> PyResult<Bound<'py, PyAny>> {
+    if a == b {
+        Ok(a.into_pyobject(py)?.into_any())
+    } else {
+        Ok((a, b).into_pyobject(py)?.into_any())
+    }
+}
+
+/// `segment_len`: an int `S`, or a pair `(min, max)` of ints.
+fn segment_len_of(obj: &Bound<'_, PyAny>) -> Result<(usize, usize)> {
+    let pair =
+        obj.is_instance_of::<pyo3::types::PyTuple>() || obj.is_instance_of::<pyo3::types::PyList>();
+    if !pair {
+        let v = count(obj, "segment_len", 0)?;
+        return Ok((v, v));
+    }
+    let items: Vec<Bound<'_, PyAny>> = obj.try_iter()?.collect::<PyResult<_>>()?;
+    if items.len() != 2 {
+        return Err(Error::invalid(format!(
+            "segment_len must be an int S or a pair (min, max), got {} items",
+            items.len()
+        )));
+    }
+    Ok((
+        count(&items[0], "segment_len[0]", 0)?,
+        count(&items[1], "segment_len[1]", 0)?,
+    ))
 }
 
 /// hmmlearn's `X, lengths`, or a list of arrays, as trajectories. `X` a (T, D) array is one
@@ -584,7 +635,9 @@ fn write_atomic(path: &Path, text: &str) -> Result<()> {
 /// - ``n_states``: number of hidden states K (primitives).
 /// - ``n_forces``: latent forces Q per state.
 /// - ``segment_len``: frames per segment S; consecutive segments share one frame, so a
-///   trajectory of T frames has N = (T - 1) // (S - 1) segments.
+///   trajectory of T frames has N = (T - 1) // (S - 1) segments. A pair ``(min, max)`` asks
+///   for variable-length segments whose durations each state learns (``times`` then spans
+///   the longest; ``segmentation`` gives the boundaries, ``durations`` the distributions).
 /// - ``times``: the first and last within-segment sample location; χ = linspace(first, last,
 ///   S).
 /// - ``first_point``: ``"condition"`` (density of a segment given its first sample) or
@@ -669,7 +722,7 @@ impl PyHmmLfm {
             name,
             lengths,
             Some((model.emission().n_outputs(), like.as_str())),
-            model.emission().segment_len(),
+            shortest_longest(model).0,
         )?
         .0)
     }
@@ -690,7 +743,7 @@ impl PyHmmLfm {
                 "Y",
                 None,
                 Some((m.emission().n_outputs(), like.as_str())),
-                m.emission().segment_len(),
+                shortest_longest(&m).0,
             )?
         };
         if listed {
@@ -801,9 +854,10 @@ impl PyHmmLfm {
             n_states,
             n_forces: given(n_forces)
                 .map_or(Ok(default.get_n_forces()), |x| count(&x, "n_forces", 0))?,
-            segment_len: given(segment_len).map_or(Ok(default.get_segment_len()), |x| {
-                count(&x, "segment_len", 0)
-            })?,
+            segment_len: given(segment_len).map_or(
+                Ok((default.get_segment_len(), default.get_segment_len())),
+                |x| segment_len_of(&x),
+            )?,
             times: given(times).map_or(Ok(default.get_times()), |x| times_of(&x))?,
             first_point: given(first_point)
                 .map_or(Ok(default.get_first_point()), |x| first_point_of(&x))?,
@@ -881,7 +935,7 @@ impl PyHmmLfm {
     ) -> Result<Bound<'py, Self>> {
         let py = slf.py();
         let me = slf.get();
-        let (trajs, _) = sequences_of(X, "X", lengths, None, me.settings.segment_len)?;
+        let (trajs, _) = sequences_of(X, "X", lengths, None, me.settings.segment_len.0)?;
         if let Some(o) = &me.settings.outputs
             && o.len() != trajs[0].n_outputs()
         {
@@ -1045,7 +1099,13 @@ impl PyHmmLfm {
                 } else {
                     let v = m.segment(t)?;
                     total += v.log_probability;
-                    v.states
+                    // frames by the path's own boundaries (variable-length segments)
+                    states.extend(
+                        frame_segments(&v.start_frames, t.n_frames())
+                            .into_iter()
+                            .map(|n| v.states[n] as i64),
+                    );
+                    continue;
                 };
                 states.extend(
                     (0..t.n_frames())
@@ -1067,6 +1127,30 @@ impl PyHmmLfm {
             let seg = py.detach(|| m.segment(t))?;
             let states: Vec<i64> = seg.states.iter().map(|&s| s as i64).collect();
             Ok(PyArray1::from_vec(py, states).into_any())
+        })
+    }
+
+    /// The Viterbi segmentation of a (T, D) trajectory with its boundaries: a dict with
+    /// ``states``, ``start_frames`` and ``end_frames`` (int64 arrays, one entry per segment;
+    /// frames 0-based, a segment's last frame is the next one's first; with variable-length
+    /// segments they follow the data) and ``log_probability`` (of the path, the data's units).
+    /// A list of trajectories gives a list of dicts.
+    #[pyo3(signature = (Y))]
+    #[allow(non_snake_case)]
+    fn segmentation<'py>(
+        &self,
+        py: Python<'py>,
+        Y: &Bound<'py, PyAny>,
+    ) -> Result<Bound<'py, PyAny>> {
+        self.each(py, Y, |py, m, t| {
+            let seg = py.detach(|| m.segment(t))?;
+            let ints = |v: &[usize]| PyArray1::from_vec(py, v.iter().map(|&x| x as i64).collect());
+            let d = PyDict::new(py);
+            d.set_item("states", ints(&seg.states))?;
+            d.set_item("start_frames", ints(&seg.start_frames))?;
+            d.set_item("end_frames", ints(&seg.end_frames))?;
+            d.set_item("log_probability", seg.log_probability)?;
+            Ok(d.into_any())
         })
     }
 
@@ -1276,7 +1360,7 @@ impl PyHmmLfm {
             [
                 s.n_states.into_pyobject(py)?.into_any(),
                 s.n_forces.into_pyobject(py)?.into_any(),
-                s.segment_len.into_pyobject(py)?.into_any(),
+                segment_len_object(py, s.segment_len)?,
                 (s.times.0, s.times.1).into_pyobject(py)?.into_any(),
                 first_point_name(s.first_point)
                     .into_pyobject(py)?
@@ -1353,7 +1437,11 @@ impl PyHmmLfm {
             "HmmLfm(n_states={}, n_forces={}, segment_len={}, first_point='{}'",
             s.n_states,
             s.n_forces,
-            s.segment_len,
+            if s.segment_len.0 == s.segment_len.1 {
+                s.segment_len.0.to_string()
+            } else {
+                format!("({}, {})", s.segment_len.0, s.segment_len.1)
+            },
             first_point_name(s.first_point)
         );
         match self.current() {
@@ -1387,11 +1475,32 @@ impl PyHmmLfm {
             .map_or(self.settings.n_forces, |m| m.emission().n_forces())
     }
 
-    /// Segment length S (frames per segment).
+    /// Segment length S (frames per segment), or ``(min, max)`` for variable-length segments.
     #[getter]
-    fn segment_len(&self) -> usize {
-        self.current()
-            .map_or(self.settings.segment_len, |m| m.emission().segment_len())
+    fn segment_len<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let lens = self
+            .current()
+            .map_or(self.settings.segment_len, |m| shortest_longest(&m));
+        segment_len_object(py, lens)
+    }
+
+    /// Per-state segment durations of a model with variable-length segments: ``{"min",
+    /// "max", "pmf"}`` with ``pmf`` a (K, max - min + 1) array of probabilities; ``None`` for
+    /// fixed-length segments (or before fitting).
+    #[getter]
+    fn durations<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let Some(m) = self.current() else {
+            return Ok(None);
+        };
+        let Some(d) = m.durations() else {
+            return Ok(None);
+        };
+        let out = PyDict::new(py);
+        out.set_item("min", d.min)?;
+        out.set_item("max", d.max)?;
+        let rows: Vec<Vec<f64>> = d.pmf.clone();
+        out.set_item("pmf", PyArray2::from_vec2(py, &rows)?)?;
+        Ok(Some(out))
     }
 
     /// Number of outputs D (fitted models only).
@@ -1430,7 +1539,7 @@ impl PyHmmLfm {
             Some(m) => m.emission().sample_locations().to_vec(),
             None => {
                 let s = &self.settings;
-                linspace(s.times.0, s.times.1, s.segment_len)
+                linspace(s.times.0, s.times.1, s.segment_len.1)
             }
         };
         PyArray1::from_vec(py, chi)
@@ -1616,7 +1725,7 @@ pub fn classify<'py>(
                 "Ys",
                 None,
                 Some((m.emission().n_outputs(), like.as_str())),
-                m.emission().segment_len(),
+                shortest_longest(m).0,
             )?
             .0
         }

@@ -100,6 +100,21 @@ class _ScoreDetails(TypedDict):
     per_frame: float
     per_segment: npt.NDArray[np.float64]
 
+class _Segmentation(TypedDict):
+    """What ``HmmLfm.segmentation`` returns (a plain dict at run time)."""
+
+    states: npt.NDArray[np.int64]
+    start_frames: npt.NDArray[np.int64]
+    end_frames: npt.NDArray[np.int64]
+    log_probability: float
+
+class _Durations(TypedDict):
+    """What ``HmmLfm.durations`` returns (a plain dict at run time)."""
+
+    min: int
+    max: int
+    pmf: npt.NDArray[np.float64]
+
 class _OutputPrediction(TypedDict):
     """What ``HmmLfm.predict_outputs`` returns (a plain dict at run time)."""
 
@@ -123,7 +138,7 @@ class HmmLfm:
         cls,
         n_states: Optional[int] = None,
         n_forces: int = 1,
-        segment_len: int = 20,
+        segment_len: Union[int, Tuple[int, int]] = 20,
         times: Tuple[float, float] = (0.1, 5.1),
         first_point: Literal["condition", "joint"] = "condition",
         scale: Union[Literal["max-abs", "none"], float] = "max-abs",
@@ -173,6 +188,10 @@ class HmmLfm:
         self, Y: Union[_ArrayLike, Sequence[_ArrayLike]]
     ) -> Union[npt.NDArray[np.int64], list[npt.NDArray[np.int64]]]:
         """The Viterbi state of every segment of a (T, D) trajectory, shape (N,)."""
+    def segmentation(
+        self, Y: Union[_ArrayLike, Sequence[_ArrayLike]]
+    ) -> Union[_Segmentation, list[_Segmentation]]:
+        """The Viterbi path with every segment's first and last frame."""
     def posteriors(
         self, Y: Union[_ArrayLike, Sequence[_ArrayLike]]
     ) -> Union[npt.NDArray[np.float64], list[npt.NDArray[np.float64]]]:
@@ -220,8 +239,11 @@ class HmmLfm:
     def n_forces(self) -> int:
         """Q."""
     @property
-    def segment_len(self) -> int:
-        """S."""
+    def segment_len(self) -> Union[int, Tuple[int, int]]:
+        """S, or (min, max) for variable-length segments."""
+    @property
+    def durations(self) -> Optional[_Durations]:
+        """Per-state segment durations (variable-length segments only)."""
     @property
     def n_outputs(self) -> int:
         """D (fitted models only)."""

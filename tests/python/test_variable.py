@@ -1,0 +1,58 @@
+"""Variable-length segments from Python (docs/model.md, *Variable-length segments*):
+``segment_len=(min, max)`` fits durations per state; ``segmentation`` gives the boundaries and
+the command line reads the same model."""
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+
+import hmmlfm
+from test_io import _cli_or_skip
+
+
+def test_a_variable_length_fit_segments_with_boundaries(fitted, tmp_path):
+    _, test = fitted
+    m = hmmlfm.HmmLfm(3, segment_len=(6, 12), times=(0.1, 3.0), n_init=1, max_iter=5, seed=0)
+    assert m.segment_len == (6, 12)
+    assert "segment_len=(6, 12)" in repr(m)
+    m.fit(test)
+    assert m.segment_len == (6, 12)
+    d = m.durations
+    assert (d["min"], d["max"]) == (6, 12)
+    assert d["pmf"].shape == (3, 7)
+    assert np.allclose(d["pmf"].sum(axis=1), 1.0)
+    seg = m.segmentation(test[0])
+    starts, ends = seg["start_frames"], seg["end_frames"]
+    assert starts[0] == 0 and ends[-1] == len(test[0]) - 1
+    assert np.all(starts[1:] == ends[:-1])
+    assert np.all((ends - starts + 1 >= 6) & (ends - starts + 1 <= 12))
+    assert np.array_equal(seg["states"], m.segment(test[0]))
+    # hmmlearn-style labels follow the boundaries
+    _, labels = m.decode(test[0])
+    assert len(labels) == len(test[0])
+    assert labels[starts[1] + 1] == seg["states"][1]
+    assert np.isfinite(m.score(test[0]))
+    with pytest.raises(hmmlfm.HmmLfmError, match="need fixed-length segments"):
+        m.predict_outputs(test[0])
+    # the model file carries the durations; the command line segments the same way
+    path = tmp_path / "m.json"
+    m.save(path)
+    again = hmmlfm.HmmLfm.load(path)
+    assert again.score(test[0]) == m.score(test[0])
+    exe = _cli_or_skip("segment")
+    data = tmp_path / "y.csv"
+    np.savetxt(data, test[0], delimiter=",", header=",".join(m.outputs), comments="")
+    r = subprocess.run([str(exe), "segment", str(path), str(data), "--format", "json"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    cli = json.loads(r.stdout)["sequences"][0]
+    assert cli["start_frames"] == starts.tolist() and cli["end_frames"] == ends.tolist()
+
+
+def test_bad_segment_lengths_are_named():
+    with pytest.raises(hmmlfm.HmmLfmError, match="segment_len must be an int S or a pair"):
+        hmmlfm.HmmLfm(2, segment_len=(5, 6, 7))
+    with pytest.raises(hmmlfm.HmmLfmError, match="segment_len"):
+        hmmlfm.HmmLfm(2, segment_len=(12, 6)).fit(np.random.default_rng(0).normal(size=(40, 2)))
