@@ -51,7 +51,6 @@ pub fn run(cfg: Config) -> Result<(), CliError> {
         &cfg.files,
         cfg.read.clone(),
     )?;
-    let s = model.emission().segment_len();
     let results = in_pool(cfg.threads, || {
         inputs
             .sequences
@@ -60,6 +59,13 @@ pub fn run(cfg: Config) -> Result<(), CliError> {
                 let fail = |e: lfm_kernel::LfmError| CliError::from_lfm(&q.name, &e);
                 let details = model.score_details(&q.trajectory).map_err(fail)?;
                 let per_segment = if cfg.per_segment {
+                    if let Some(d) = model.durations() {
+                        return Err(CliError::usage(format!(
+                            "--per segment needs fixed-length segments; the model's segments \
+                             have {}-{} frames",
+                            d.min, d.max
+                        )));
+                    }
                     let path = model.segment(&q.trajectory).map_err(fail)?;
                     Some(
                         details
@@ -69,7 +75,7 @@ pub fn run(cfg: Config) -> Result<(), CliError> {
                             .map(|(n, &ll)| SegmentScore {
                                 segment: n,
                                 start_frame: path.start_frames[n],
-                                end_frame: path.start_frames[n] + s - 1,
+                                end_frame: path.end_frames[n],
                                 state: path.states[n],
                                 log_likelihood: ll,
                             })

@@ -582,16 +582,20 @@ mod tests {
 
     #[test]
     fn forward_backward_and_viterbi_match_brute_force_enumeration() {
-        for (t, k, min, max, seed) in [(9, 2, 2, 4, 1), (10, 3, 2, 5, 2), (8, 2, 3, 3, 3)] {
+        // the last: durations 5 and 6 cannot end on frame 7 (the last frame is 5)
+        for (t, k, min, max, seed) in [
+            (9, 2, 2, 4, 1),
+            (10, 3, 2, 5, 2),
+            (8, 2, 3, 3, 3),
+            (8, 2, 5, 6, 4),
+        ] {
             let c = case(t, k, min, max, seed);
             let post = semi_forward_backward(&c.pi, &c.a, &c.dur, &c.table).unwrap();
-            // the last reachable frame: T − 1 unless a single duration cannot reach it
-            let steps = max - 1;
-            let want_end = if min == max {
-                (t - 1) / steps * steps
-            } else {
-                t - 1
-            };
+            // the last frame some segmentation ends on, by enumeration
+            let want_end = (1..t)
+                .rev()
+                .find(|&e| !segmentations(e, min, max).is_empty())
+                .unwrap();
             assert_eq!(post.end_frame, want_end);
             let all = brute_force(&c, want_end);
             let log_z = lse(all.iter().map(|x| x.0));

@@ -45,6 +45,12 @@ pub fn check_comparable(models: &[&HmmLfm]) -> Result<(), LfmError> {
     Ok(())
 }
 
+/// The shortest and longest segment of a model (equal for fixed-length segments).
+fn lengths(m: &HmmLfm) -> (usize, usize) {
+    let s = m.emission().segment_len();
+    m.durations().map_or((s, s), |d| (d.min, d.max))
+}
+
 /// What keeps `a` and `b` from scoring the same values of a trajectory, if anything: their
 /// outputs (names and order), segment lengths, first-point modes or learned starts, as
 /// "`<a's>` (against `<b's>`)".
@@ -63,11 +69,15 @@ pub fn difference(a: &HmmLfm, b: &HmmLfm) -> Option<String> {
             a.outputs().join(", "),
             b.outputs().join(", ")
         ))
-    } else if ea.segment_len() != eb.segment_len() {
+    } else if ea.segment_len() != eb.segment_len() || lengths(a) != lengths(b) {
+        let text = |m: &HmmLfm| match lengths(m) {
+            (x, y) if x == y => x.to_string(),
+            (x, y) => format!("{x}-{y}"),
+        };
         Some(format!(
             "segments of {} frames (against {})",
-            ea.segment_len(),
-            eb.segment_len()
+            text(a),
+            text(b)
         ))
     } else if ea.first_point() != eb.first_point() {
         Some(format!(

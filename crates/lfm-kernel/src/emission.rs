@@ -22,7 +22,7 @@ use crate::error::KernelError;
 use crate::gp::{Cholesky, stats_objective};
 use crate::kernel::{Layout, kyy};
 use crate::lfm_error::LfmError;
-use crate::missing::{Expected, Projected, SegmentObs};
+use crate::missing::{Expected, Projected, SegmentObs, step_variances};
 use crate::params::{LfmParams, NoiseVar};
 use crate::trajectory::Trajectory;
 
@@ -388,10 +388,11 @@ impl LfmEmission {
 
     /// The number of values each segment's density covers (a log-likelihood in the user's
     /// units adds `−ln c` per value): `(S−1)·D` in condition mode and `S·D` in joint mode for a
-    /// complete segment; with missing values one per observed value after its output's first,
-    /// or per difference where that first value is missing (`docs/model.md`, *Missing
-    /// values*); the first segment also covers the observed values of the first frame under a
-    /// learned start.
+    /// complete segment; with missing values one per row of `z` (`docs/model.md`, *Missing
+    /// values*): each observed value after the first frame, except, for an output measured by
+    /// differences (its first value missing with nothing observed before it), its first
+    /// observed value in the segment; the first segment also covers the observed values of the
+    /// first frame under a learned start.
     pub fn segment_values(&self, t: &Trajectory) -> Vec<usize> {
         segment_values(t, self.segment_len(), self.first_point, self.has_start())
     }
@@ -649,10 +650,15 @@ pub(crate) fn segment_values(
         FirstPoint::Condition => d,
         FirstPoint::Joint => 0,
     };
+    let steps = if t.n_missing() > 0 {
+        step_variances(t)
+    } else {
+        Vec::new()
+    };
     let mut v: Vec<usize> = (0..t.n_segments(s))
         .map(|n| {
             if t.segment_has_missing(n, s) {
-                SegmentObs::of_segment(t, n, s).len() - lead
+                SegmentObs::of_segment(t, n, s, &steps).len() - lead
             } else {
                 s * d - lead
             }
@@ -670,12 +676,13 @@ fn complete_residuals(t: &Trajectory, s: usize) -> (Mat<f64>, Vec<(usize, Segmen
     let mut r = t.residuals(s);
     let mut holed = Vec::new();
     if t.n_missing() > 0 {
+        let steps = step_variances(t);
         for n in 0..r.ncols() {
             if t.segment_has_missing(n, s) {
                 for i in 0..r.nrows() {
                     r[(i, n)] = 0.0;
                 }
-                holed.push((n, SegmentObs::of_segment(t, n, s)));
+                holed.push((n, SegmentObs::of_segment(t, n, s, &steps)));
             }
         }
     }

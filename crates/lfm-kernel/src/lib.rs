@@ -150,6 +150,7 @@ pub use constraints::{Constraints, ParamPath, Prior, PriorChoice};
 pub use emission::{FirstPoint, InitStrategy, LfmEmission, LfmInit, LfmState, MStepOptions};
 #[cfg(feature = "model")]
 pub use hmm::semi::Segment;
+#[cfg(feature = "model")]
 pub use hmm::{FitControl, FitWarning, HmmError, Pairwise, Posteriors, RowMatrix, Termination};
 #[cfg(feature = "model")]
 pub use lfm_error::LfmError;

@@ -7,13 +7,17 @@
 //! - `r[d] = 0` for every output `d` (the first sample; always, as for a complete segment);
 //! - for each observed value after the first of an output whose first value is observed,
 //!   `r[i·D + d] = y_i[d] − y_0[d]`;
-//! - for an output whose first value is missing, its level is unknown: `y_0[d] = m_d + c_d`
-//!   with `m_d` the value interpolated from the output's nearest observed values around that
-//!   frame and `c_d ~ N(0, v_d)` the error of that interpolation (a property of the data,
-//!   the same for every state), so each observed `y_i[d] − m_d = r[i·D + d] + c_d`.
+//! - for an output whose first value is missing, its values are measured from `y_p[d]`, the
+//!   output's last observed value before the segment (`a` frames before its first frame):
+//!   `y_i[d] − y_p[d] = r[i·D + d] + c_d` with `c_d = y_0[d] − y_p[d] ~ N(0, v_d)`, the
+//!   step over those `a` frames, independent of the segment's residual, `v_d = s₁ a²` with
+//!   `s₁` the output's mean square of `y_t − y_{t−1}` over its observed neighbours;
+//! - for an output whose first value is missing and that has no observed value before the
+//!   segment (the start of a trajectory), only differences are known:
+//!   `r[i·D + d] − r[j·D + d] = y_i[d] − y_j[d]`, `j` its first observed sample in the segment.
 //!
-//! Under `r ~ N(0, K)` this is `z ~ N(0, M)` with `M = A K Aᵀ + B V Bᵀ`, exactly; the first
-//! `D` rows are the first sample, so the factor of `M` starts with the factor of `K_00` and
+//! Under `r ~ N(0, K)` this is `z ~ N(0, M)` with `M = A K Aᵀ + B V Bᵀ`, exactly; the first `D`
+//! rows are the first sample, so the factor of `M` starts with the factor of `K_00` and
 //! condition mode divides by `N(0; 0, K_00)` as for a complete segment. EM's complete data is
 //! `r`: `E[r rᵀ | z] = K (u uᵀ − G) K + K` with `u = Aᵀ M⁻¹ z` and `G = Aᵀ M⁻¹ A`.
 
@@ -26,92 +30,91 @@ use crate::trajectory::Trajectory;
 /// What the data give of one segment's residual.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct SegmentObs {
-    /// The residual entry (`i·D + d`) of each row of `A`.
-    pub rows: Vec<usize>,
+    /// Per row of `A`: the residual entry (`i·D + d`) and, for a difference, the entry it is
+    /// taken from.
+    pub rows: Vec<(usize, Option<usize>)>,
     /// `z`, one value per row.
     pub values: Vec<f64>,
-    /// Per output, the level its values are measured from: its first value, or where that
-    /// is missing the value interpolated there, or `NaN` (missing, and no value of the
-    /// output in the segment).
+    /// Per output, the value its rows are measured from: its first value, its last observed
+    /// value before the segment, the first observed one in the segment (differences), or
+    /// `NaN` (missing, and no value of the output in the segment).
     pub level: Vec<f64>,
-    /// Per output, the variance `v_d` of its interpolated first value (0 where observed).
+    /// Per output, the variance `v_d` of the step from its last value before the segment to
+    /// its missing first value (0 otherwise).
     pub level_var: Vec<f64>,
+    /// Per output measured by differences, the residual entry of its first observed sample.
+    pub reference: Vec<Option<usize>>,
 }
 
-/// The interpolated value of output `o` at frame `f` of `t` and the variance of its error:
-/// between the nearest observed values `a` frames before and `b` after, linear, with
-/// variance `s₂ (a b)²`; from one side only, the nearest value, with variance `s₁ n²` for a
-/// distance of `n` frames. `s₂` is the mean square of `y_t − (y_{t−1} + y_{t+1})/2` and `s₁`
-/// of `y_t − y_{t−1}` over the output's observed neighbours (falling back on its variance).
-/// `None` for an output never observed.
-fn interpolate(t: &Trajectory, f: usize, o: usize) -> Option<(f64, f64)> {
-    let y = |g: usize| t.frame(g)[o];
-    let before = (0..f).rev().find(|&g| !y(g).is_nan());
-    let after = (f + 1..t.n_frames()).find(|&g| !y(g).is_nan());
-    let (s1, s2) = roughness(t, o);
-    match (before, after) {
-        (Some(p), Some(q)) => {
-            let (a, b) = ((f - p) as f64, (q - f) as f64);
-            let m = (b * y(p) + a * y(q)) / (a + b);
-            Some((m, s2 * (a * b) * (a * b)))
-        }
-        (Some(p), None) => Some((y(p), s1 * ((f - p) as f64).powi(2))),
-        (None, Some(q)) => Some((y(q), s1 * ((q - f) as f64).powi(2))),
-        (None, None) => None,
-    }
-}
-
-/// `(s₁, s₂)` of [`interpolate`] for output `o`, each at least `1e-12` times the output's
-/// mean square.
-fn roughness(t: &Trajectory, o: usize) -> (f64, f64) {
-    let v: Vec<f64> = (0..t.n_frames()).map(|g| t.frame(g)[o]).collect();
-    let mean_sq = |it: &mut dyn Iterator<Item = f64>| -> Option<f64> {
-        let (mut n, mut s) = (0usize, 0.0);
-        for x in it {
-            if !x.is_nan() {
-                n += 1;
-                s += x * x;
-            }
-        }
-        (n > 0).then(|| s / n as f64)
-    };
-    let obs: Vec<f64> = v.iter().copied().filter(|x| !x.is_nan()).collect();
-    let mean = obs.iter().sum::<f64>() / obs.len().max(1) as f64;
-    let var = obs.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / obs.len().max(1) as f64;
-    let scale = mean_sq(&mut v.iter().copied()).unwrap_or(0.0);
-    let floor = 1e-12 * scale.max(f64::MIN_POSITIVE);
-    let s1 = mean_sq(&mut v.windows(2).map(|w| w[1] - w[0])).unwrap_or(var);
-    let s2 = mean_sq(&mut v.windows(3).map(|w| w[1] - 0.5 * (w[0] + w[2]))).unwrap_or(s1);
-    (s1.max(floor), s2.max(floor))
+/// Per output of `t`, `s₁`: the mean square of `y_t − y_{t−1}` over observed neighbours
+/// (falling back on the variance of its values, and at least `1e-12` times its mean square).
+pub(crate) fn step_variances(t: &Trajectory) -> Vec<f64> {
+    (0..t.n_outputs())
+        .map(|o| {
+            let v: Vec<f64> = (0..t.n_frames()).map(|g| t.frame(g)[o]).collect();
+            let mean_sq = |it: &mut dyn Iterator<Item = f64>| -> Option<f64> {
+                let (mut n, mut s) = (0usize, 0.0);
+                for x in it {
+                    if !x.is_nan() {
+                        n += 1;
+                        s += x * x;
+                    }
+                }
+                (n > 0).then(|| s / n as f64)
+            };
+            let obs: Vec<f64> = v.iter().copied().filter(|x| !x.is_nan()).collect();
+            let mean = obs.iter().sum::<f64>() / obs.len().max(1) as f64;
+            let var =
+                obs.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / obs.len().max(1) as f64;
+            let scale = mean_sq(&mut v.iter().copied()).unwrap_or(0.0);
+            let floor = 1e-12 * scale.max(f64::MIN_POSITIVE);
+            mean_sq(&mut v.windows(2).map(|w| w[1] - w[0]))
+                .unwrap_or(var)
+                .max(floor)
+        })
+        .collect()
 }
 
 impl SegmentObs {
-    /// The observation of segment `n` of `t` (segment length `s`).
-    pub fn of_segment(t: &Trajectory, n: usize, s: usize) -> Self {
+    /// The observation of segment `n` of `t` (segment length `s`), with `steps` the
+    /// trajectory's [`step_variances`].
+    pub fn of_segment(t: &Trajectory, n: usize, s: usize, steps: &[f64]) -> Self {
         let d = t.n_outputs();
         let f0 = Trajectory::segment_start(n, s);
         let y0 = t.frame(f0);
-        let mut rows: Vec<usize> = (0..d).collect();
+        let mut rows: Vec<(usize, Option<usize>)> = (0..d).map(|o| (o, None)).collect();
         let mut values = vec![0.0; d];
-        let mut level_var = vec![0.0; d];
-        // the level an output's values are measured from: its first value, or where that is
-        // missing the value interpolated there
         let mut level: Vec<f64> = y0.to_vec();
+        let mut level_var = vec![0.0; d];
+        let mut reference: Vec<Option<usize>> = vec![None; d];
+        // outputs measured by differences: their first observed sample in the segment
+        let mut pending = vec![false; d];
         for o in 0..d {
-            if y0[o].is_nan() {
-                let has_values = (1..s).any(|i| !t.frame(f0 + i)[o].is_nan());
-                if let (true, Some((m, v))) = (has_values, interpolate(t, f0, o)) {
-                    level[o] = m;
-                    level_var[o] = v;
-                }
-                // else the output has no value here and its level stays missing
+            if !y0[o].is_nan() {
+                continue;
+            }
+            if let Some(p) = (0..f0).rev().find(|&g| !t.frame(g)[o].is_nan()) {
+                let a = (f0 - p) as f64;
+                level[o] = t.frame(p)[o];
+                level_var[o] = steps[o] * a * a;
+            } else {
+                pending[o] = true;
             }
         }
         for i in 1..s {
             let y = t.frame(f0 + i);
             for o in 0..d {
-                if !y[o].is_nan() {
-                    rows.push(i * d + o);
+                if y[o].is_nan() {
+                    continue;
+                }
+                if pending[o] {
+                    pending[o] = false;
+                    level[o] = y[o];
+                    reference[o] = Some(i * d + o);
+                } else if level[o].is_nan() {
+                    // unreachable: a missing first value has a level or is pending
+                } else {
+                    rows.push((i * d + o, reference[o]));
                     values.push(y[o] - level[o]);
                 }
             }
@@ -121,6 +124,7 @@ impl SegmentObs {
             values,
             level,
             level_var,
+            reference,
         }
     }
 
@@ -132,16 +136,55 @@ impl SegmentObs {
     /// `M = A K Aᵀ + B V Bᵀ`.
     pub fn project(&self, k: MatRef<'_, f64>) -> Mat<f64> {
         let d = self.level_var.len();
+        let at = |i: usize, b: &(usize, Option<usize>)| -> f64 {
+            k[(i, b.0)] - b.1.map_or(0.0, |r| k[(i, r)])
+        };
         let m = self.rows.len();
         Mat::from_fn(m, m, |a, b| {
-            let (i, j) = (self.rows[a], self.rows[b]);
-            let shared = if i >= d && i % d == j % d && j >= d {
+            let (ra, rb) = (&self.rows[a], &self.rows[b]);
+            let (i, j) = (ra.0, rb.0);
+            let shared = if i >= d && j >= d && i % d == j % d {
                 self.level_var[i % d]
             } else {
                 0.0
             };
-            k[(i, j)] + shared
+            at(ra.0, rb) - ra.1.map_or(0.0, |r| at(r, rb)) + shared
         })
+    }
+
+    /// Adds `w Aᵀ x` to `out` (a vector over the residual's entries).
+    pub fn add_transposed(&self, w: f64, x: &[f64], out: &mut [f64]) {
+        for (&(i, r), &v) in self.rows.iter().zip(x) {
+            out[i] += w * v;
+            if let Some(r) = r {
+                out[r] -= w * v;
+            }
+        }
+    }
+
+    /// Adds `w Aᵀ X A` to `out` (`X` is `len × len`, `out` `n × n`).
+    pub fn add_sandwich(&self, w: f64, x: MatRef<'_, f64>, out: &mut Mat<f64>) {
+        let m = self.rows.len();
+        for a in 0..m {
+            let (ia, ra) = self.rows[a];
+            for b in 0..m {
+                let (ib, rb) = self.rows[b];
+                let v = w * x[(a, b)];
+                if v == 0.0 {
+                    continue;
+                }
+                out[(ia, ib)] += v;
+                if let Some(rb) = rb {
+                    out[(ia, rb)] -= v;
+                }
+                if let Some(ra) = ra {
+                    out[(ra, ib)] -= v;
+                    if let Some(rb) = rb {
+                        out[(ra, rb)] += v;
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -188,9 +231,7 @@ impl Expected {
         let zs = MatRef::from_column_major_slice(&obs.values, m, 1);
         let mz = p.chol.solve(zs);
         let mut u = vec![0.0; self.inner.nrows()];
-        for (&i, &v) in obs.rows.iter().zip(mz.col_as_slice(0)) {
-            u[i] += v;
-        }
+        obs.add_transposed(1.0, mz.col_as_slice(0), &mut u);
         for (i, &ui) in u.iter().enumerate() {
             if ui == 0.0 {
                 continue;
@@ -200,11 +241,7 @@ impl Expected {
             }
         }
         let minv = p.chol.inverse();
-        for (a, &i) in obs.rows.iter().enumerate() {
-            for (b, &j) in obs.rows.iter().enumerate() {
-                self.inner[(i, j)] -= w * minv[(a, b)];
-            }
-        }
+        obs.add_sandwich(-w, minv.as_ref(), &mut self.inner);
         self.weight += w;
     }
 
@@ -240,6 +277,10 @@ mod tests {
         })
     }
 
+    fn obs_of(t: &Trajectory, n: usize, s: usize) -> SegmentObs {
+        SegmentObs::of_segment(t, n, s, &step_variances(t))
+    }
+
     /// 2 outputs, 4 frames (one segment of 4): output 0 loses its first value and frame 2,
     /// output 1 frame 3.
     fn holed() -> Trajectory {
@@ -247,48 +288,66 @@ mod tests {
         Trajectory::new(2, vec![nan, 0.5, 0.3, -0.2, nan, 0.4, 1.1, nan]).unwrap()
     }
 
-    #[test]
-    fn rows_are_the_first_sample_then_values_from_the_start_or_its_interpolation() {
-        let obs = SegmentObs::of_segment(&holed(), 0, 4);
-        assert_eq!(obs.rows, vec![0, 1, 2, 3, 5, 6]);
-        // output 0's first value: the nearest observed one (0.3, one frame on), with the
-        // variance of one step; its values have no observed neighbour pair, so that is the
-        // variance of its values (0.16)
-        let want = [0.0, 0.0, 0.0, -0.2 - 0.5, 0.4 - 0.5, 1.1 - 0.3];
-        for (g, w) in obs.values.iter().zip(want) {
-            assert!((g - w).abs() < 1e-15, "{:?}", obs.values);
-        }
-        assert!((obs.level_var[0] - 0.16).abs() < 1e-15);
-        assert_eq!(obs.level_var[1], 0.0);
+    /// `x = (r, c)` with `c ~ N(0, v)` independent of `r ~ N(0, K)`, and the matrix `B` with
+    /// `z = B x` written out from the rows (an independent construction of `A` and `B`).
+    fn joint(obs: &SegmentObs, k: &Mat<f64>, d: usize) -> (Mat<f64>, Mat<f64>) {
+        let n = k.nrows();
+        let lv = obs.level_var.clone();
+        let cx = Mat::from_fn(n + d, n + d, |i, j| match (i >= n, j >= n) {
+            (false, false) => k[(i, j)],
+            (true, true) if i == j => lv[i - n],
+            _ => 0.0,
+        });
+        let b = Mat::from_fn(obs.len(), n + d, |a, j| {
+            let (i, r) = obs.rows[a];
+            if j < n {
+                f64::from(u8::from(j == i)) - f64::from(u8::from(Some(j) == r))
+            } else if i >= d && i % d == j - n && lv[j - n] > 0.0 {
+                1.0
+            } else {
+                0.0
+            }
+        });
+        (cx, b)
     }
 
     #[test]
-    fn interpolation_between_neighbours_grows_with_the_gap() {
+    fn rows_are_the_first_sample_then_values_or_differences() {
+        let obs = obs_of(&holed(), 0, 4);
+        // r[0], r[1] = 0; output 1: frames 1, 2 against frame 0; output 0, with no value
+        // before the segment: frame 3 − frame 1
+        assert_eq!(
+            obs.rows,
+            vec![(0, None), (1, None), (3, None), (5, None), (6, Some(2))]
+        );
+        let want = [0.0, 0.0, -0.2 - 0.5, 0.4 - 0.5, 1.1 - 0.3];
+        for (g, w) in obs.values.iter().zip(want) {
+            assert!((g - w).abs() < 1e-15);
+        }
+        assert_eq!(obs.reference, vec![Some(2), None]);
+        assert_eq!(obs.level_var, vec![0.0, 0.0]);
+    }
+
+    #[test]
+    fn a_missing_first_value_is_measured_from_the_last_value_before_it() {
         let nan = f64::NAN;
-        // y = t² observed except at frames 2, 3, 4
-        let v: Vec<f64> = (0..8)
-            .map(|t| {
-                if (2..5).contains(&t) {
-                    nan
-                } else {
-                    (t * t) as f64
-                }
-            })
-            .collect();
-        let t = Trajectory::new(1, v).unwrap();
-        let (m, var) = interpolate(&t, 3, 0).unwrap();
-        // frames 1 and 5: (1 + 25) / 2; second differences of t² are 2, so s₂ = 1
-        assert!((m - 13.0).abs() < 1e-12);
-        assert!((var - 1.0 * 4.0 * 4.0).abs() < 1e-12);
-        let (m, _) = interpolate(&t, 2, 0).unwrap();
-        assert!((m - (3.0 * 1.0 + 25.0) / 4.0).abs() < 1e-12);
-        assert!(interpolate(&Trajectory::new(1, vec![nan; 3]).unwrap(), 1, 0).is_none());
+        // one output, segments of 3 frames: frames 0..2 and 2..4; frame 2 missing
+        let t = Trajectory::new(1, vec![0.0, 1.0, nan, 4.0, 6.0]).unwrap();
+        let obs = obs_of(&t, 1, 3);
+        assert_eq!(obs.rows, vec![(0, None), (1, None), (2, None)]);
+        assert_eq!(obs.values, vec![0.0, 4.0 - 1.0, 6.0 - 1.0]);
+        // one frame back; steps observed: 1 and 2, so s₁ = (1 + 4) / 2
+        assert!((obs.level_var[0] - 2.5).abs() < 1e-15);
+        assert_eq!(obs.level, vec![1.0]);
+        // the previous segment simply misses its last value
+        let prev = obs_of(&t, 0, 3);
+        assert_eq!(prev.rows, vec![(0, None), (1, None)]);
     }
 
     #[test]
     fn a_complete_segment_gives_the_plain_density() {
         let t = Trajectory::new(2, vec![0.1, 0.5, 0.3, -0.2, 0.7, 0.4, 1.1, 0.9]).unwrap();
-        let obs = SegmentObs::of_segment(&t, 0, 4);
+        let obs = obs_of(&t, 0, 4);
         let k = spd(8);
         let p = Projected::new(&obs, k.as_ref()).unwrap();
         let r = t.residuals(4);
@@ -299,60 +358,93 @@ mod tests {
         assert!((p.log_density(&obs).unwrap() - direct).abs() < 1e-12);
     }
 
-    /// The joint Gaussian of the residual and the unknown level written out: `x = (r, c)`
-    /// with `c ~ N(0, v)`, observed `B x` = `r[0]`, `r[1]`, `r[2] + c`, `r[3]`, `r[5]`,
-    /// `r[6] + c` (the segment of [`holed`]).
-    fn brute_force(k: &Mat<f64>, v: f64) -> (Mat<f64>, Mat<f64>) {
-        let cx = Mat::from_fn(9, 9, |i, j| match (i, j) {
-            (8, 8) => v,
-            (8, _) | (_, 8) => 0.0,
-            _ => k[(i, j)],
-        });
-        let picks: [&[usize]; 6] = [&[0], &[1], &[2, 8], &[3], &[5], &[6, 8]];
-        let b = Mat::from_fn(6, 9, |a, j| if picks[a].contains(&j) { 1.0 } else { 0.0 });
-        (cx, b)
-    }
-
+    /// A segment with both kinds (a level from before the segment and differences), its
+    /// density and expected scatter against the joint Gaussian of `(r, c)` written out.
     #[test]
-    fn the_density_is_that_of_the_values_with_the_level_unknown() {
-        let obs = SegmentObs::of_segment(&holed(), 0, 4);
+    fn density_and_expected_scatter_are_those_of_the_joint_gaussian() {
+        let nan = f64::NAN;
+        // 2 outputs, segments of 4: frames 0..3 and 3..6; in segment 1 output 0 misses its
+        // first value (level from frame 2), output 1 frame 5
+        let t = Trajectory::new(
+            2,
+            vec![
+                0.1, 0.2, 0.3, 0.1, 0.2, 0.4, nan, 0.6, 0.9, 0.5, 1.1, nan, 1.0, 0.8,
+            ],
+        )
+        .unwrap();
+        let obs = obs_of(&t, 1, 4);
+        assert!(obs.level_var[0] > 0.0);
         let k = spd(8);
-        let got = Projected::new(&obs, k.as_ref())
-            .unwrap()
-            .log_density(&obs)
-            .unwrap();
-        let (cx, b) = brute_force(&k, obs.level_var[0]);
-        let cyy = &b * &cx * b.transpose();
-        let want = Cholesky::new(cyy.as_ref())
+        let p = Projected::new(&obs, k.as_ref()).unwrap();
+        let (cx, b) = joint(&obs, &k, 2);
+        let cz = &b * &cx * b.transpose();
+        let want = Cholesky::new(cz.as_ref())
             .unwrap()
             .log_density(&obs.values)
             .unwrap();
-        assert!((got - want).abs() < 1e-12, "{got} vs {want}");
-    }
-
-    #[test]
-    fn expected_scatter_is_the_conditional_second_moment_with_the_level_unknown() {
-        let obs = SegmentObs::of_segment(&holed(), 0, 4);
-        let k = spd(8);
-        let p = Projected::new(&obs, k.as_ref()).unwrap();
+        assert!((p.log_density(&obs).unwrap() - want).abs() < 1e-12);
         let mut e = Expected::new(8);
         e.add(&obs, &p, 1.5);
         let got = e.scatter(k.as_ref());
-        let (cx, b) = brute_force(&k, obs.level_var[0]);
+        let cxz = &cx * b.transpose();
+        let gain = Cholesky::new(cz.as_ref()).unwrap().solve(cxz.transpose());
+        let zm = MatRef::from_column_major_slice(&obs.values, obs.len(), 1);
+        let mean = gain.transpose() * zm;
+        let cov = &cx - &cxz * &gain;
+        for i in 0..8 {
+            for j in 0..8 {
+                let w = 1.5 * (mean[(i, 0)] * mean[(j, 0)] + cov[(i, j)]);
+                assert!(
+                    (got[(i, j)] - w).abs() < 1e-12,
+                    "({i},{j}) {} vs {w}",
+                    got[(i, j)]
+                );
+            }
+        }
+    }
+
+    /// Differences are the flat-prior limit of the observed values: with the unknown level
+    /// `c ~ N(0, τ²)`, `log p(y_obs) + ½ log(2π τ²) → log p(z)` as `τ → ∞`, and the second
+    /// moment given `y_obs` tends to the one given `z`.
+    #[test]
+    fn differences_are_the_flat_prior_limit_of_the_observed_values() {
+        let t = holed();
+        let obs = obs_of(&t, 0, 4);
+        let k = spd(8);
+        let p = Projected::new(&obs, k.as_ref()).unwrap();
+        let got = p.log_density(&obs).unwrap();
+        let tau2 = 1e6_f64;
+        let cx = Mat::from_fn(9, 9, |i, j| match (i, j) {
+            (8, 8) => tau2,
+            (8, _) | (_, 8) => 0.0,
+            _ => k[(i, j)],
+        });
+        // observed: r[0] = r[1] = 0, r[3], r[5], and y[1][0] = c + r[2], y[3][0] = c + r[6]
+        let picks: [&[usize]; 6] = [&[0], &[1], &[3], &[5], &[2, 8], &[6, 8]];
+        let b = Mat::from_fn(6, 9, |a, j| if picks[a].contains(&j) { 1.0 } else { 0.0 });
+        let y = [0.0, 0.0, -0.2 - 0.5, 0.4 - 0.5, 0.3, 1.1];
         let cyy = &b * &cx * b.transpose();
+        let full = Cholesky::new(cyy.as_ref())
+            .unwrap()
+            .log_density(&y)
+            .unwrap();
+        let limit = full + 0.5 * (2.0 * std::f64::consts::PI * tau2).ln();
+        assert!((got - limit).abs() < 1e-5, "{got} vs {limit}");
+        let mut e = Expected::new(8);
+        e.add(&obs, &p, 1.0);
+        let s = e.scatter(k.as_ref());
         let cxy = &cx * b.transpose();
-        let chol = Cholesky::new(cyy.as_ref()).unwrap();
-        let gain = chol.solve(cxy.transpose()); // Cyy⁻¹ Cyx
-        let ym = MatRef::from_column_major_slice(&obs.values, 6, 1);
+        let gain = Cholesky::new(cyy.as_ref()).unwrap().solve(cxy.transpose());
+        let ym = MatRef::from_column_major_slice(&y, 6, 1);
         let mean = gain.transpose() * ym;
         let cov = &cx - &cxy * &gain;
         for i in 0..8 {
             for j in 0..8 {
-                let want = 1.5 * (mean[(i, 0)] * mean[(j, 0)] + cov[(i, j)]);
+                let w = mean[(i, 0)] * mean[(j, 0)] + cov[(i, j)];
                 assert!(
-                    (got[(i, j)] - want).abs() < 1e-12,
-                    "({i},{j}) {} vs {want}",
-                    got[(i, j)]
+                    (s[(i, j)] - w).abs() < 1e-6,
+                    "({i},{j}) {} vs {w}",
+                    s[(i, j)]
                 );
             }
         }
@@ -364,15 +456,16 @@ mod tests {
     fn expected_scatter_is_the_conditional_second_moment() {
         let nan = f64::NAN;
         let t = Trajectory::new(2, vec![0.2, 0.5, 0.3, nan, nan, 0.4, 1.1, 0.8]).unwrap();
-        let obs = SegmentObs::of_segment(&t, 0, 4);
+        let obs = obs_of(&t, 0, 4);
         let k = spd(8);
         let p = Projected::new(&obs, k.as_ref()).unwrap();
         let mut e = Expected::new(8);
         e.add(&obs, &p, 2.0);
         let got = e.scatter(k.as_ref());
-        let (free, mean, cov) = condition(k.as_ref(), &obs.rows, &obs.values).unwrap();
+        let observed: Vec<usize> = obs.rows.iter().map(|r| r.0).collect();
+        let (free, mean, cov) = condition(k.as_ref(), &observed, &obs.values).unwrap();
         let mut m = [0.0; 8];
-        for (&i, &v) in obs.rows.iter().zip(&obs.values) {
+        for (&i, &v) in observed.iter().zip(&obs.values) {
             m[i] = v;
         }
         for (a, &i) in free.iter().enumerate() {
@@ -401,7 +494,7 @@ mod tests {
     #[test]
     fn expected_scatter_of_a_complete_segment_is_its_scatter() {
         let t = Trajectory::new(2, vec![0.1, 0.5, 0.3, -0.2, 0.7, 0.4, 1.1, 0.9]).unwrap();
-        let obs = SegmentObs::of_segment(&t, 0, 4);
+        let obs = obs_of(&t, 0, 4);
         let k = spd(8);
         let p = Projected::new(&obs, k.as_ref()).unwrap();
         let mut e = Expected::new(8);

@@ -197,7 +197,8 @@ pub struct ScoreDetails {
     /// Frames scored: `N(S−1)` in condition mode, `N·S` in joint mode.
     pub n_frames: usize,
     /// Values the density covers: frames scored × outputs, less the missing values (and, for
-    /// an output whose first value in a segment is missing, its first observed one there).
+    /// an output whose first value in a segment is missing with nothing observed before it,
+    /// its first observed value there, from which the others are measured).
     pub n_values: usize,
     /// `log p(y_n | y_<n)` of every segment (user units); they sum to `log_likelihood`.
     pub per_segment: Vec<f64>,
@@ -516,16 +517,20 @@ impl HmmLfm {
             tol: options.tol,
             seed: options.seed,
             duration_pseudo_count: crate::semi::DURATION_PSEUDO_COUNT,
+            pseudo_count: options.pseudo_count,
         };
         let d = trajectories[0].n_outputs();
         let learns_start = options.learn_start;
         let ln_c = input_scale.ln();
-        // the values of the data: every frame after the first (and the first with a start);
-        // a segmentation covers every frame when the durations allow it
+        // the values of the data: every frame after the first up to the last frame a
+        // segmentation can end on (every duration has a positive probability), and the first
+        // with a start
         let mut shift = 0.0;
         let mut n_values = 0usize;
         for t in trajectories {
-            let v = (t.n_frames() - 1 + usize::from(learns_start)) * d;
+            let v = (crate::semi::last_reachable_frame(t.n_frames(), min, max)
+                + usize::from(learns_start))
+                * d;
             n_values += v;
             shift -= v as f64 * ln_c;
         }

@@ -324,8 +324,6 @@ impl FitOptions {
         n_states: usize;
         /// Number of latent forces `Q` (≥ 1; default [`defaults::N_FORCES`]).
         n_forces: usize;
-        /// Segment length `S` in frames (≥ 2; default [`defaults::SEGMENT_LEN`]).
-        segment_len: usize;
         /// First and last sample location, `0 ≤ first < last` (default [`defaults::TIMES`]).
         times: (f64, f64);
         /// First-point mode (default [`defaults::FIRST_POINT`]).
@@ -401,6 +399,15 @@ impl FitOptions {
     /// ([`FitOptions::segment_lengths`]); `None` for fixed-length segments.
     pub fn get_max_segment_len(&self) -> Option<usize> {
         self.max_segment_len.filter(|&m| m != self.segment_len)
+    }
+
+    /// Segment length `S` in frames (≥ 2; default [`defaults::SEGMENT_LEN`]): fixed-length
+    /// segments (it undoes [`FitOptions::segment_lengths`]).
+    #[must_use]
+    pub fn segment_len(mut self, segment_len: usize) -> Self {
+        self.segment_len = segment_len;
+        self.max_segment_len = None;
+        self
     }
 
     /// Variable-length segments of `min … max` frames (`docs/model.md`, *Variable-length

@@ -69,25 +69,37 @@ impl StateCov {
     }
 
     /// The conditional mean and variance, given what `obs` observes, of every entry's
-    /// noise-free value measured from the segment's level: `f[j]` for an output whose level
-    /// is its observed first value, `c_d + f[j]` for one whose level is interpolated (the
-    /// interpolation error `c_d`, `crate::missing`).
+    /// noise-free value measured from its output's level (`SegmentObs::level`): `f[j]` from an
+    /// observed first value, `c_d + f[j]` from the last value before the segment (`c_d` the
+    /// step to the missing first value), `f[j] − r[ref]` from the first observed value of an
+    /// output measured by differences.
     fn predict(&self, obs: &SegmentObs) -> Result<(Vec<f64>, Vec<f64>), LfmError> {
         let n = self.kff.nrows();
         let d = obs.level_var.len();
         let chol = Cholesky::new(obs.project(self.kyy.as_ref()).as_ref())?;
         let m = obs.len();
-        // Cov(target j, z_a): K_ff[j, row a], plus v_d where both are output d's values
-        // measured from an interpolated level
-        let shared = |j: usize, a: usize| -> f64 {
-            let row = obs.rows[a];
-            if row >= d && row % d == j % d {
-                obs.level_var[j % d]
-            } else {
-                0.0
+        // Cov(target j, row a) and Var(target j)
+        let row_cov = |j: usize, a: usize| -> f64 {
+            let (i, r) = obs.rows[a];
+            let o = j % d;
+            let mut c = self.kff[(j, i)] - r.map_or(0.0, |r| self.kff[(j, r)]);
+            if let Some(q) = obs.reference[o] {
+                c -= self.kyy[(q, i)] - r.map_or(0.0, |r| self.kyy[(q, r)]);
             }
+            if i >= d && i % d == o {
+                c += obs.level_var[o];
+            }
+            c
         };
-        let mut ct = Mat::<f64>::from_fn(m, n, |a, j| self.kff[(j, obs.rows[a])] + shared(j, a));
+        let prior = |j: usize| -> f64 {
+            let o = j % d;
+            let mut v = self.kff[(j, j)] + obs.level_var[o];
+            if let Some(q) = obs.reference[o] {
+                v += self.kyy[(q, q)] - 2.0 * self.kff[(j, q)];
+            }
+            v
+        };
+        let mut ct = Mat::<f64>::from_fn(m, n, |a, j| row_cov(j, a));
         chol.solve_lower_in_place(ct.as_mut());
         let mut z = Mat::<f64>::from_fn(m, 1, |a, _| obs.values[a]);
         chol.solve_lower_in_place(z.as_mut());
@@ -96,9 +108,8 @@ impl StateCov {
             .collect();
         let var = (0..n)
             .map(|j| {
-                let prior = self.kff[(j, j)] + obs.level_var[j % d];
                 let q: f64 = (0..m).map(|a| ct[(a, j)] * ct[(a, j)]).sum();
-                (prior - q).max(0.0)
+                (prior(j) - q).max(0.0)
             })
             .collect();
         Ok((mean, var))
@@ -213,6 +224,7 @@ impl HmmLfm {
         let c = self.input_scale();
         let c2 = c * c;
         let model = t.scaled(1.0 / c);
+        let steps = crate::missing::step_variances(&model);
         let n_seg = path.states.len();
         let n_frames = n_seg * (s - 1) + 1;
         let mut mean = vec![0.0; n_frames * d];
@@ -238,7 +250,7 @@ impl HmmLfm {
             .collect();
         for (n, &k) in path.states.iter().enumerate() {
             let f0 = n * (s - 1);
-            let obs = SegmentObs::of_segment(&model, n, s);
+            let obs = SegmentObs::of_segment(&model, n, s, &steps);
             let (mf, vf) = cov[k]
                 .as_ref()
                 .expect("covariances of every state on the path")

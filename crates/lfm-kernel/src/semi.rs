@@ -167,6 +167,8 @@ pub struct SemiFitOptions {
     pub seed: u64,
     /// Pseudo-count added to every duration's expected count in the M-step.
     pub duration_pseudo_count: f64,
+    /// Dirichlet pseudo-count added to the counts of `π` and `A`.
+    pub pseudo_count: f64,
 }
 
 impl SemiLfm {
@@ -400,7 +402,30 @@ impl SemiLfm {
             options.seed.wrapping_add(0x5EED * restart as u64),
         );
         let refs: Vec<&Trajectory> = trajectories.iter().collect();
-        let mut emission = LfmEmission::initialize(&options.init, &refs, k, &mut rng)?;
+        // scales and priors come from the longest segments: the trajectories that hold one
+        let long: Vec<&Trajectory> = trajectories
+            .iter()
+            .filter(|t| t.n_frames() >= options.max)
+            .collect();
+        if long.is_empty() {
+            return Err(LfmError::InvalidSpec {
+                what: "data",
+                item: format!(
+                    "trajectories of at most {} frames",
+                    trajectories
+                        .iter()
+                        .map(Trajectory::n_frames)
+                        .max()
+                        .unwrap_or(0)
+                ),
+                reason: format!(
+                    "variable-length segments need at least one trajectory of {} frames (the \
+                     longest segment) to initialise",
+                    options.max
+                ),
+            });
+        }
+        let mut emission = LfmEmission::initialize(&options.init, &long, k, &mut rng)?;
         // the states start from clusters of the shortest segments (a longest window spans
         // several segments of different states); priors and constraints stay the longest
         // grid's
@@ -429,7 +454,15 @@ impl SemiLfm {
         loop {
             let (ll, stats) = model.e_step(trajectories)?;
             state_weights = stats.lfm.weights.clone();
+            let log_pi: f64 = model.initial.iter().map(|p| p.ln()).sum::<f64>()
+                + model
+                    .transition
+                    .iter()
+                    .flatten()
+                    .map(|p| p.ln())
+                    .sum::<f64>();
             let obj = ll
+                + options.pseudo_count * log_pi
                 + model.emission.log_prior()
                 + options.duration_pseudo_count
                     * model
@@ -456,7 +489,7 @@ impl SemiLfm {
             if iterations >= options.max_iter {
                 break;
             }
-            model.m_step(&stats, options.duration_pseudo_count)?;
+            model.m_step(&stats, options.duration_pseudo_count, options.pseudo_count)?;
             iterations += 1;
         }
         Ok((
@@ -496,7 +529,7 @@ impl SemiLfm {
         Ok((total, stats))
     }
 
-    fn m_step(&mut self, stats: &SemiStats, pseudo: f64) -> Result<(), LfmError> {
+    fn m_step(&mut self, stats: &SemiStats, pseudo: f64, pi_pseudo: f64) -> Result<(), LfmError> {
         let k = self.initial.len();
         let norm = |v: &[f64]| -> Vec<f64> {
             let s: f64 = v.iter().sum();
@@ -506,9 +539,10 @@ impl SemiLfm {
                 vec![1.0 / v.len() as f64; v.len()]
             }
         };
-        self.initial = norm(&stats.initial);
+        let plus = |v: &[f64]| -> Vec<f64> { v.iter().map(|x| x + pi_pseudo).collect() };
+        self.initial = norm(&plus(&stats.initial));
         for j in 0..k {
-            self.transition[j] = norm(&stats.transitions[j]);
+            self.transition[j] = norm(&plus(&stats.transitions[j]));
         }
         for s in 0..k {
             let counts: Vec<f64> = stats.durations[s].iter().map(|c| c + pseudo).collect();
@@ -529,6 +563,17 @@ impl SemiLfm {
         }
         Ok(())
     }
+}
+
+/// The last frame `≤ n_frames − 1` that a segmentation of `n_frames` frames into segments of
+/// `min … max` frames can end on (0 when none can).
+pub fn last_reachable_frame(n_frames: usize, min: usize, max: usize) -> usize {
+    let mut reach = vec![false; n_frames.max(1)];
+    reach[0] = true;
+    for e in 1..n_frames {
+        reach[e] = (min..=max).any(|d| e + 1 >= d && reach[e + 1 - d]);
+    }
+    (1..n_frames).rev().find(|&e| reach[e]).unwrap_or(0)
 }
 
 /// The residuals of every window of `smax` frames starting at each frame of `t` (columns;
@@ -712,6 +757,15 @@ mod tests {
             states,
         )
         .unwrap()
+    }
+
+    #[test]
+    fn the_last_reachable_frame_is_found() {
+        assert_eq!(last_reachable_frame(8, 5, 6), 5);
+        assert_eq!(last_reachable_frame(9, 5, 6), 8);
+        assert_eq!(last_reachable_frame(23, 4, 4), 21);
+        assert_eq!(last_reachable_frame(30, 10, 30), 29);
+        assert_eq!(last_reachable_frame(3, 5, 6), 0);
     }
 
     /// With one duration the windows are the segments: the expected scatter is

@@ -152,6 +152,7 @@ fn em_recovers_a_variable_duration_model_from_scratch() {
         tol: 1e-6,
         seed: 3,
         duration_pseudo_count: 0.1,
+        pseudo_count: 0.0,
     };
     let t0 = std::time::Instant::now();
     let (fitted, report) = SemiLfm::fit(&train, &options, &mut |_, _, _, _| false).unwrap();
@@ -266,6 +267,33 @@ fn hmm_lfm_fits_segments_scores_and_saves_variable_lengths() {
         sampled.n_frames(),
         segs.last().map(|x| x.start + x.frames).unwrap()
     );
+
+    // a segmentation that cannot end on the last frame: the history ends at the reported
+    // log-likelihood (the values it covers counted the same way)
+    let short: Vec<Trajectory> = train
+        .iter()
+        .map(|t| Trajectory::new(4, t.as_slice()[..(t.n_frames() - 3) * 4].to_vec()).unwrap())
+        .collect();
+    let (_, rep) = HmmLfm::fit(&short, &opts.clone().max_iter(2), |_| {}).unwrap();
+    let last = *rep.history.last().unwrap();
+    assert!(
+        (last - rep.log_likelihood).abs() < 1e-8 * last.abs(),
+        "{last} vs {}",
+        rep.log_likelihood
+    );
+    // no trajectory holds a longest segment: a clear error, not "constant data"
+    let tiny: Vec<Trajectory> = train
+        .iter()
+        .map(|t| Trajectory::new(4, t.as_slice()[..10 * 4].to_vec()).unwrap())
+        .collect();
+    let e = HmmLfm::fit(&tiny, &opts, |_| {}).unwrap_err().to_string();
+    assert!(e.contains("at least one trajectory of 14 frames"), "{e}");
+    // models with different segment lengths are not compared
+    let fixed_opts = FitOptions::new().segment_len(14).n_init(1).max_iter(1);
+    let fixed_model = HmmLfm::fit(&train, &fixed_opts, |_| {}).unwrap().0;
+    assert!(lfm_kernel::classify::difference(&m, &fixed_model).is_some());
+    // segment_len undoes segment_lengths
+    assert_eq!(opts.clone().segment_len(8).get_max_segment_len(), None);
 
     // one length: the fixed-length fit exactly
     let fixed = FitOptions::new()

@@ -1273,7 +1273,9 @@ impl PyHmmLfm {
     ///
     /// Returns ``(Y, states)``: Y of shape (n_segments·(S−1)+1, D) in the user's units (model
     /// values times ``input_scale``) and the int64 states of the segments. Deterministic given
-    /// ``seed`` (``None`` means 0).
+    /// ``seed`` (``None`` means 0). With variable-length segments the durations are drawn
+    /// too, so Y has between n_segments·(min−1)+1 and n_segments·(max−1)+1 frames;
+    /// ``segmentation(Y)`` decodes its boundaries.
     #[pyo3(signature = (n_segments, seed = None))]
     fn sample<'py>(
         &self,
