@@ -25,8 +25,11 @@ def test_nan_values_are_missing_in_every_method(fitted):
     score = model.score(y)
     assert np.isfinite(score)
     details = model.score_details(y)
-    # every observed value after the first frame, plus the first frame's observed values
-    assert details["n_values"] == int(np.sum(~np.isnan(y[: details["n_frames"]])))
+    # every observed value of the frames scored (the first frame's under the learned start),
+    # except, for an output missing in the first frame, its first value: the differences
+    # from it are what the first segment observes (docs/model.md, *Missing values*)
+    observed = int(np.sum(~np.isnan(y[: details["n_frames"]])))
+    assert details["n_values"] == observed - int(np.isnan(y[0]).sum())
     assert np.all(np.isfinite(model.posteriors(y)))
     states = model.segment(y)
     assert len(states) == details["n_segments"]
