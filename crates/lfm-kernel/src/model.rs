@@ -90,6 +90,24 @@ fn is_zero(n: &usize) -> bool {
     *n == 0
 }
 
+impl FitInfo {
+    /// The record of a fit's report (user units) and seed.
+    fn of_report(report: &FitReport, seed: u64) -> Self {
+        Self {
+            log_likelihood: report.log_likelihood,
+            n_values: Some(report.n_values),
+            n_missing: report.n_missing,
+            iterations: report.iterations,
+            termination: report.termination,
+            history: report.history.clone(),
+            seed,
+            aic: report.aic,
+            bic: report.bic,
+            units: "data".into(),
+        }
+    }
+}
+
 fn units_model() -> String {
     "model".into()
 }
@@ -461,18 +479,7 @@ impl HmmLfm {
             aic: 2.0 * k - 2.0 * log_likelihood,
             bic: k * (n_segments as f64).ln() - 2.0 * log_likelihood,
         };
-        let fit = FitInfo {
-            log_likelihood,
-            n_values: Some(n_values),
-            n_missing,
-            iterations: report.iterations,
-            termination: report.termination,
-            history: report.history.clone(),
-            seed: options.seed,
-            aic: report.aic,
-            bic: report.bic,
-            units: "data".into(),
-        };
+        let fit = FitInfo::of_report(&report, options.seed);
         Ok((
             Self {
                 fit: Some(fit),
@@ -611,18 +618,7 @@ impl HmmLfm {
             aic: 2.0 * k - 2.0 * log_likelihood,
             bic: k * (n_segments.max(1) as f64).ln() - 2.0 * log_likelihood,
         };
-        let fit = FitInfo {
-            log_likelihood,
-            n_values: Some(n_values_exact),
-            n_missing: 0,
-            iterations: report.iterations,
-            termination: report.termination,
-            history: report.history.clone(),
-            seed: options.seed,
-            aic: report.aic,
-            bic: report.bic,
-            units: "data".into(),
-        };
+        let fit = FitInfo::of_report(&report, options.seed);
         Ok((
             Self {
                 fit: Some(fit),
