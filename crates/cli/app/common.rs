@@ -78,12 +78,6 @@ pub fn any_amc(files: &[PathBuf]) -> bool {
     files.iter().any(|f| FileKind::of(f) == FileKind::Amc)
 }
 
-/// The shortest and longest segment of a model (equal for fixed-length segments).
-pub fn segment_lengths(model: &HmmLfm) -> (usize, usize) {
-    let s = model.emission().segment_len();
-    model.durations().map_or((s, s), |d| (d.min, d.max))
-}
-
 /// Reads the inputs, prints the readers' warnings and what every sequence gives (frames,
 /// segments, trailing frames dropped), and refuses a sequence shorter than one segment.
 pub fn load_inputs(
@@ -150,7 +144,7 @@ pub fn inputs_for_model(
     if read.selection.is_none() {
         read.selection = Some(model.outputs().to_vec());
     }
-    let inputs = load_inputs(files, &read, segment_lengths(model))?;
+    let inputs = load_inputs(files, &read, model.segment_lengths())?;
     if inputs.outputs.len() != model.outputs().len() {
         return Err(CliError::usage(format!(
             "the inputs give {} outputs ({}), the model has {} ({})",

@@ -69,7 +69,7 @@ pub fn run(cfg: Config) -> Result<(), CliError> {
                     .collect(),
             );
         }
-        let mut inputs = load_inputs(&cfg.files, &read, super::common::segment_lengths(&model))?;
+        let mut inputs = load_inputs(&cfg.files, &read, model.segment_lengths())?;
         let n = inputs.outputs.len();
         if n == observed.len() && n != d {
             for s in &mut inputs.sequences {

@@ -45,12 +45,6 @@ pub fn check_comparable(models: &[&HmmLfm]) -> Result<(), LfmError> {
     Ok(())
 }
 
-/// The shortest and longest segment of a model (equal for fixed-length segments).
-fn lengths(m: &HmmLfm) -> (usize, usize) {
-    let s = m.emission().segment_len();
-    m.durations().map_or((s, s), |d| (d.min, d.max))
-}
-
 /// What keeps `a` and `b` from scoring the same values of a trajectory, if anything: their
 /// outputs (names and order), segment lengths, first-point modes or learned starts, as
 /// "`<a's>` (against `<b's>`)".
@@ -69,8 +63,8 @@ pub fn difference(a: &HmmLfm, b: &HmmLfm) -> Option<String> {
             a.outputs().join(", "),
             b.outputs().join(", ")
         ))
-    } else if ea.segment_len() != eb.segment_len() || lengths(a) != lengths(b) {
-        let text = |m: &HmmLfm| match lengths(m) {
+    } else if ea.segment_len() != eb.segment_len() || a.segment_lengths() != b.segment_lengths() {
+        let text = |m: &HmmLfm| match m.segment_lengths() {
             (x, y) if x == y => x.to_string(),
             (x, y) => format!("{x}-{y}"),
         };

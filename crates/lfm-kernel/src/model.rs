@@ -719,10 +719,7 @@ impl HmmLfm {
 
     fn to_model_units(&self, t: &Trajectory) -> Result<Trajectory, LfmError> {
         let d = self.emission().n_outputs();
-        let s = self
-            .durations
-            .as_ref()
-            .map_or(self.emission().segment_len(), |x| x.min);
+        let s = self.segment_lengths().0;
         if self.durations.is_some() && self.emission().first_point() != FirstPoint::Condition {
             return Err(OptionError::new(
                 FitOption::FirstPoint,
@@ -733,6 +730,12 @@ impl HmmLfm {
         }
         check_trajectories(std::slice::from_ref(t), d, s)?;
         Ok(t.scaled(1.0 / self.input_scale))
+    }
+
+    /// The shortest and longest segment in frames (equal for fixed-length segments).
+    pub fn segment_lengths(&self) -> (usize, usize) {
+        let s = self.emission().segment_len();
+        self.durations.as_ref().map_or((s, s), |d| (d.min, d.max))
     }
 
     /// The segment durations of a model with variable-length segments (`None`: fixed).

@@ -194,14 +194,7 @@ impl SemiLfm {
     pub fn segment_table(&self, t: &Trajectory) -> Result<SegmentTable, LfmError> {
         let em = &self.emission;
         let (d, smax) = (em.n_outputs(), em.segment_len());
-        if t.n_outputs() != d {
-            return Err(KernelError::ShapeMismatch {
-                name: "trajectory outputs",
-                expected: d,
-                found: t.n_outputs(),
-            }
-            .into());
-        }
+        crate::model::check_trajectories(std::slice::from_ref(t), d, self.durations.min)?;
         if t.n_missing() > 0 {
             return Err(LfmError::InvalidSpec {
                 what: "data",

@@ -75,7 +75,7 @@ impl Settings {
         Self {
             n_states: model.n_states(),
             n_forces: em.n_forces(),
-            segment_len: shortest_longest(model),
+            segment_len: model.segment_lengths(),
             times: (chi[0], chi[chi.len() - 1]),
             first_point: em.first_point(),
             scale: Scale::MaxAbs,
@@ -227,12 +227,6 @@ fn frame_segments(start_frames: &[usize], n_frames: usize) -> Vec<usize> {
         out.push(seg);
     }
     out
-}
-
-/// The shortest and longest segment of a model (equal for fixed-length segments).
-pub(crate) fn shortest_longest(model: &HmmLfm) -> (usize, usize) {
-    let s = model.emission().segment_len();
-    model.durations().map_or((s, s), |d| (d.min, d.max))
 }
 
 /// `segment_len` as Python sees it: an int, or `(min, max)` for variable-length segments.
@@ -722,7 +716,7 @@ impl PyHmmLfm {
             name,
             lengths,
             Some((model.emission().n_outputs(), like.as_str())),
-            shortest_longest(model).0,
+            model.segment_lengths().0,
         )?
         .0)
     }
@@ -743,7 +737,7 @@ impl PyHmmLfm {
                 "Y",
                 None,
                 Some((m.emission().n_outputs(), like.as_str())),
-                shortest_longest(&m).0,
+                m.segment_lengths().0,
             )?
         };
         if listed {
@@ -1482,7 +1476,7 @@ impl PyHmmLfm {
     fn segment_len<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let lens = self
             .current()
-            .map_or(self.settings.segment_len, |m| shortest_longest(&m));
+            .map_or(self.settings.segment_len, |m| m.segment_lengths());
         segment_len_object(py, lens)
     }
 
@@ -1727,7 +1721,7 @@ pub fn classify<'py>(
                 "Ys",
                 None,
                 Some((m.emission().n_outputs(), like.as_str())),
-                shortest_longest(m).0,
+                m.segment_lengths().0,
             )?
             .0
         }
