@@ -6,7 +6,8 @@
 //! cargo run --release -p hmmlfm-lfm-kernel --example kernel_timing -- objective 12
 //! ```
 //! Arguments: `tables|matrix|contract|contract-blockwise|objective`, `4` (D = 4, S = 20) or `12` (D = 12,
-//! S = 10; both Q = 3), and optionally `near` (two outputs 1e-9 from critical damping, D = 4).
+//! S = 10; both Q = 3), and optionally `near` (two outputs 1e-9 from critical damping, D = 4) or
+//! `slow` (a state fitted to walking, strongly over-damped outputs, D = 4).
 #![allow(clippy::print_stdout)]
 use faer::Mat;
 use lfm_kernel::gp::stats_objective;
@@ -15,26 +16,28 @@ use std::time::Instant;
 #[path = "../benches/common/mod.rs"]
 mod cases;
 
-fn params(d: usize, near: bool) -> LfmParams {
-    match (d, near) {
-        (4, false) => cases::params_away(),
-        (4, true) => cases::params_mixed(),
+fn params(d: usize, regime: &str) -> LfmParams {
+    match (d, regime) {
+        (4, "near") => cases::params_mixed(),
+        (4, "slow") => cases::params_walking(),
+        (4, _) => cases::params_away(),
         _ => cases::params_mocap(),
     }
 }
 
 fn main() {
     let usage =
-        "usage: kernel_timing tables|matrix|contract|contract-blockwise|objective 4|12 [near]";
+        "usage: kernel_timing tables|matrix|contract|contract-blockwise|objective 4|12 [near|slow]";
     let mode = std::env::args().nth(1).expect(usage);
     let d: usize = std::env::args()
         .nth(2)
         .and_then(|s| s.parse().ok())
         .expect(usage);
-    let near = std::env::args().nth(3).is_some();
+    let regime = std::env::args().nth(3).unwrap_or_else(|| "away".into());
+    let near = regime == "near";
     let s = if d == 4 { 20 } else { 10 };
     let layout = Layout::grid(d, &cases::chi(s)).unwrap();
-    let p = params(d, near);
+    let p = params(d, &regime);
     let noise = NoiseVar::new(vec![1e-3; d]).unwrap();
     let n = layout.n_rows();
     let sc = cases::scatter(n, d);
@@ -64,8 +67,7 @@ fn main() {
         }
     }
     println!(
-        "{mode:<9} D={d:<2} {} {:>9.1} µs",
-        if near { "near" } else { "away" },
+        "{mode:<9} D={d:<2} {regime} {:>9.1} µs",
         t.elapsed().as_secs_f64() * 1e6 / reps as f64
     );
 }

@@ -58,11 +58,13 @@ const CONTOUR_SWITCH: f64 = 0.2;
 /// `MEAN_NODES` points on a circle of radius `ρ = MEAN_RADIUS · min(1/t_max, 2/l)` around the
 /// second root, where the closed form is accurate: the pair's function is entire in each root,
 /// so the mean is its value at the centre, and the trapezoidal rule's error is about
-/// `(ρ t_max)^N / N!`. `ρ ≤ 1/l` keeps `ν = z l/2` within ±½ on the circle (a wider circle
+/// `(ρ t_max)^N / N!` (14 points: about `1e-15` of the largest entry against 32 points, 12
+/// points `4e-14`); around a real root the points, and their tables, come in conjugate pairs,
+/// so 7 tables per such root and force. `ρ ≤ 1/l` keeps `ν = z l/2` within ±½ on the circle (a wider circle
 /// makes the closed form's terms grow like `e^{(ρl/2)²}`), and the pair qualifies only when
 /// `|z + z'| < ρ/2`, so that no point of the circle comes near a zero sum.
 const SMALL_SUM: f64 = 0.1;
-const MEAN_NODES: usize = 16;
+const MEAN_NODES: usize = 14;
 const MEAN_RADIUS: f64 = 0.5;
 /// Contour radius `r = min(max(CONTOUR_RADIUS_T / t_max, a/10), a/2)`: large enough that the
 /// explicit rule is accurate beyond the switch, small enough that `F` grows only by about
@@ -1026,6 +1028,11 @@ impl<'a> KernelEval<'a> {
 
     /// The noise-free covariance matrix `K_ff` (`n_rows × n_cols`).
     pub fn matrix(&self) -> Mat<f64> {
+        self.matrix_with(MEAN_NODES, MEAN_RADIUS)
+    }
+
+    /// [`KernelEval::matrix`] with `n_mean` points on the small-sum pairs' circles.
+    fn matrix_with(&self, n_mean: usize, mean_radius: f64) -> Mat<f64> {
         let lay = self.layout;
         let p = self.params;
         let nq = p.n_forces();
@@ -1051,16 +1058,16 @@ impl<'a> KernelEval<'a> {
         let mut blk = vec![0.0; nu * nu];
         // pairs with a small root sum (see SMALL_SUM), and the tables of the circle's points
         // around a root, built when first needed: mean_tables[(d', q, n)][k]
-        let radius = |l: f64| MEAN_RADIUS * (1.0 / lay.t_max).min(2.0 / l);
+        let radius = |l: f64| mean_radius * (1.0 / lay.t_max).min(2.0 / l);
         let small = |r1: &Rule, m: usize, r2: &Rule, n: usize, l: f64| {
             let sum = (r1.z[m] + r2.z[n]).norm();
             r1.moving && r2.moving && sum * lay.t_max < SMALL_SUM && sum < 0.5 * radius(l)
         };
         let mean_nodes = |z: C64, l: f64| -> Vec<C64> {
             let rho = radius(l);
-            (0..MEAN_NODES)
+            (0..n_mean)
                 .map(|k| {
-                    let theta = std::f64::consts::PI * (2 * k + 1) as f64 / MEAN_NODES as f64;
+                    let theta = std::f64::consts::PI * (2 * k + 1) as f64 / n_mean as f64;
                     z + C64::from_polar(rho, theta)
                 })
                 .collect()
@@ -1115,12 +1122,23 @@ impl<'a> KernelEval<'a> {
                             let vz = mean_nodes(r2.z[n], lq);
                             let vt = mean_tables.entry((d2, q, n)).or_insert_with(|| {
                                 let l = p.lengthscale()[q];
-                                vz.iter()
-                                    .map(|&z| Table::build(z, l, lay, false, false))
-                                    .collect()
+                                // around a real root the points k and N−1−k are conjugates,
+                                // and so are their tables (every table is real on the real
+                                // axis): half the Faddeeva evaluations
+                                let real = r2.z[n].im == 0.0;
+                                let mut ts: Vec<Table> = Vec::with_capacity(vz.len());
+                                for (k, &z) in vz.iter().enumerate() {
+                                    let t = if real && 2 * k >= vz.len() {
+                                        ts[vz.len() - 1 - k].conj()
+                                    } else {
+                                        Table::build(z, l, lay, false, false)
+                                    };
+                                    ts.push(t);
+                                }
+                                ts
                             });
                             let tm = &t1[m];
-                            let w = (fold * ss * c) * r1.w[m] * r2.w[n] / MEAN_NODES as f64;
+                            let w = (fold * ss * c) * r1.w[m] * r2.w[n] / n_mean as f64;
                             let row_acc =
                                 &mut rows.iter_mut().find(|r| r.0 == m).expect("row node").1;
                             for (kk, (tk, &zk)) in vt.iter().zip(&vz).enumerate() {
@@ -1935,5 +1953,39 @@ mod tests {
             let worst = max_difference_of_max(&ev.matrix(), &per_pair_values(&ev));
             assert!(worst <= 1e-10, "{worst:e}");
         }
+    }
+
+    #[test]
+    fn the_circle_rule_has_converged_in_every_small_sum_regime() {
+        // strongly over-damped (slow root pairs) and lightly damped (a root with its
+        // conjugate) outputs, root sums |s|·t_max from 1e-5 to 0.05, lengthscales from
+        // t_max/20 to 5 t_max: the matrix with the production circle (MEAN_NODES points)
+        // against 32 points on a narrower circle (radius 0.4), two independent quadratures
+        // of the same mean. Fewer points (8) would be off by ~1e-8.
+        let times: Vec<f64> = (0..20).map(|i| 0.1 + 5.0 * f64::from(i) / 19.0).collect();
+        let layout = Layout::grid(1, &times).unwrap();
+        let t_max = 5.1;
+        let mut worst = 0.0_f64;
+        let mut coarse = 0.0_f64;
+        for l_rel in [0.05, 0.2, 1.0, 5.0] {
+            for st in [1e-5, 1e-3, 1e-2, 5e-2] {
+                let s = st / t_max;
+                let (g, c) = (s / 2.0, 10.0);
+                for (b, c) in [(g * (c - g), c), (4.0, s)] {
+                    let p = LfmParams::new(vec![b], vec![c], vec![vec![1.0]], vec![l_rel * t_max])
+                        .unwrap();
+                    let ev = KernelEval::new(&p, &layout, false).unwrap();
+                    let reference = ev.matrix_with(32, 0.4);
+                    worst = worst.max(max_difference_of_max(&ev.matrix(), &reference));
+                    coarse = coarse.max(max_difference_of_max(
+                        &ev.matrix_with(8, MEAN_RADIUS),
+                        &reference,
+                    ));
+                }
+            }
+        }
+        assert!(worst <= 1e-13, "{worst:e} of the largest entry");
+        // the comparison can see a quadrature error
+        assert!(coarse > 1e-9, "{coarse:e}");
     }
 }

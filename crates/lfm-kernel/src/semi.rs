@@ -447,24 +447,37 @@ impl SemiLfm {
         loop {
             let (ll, stats) = model.e_step(trajectories)?;
             state_weights = stats.lfm.weights.clone();
-            let log_pi: f64 = model.initial.iter().map(|p| p.ln()).sum::<f64>()
-                + model
-                    .transition
-                    .iter()
-                    .flatten()
-                    .map(|p| p.ln())
-                    .sum::<f64>();
-            let obj = ll
-                + options.pseudo_count * log_pi
-                + model.emission.log_prior()
-                + options.duration_pseudo_count
-                    * model
-                        .durations
-                        .pmf
+            // the Dirichlet priors' log-densities, c·Σ ln p (0 without a pseudo-count, where
+            // a probability may be exactly 0: 0·ln 0 is 0 here, not NaN)
+            let dirichlet = |c: f64, p: &mut dyn Iterator<Item = &f64>| -> f64 {
+                if c > 0.0 {
+                    c * p.map(|x| x.ln()).sum::<f64>()
+                } else {
+                    0.0
+                }
+            };
+            let obj =
+                ll + dirichlet(
+                    options.pseudo_count,
+                    &mut model
+                        .initial
                         .iter()
-                        .flatten()
-                        .map(|p| p.ln())
-                        .sum::<f64>();
+                        .chain(model.transition.iter().flatten()),
+                ) + model.emission.log_prior()
+                    + dirichlet(
+                        options.duration_pseudo_count,
+                        &mut model.durations.pmf.iter().flatten(),
+                    );
+            if !obj.is_finite() {
+                return Err(LfmError::InvalidSpec {
+                    what: "fit",
+                    item: format!("restart {restart}, iteration {iterations}"),
+                    reason: format!(
+                        "the objective is not finite ({obj}; log-likelihood {ll}): the data \
+                         or the options leave a state without any possible segment"
+                    ),
+                });
+            }
             history.push(ll);
             let last = objective.last().copied();
             objective.push(obj);

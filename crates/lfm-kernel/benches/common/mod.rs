@@ -32,6 +32,21 @@ pub fn params_mixed() -> LfmParams {
     .expect("valid")
 }
 
+/// A state fitted to walking (subject 07, knees and elbows, `--forces 3`): every output
+/// over-damped, the slow roots of two of them small enough (`|g + g'| t_max < 0.1`) that their
+/// pairs take the small-sum path (the mean over a circle) — the regime real fits spend most
+/// of their time in.
+#[allow(dead_code)]
+pub fn params_walking() -> LfmParams {
+    LfmParams::new(
+        vec![0.0704, 0.1222, 1.189, 2.8413],
+        vec![14.939, 7.3271, 12.0698, 15.6644],
+        sensitivities_4x3(),
+        vec![5.0845, 1.4268, 0.6639],
+    )
+    .expect("valid")
+}
+
 fn sensitivities_4x3() -> Vec<Vec<f64>> {
     vec![
         vec![1.0, -0.5, 0.3],
