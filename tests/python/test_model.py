@@ -441,7 +441,15 @@ def test_repairs_split_trials_and_the_learned_start_are_constructor_arguments(th
     again = pickle.loads(pickle.dumps(m))
     again.fit(train)
     assert "start" not in json.loads(again.to_json())
+    # confirmation restarts: batches of n_init until two reach the best objective
+    for n_init, max_init in [(1, 1), (2, 6)]:
+        r = hmmlfm.HmmLfm(3, n_init=n_init, max_init=max_init, max_iter=5, seed=2).fit(
+            train).fit_report_
+        runs = len(r["restarts"])
+        assert runs % n_init == 0 and n_init <= runs <= max_init
+    assert pickle.loads(pickle.dumps(hmmlfm.HmmLfm(3, max_init=7))).__reduce__()[1][-1] == 7
     for kwargs, match in [({"repair_share": 1.0}, "repair_share"),
+                          ({"max_init": -1}, "max_init"),
                           ({"split_trials": -1}, "split_trials"),
                           ({"learn_start": 1}, "learn_start must be True or False")]:
         with pytest.raises(hmmlfm.HmmLfmError, match=match):

@@ -627,6 +627,12 @@ pub struct TrainArgs {
     /// Restarts from seeded initialisations; the best is kept, e.g. `--n-init 8`.
     #[arg(long, value_name = "N", default_value_t = defaults::N_INIT, value_parser = positive, help_heading = "Fitting", allow_negative_numbers = true)]
     pub n_init: usize,
+    /// At most N restarts in all: while no other restart has reached the best objective, run
+    /// --n-init more (the answer then depends far less on --seed; a fit whose restarts agree
+    /// costs nothing extra; the summary says how many restarts reached the kept objective).
+    /// Default: --n-init (exactly the restarts asked for), e.g. `--max-init 12`.
+    #[arg(long, value_name = "N", value_parser = whole, help_heading = "Fitting", allow_negative_numbers = true)]
+    pub max_init: Option<usize>,
     /// Seed of every random choice, e.g. `--seed 7`.
     #[arg(
         long,
@@ -1113,6 +1119,7 @@ mod tests {
         assert_eq!(a.train.max_iter, d.get_max_iter());
         assert_eq!(a.train.tol, d.get_tol());
         assert_eq!(a.train.n_init, d.get_n_init());
+        assert_eq!(a.train.max_init, None);
         assert_eq!(a.train.seed, d.get_seed());
         assert_eq!(InitStrategy::from(a.train.init), d.get_init());
         assert_eq!(a.train.pseudo_count, d.get_pseudo_count());

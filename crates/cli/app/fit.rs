@@ -47,6 +47,10 @@ pub fn fit_options(states: usize, forces: usize, t: TrainArgs) -> Result<FitOpti
             tied: t.tie,
         })
         .priors(t.prior);
+    let options = match t.max_init {
+        Some(m) => options.max_init(m),
+        None => options,
+    };
     options.check().map_err(|e| CliError::from_lfm("", &e))?;
     Ok(options)
 }
@@ -217,7 +221,11 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
         inputs.outputs.join(", "),
         missing_note(n_missing, n_data)
     ));
-    let mut progress = FitProgress::new(cfg.options.get_n_init(), cfg.options.get_max_iter());
+    let mut progress = FitProgress::new(
+        cfg.options.get_n_init(),
+        cfg.options.get_max_init(),
+        cfg.options.get_max_iter(),
+    );
     let options = &cfg.options;
     let fitted = in_pool(cfg.threads, || {
         let fitted = HmmLfm::fit(&trajectories, options, |p| progress.update(p));
@@ -304,8 +312,14 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
         Termination::Stopped => "stopped".to_string(),
         other => other.to_string(),
     };
+    // how many restarts reached the kept optimum (the confirmation of --max-init)
+    let confirmation = match (report.best_reached, report.restarts.len()) {
+        (_, 1) => String::new(),
+        (1, n) => format!("; no other of the {n} restarts reached its objective"),
+        (k, n) => format!("; {k} of the {n} restarts reached its objective"),
+    };
     note(format!(
-        "kept restart {} of {}: {termination} after {}",
+        "kept restart {} of {}: {termination} after {}{confirmation}",
         report.restart + 1,
         report.restarts.len(),
         plural(report.iterations, "iteration")

@@ -11,12 +11,13 @@ use lfm_kernel::FitProgress as Progress;
 pub struct FitProgress {
     bar: ProgressBar,
     n_init: usize,
+    max_init: usize,
     restart: Option<usize>,
 }
 
 impl FitProgress {
     /// A bar of `max_iter` iterations per restart (hidden when stderr is not a terminal).
-    pub fn new(n_init: usize, max_iter: usize) -> Self {
+    pub fn new(n_init: usize, max_init: usize, max_iter: usize) -> Self {
         let terminal = std::io::stderr().is_terminal();
         let target = if terminal {
             ProgressDrawTarget::stderr()
@@ -39,6 +40,7 @@ impl FitProgress {
         Self {
             bar,
             n_init,
+            max_init,
             restart: None,
         }
     }
@@ -47,8 +49,15 @@ impl FitProgress {
     pub fn update(&mut self, p: &Progress) {
         if self.restart != Some(p.restart) {
             self.restart = Some(p.restart);
-            self.bar
-                .set_prefix(format!("restart {}/{}", p.restart + 1, self.n_init));
+            self.bar.set_prefix(if p.restart < self.n_init {
+                format!("restart {}/{}", p.restart + 1, self.n_init)
+            } else {
+                format!(
+                    "restart {} of at most {} (confirming the best)",
+                    p.restart + 1,
+                    self.max_init
+                )
+            });
         }
         self.bar.set_position(p.iteration as u64);
         self.bar.set_message(match p.relative_improvement {

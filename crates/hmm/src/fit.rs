@@ -19,20 +19,25 @@ pub const DEFAULT_MAX_ITER: usize = 100;
 pub const DEFAULT_TOL: f64 = 1e-6;
 /// Default [`BaumWelchParams::min_responsibility`].
 pub const DEFAULT_MIN_RESPONSIBILITY: f64 = 1e-8;
+/// Two restarts reached the same optimum ([`BaumWelchParams::max_init`]) when their final
+/// objectives differ by at most this, relative: ten times the default convergence tolerance.
+pub const CONFIRM_TOL: f64 = 1e-5;
 /// Default [`BaumWelchParams::max_repairs`] (repairs are off by default:
 /// [`BaumWelchParams::repair_share`] is 0).
 pub const DEFAULT_MAX_REPAIRS: usize = 10;
 
 /// Unvalidated settings of [`BaumWelch`]; [`BaumWelchParams::build`] validates them.
 ///
-/// Defaults: `max_iter` = 100, `tol` = 1e-6, `pseudo_count` = 0, `n_init` = 1, `seed` = 0,
-/// `min_responsibility` = 1e-8, `repair_share` = 0 (no repairs), `max_repairs` = 10.
+/// Defaults: `max_iter` = 100, `tol` = 1e-6, `pseudo_count` = 0, `n_init` = 1, `max_init` = 0
+/// (no confirmation restarts), `seed` = 0, `min_responsibility` = 1e-8, `repair_share` = 0 (no
+/// repairs), `max_repairs` = 10.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BaumWelchParams {
     max_iter: usize,
     tol: f64,
     pseudo_count: f64,
     n_init: usize,
+    max_init: usize,
     seed: u64,
     min_responsibility: f64,
     repair_share: f64,
@@ -47,6 +52,7 @@ impl Default for BaumWelchParams {
             tol: DEFAULT_TOL,
             pseudo_count: 0.0,
             n_init: 1,
+            max_init: 0,
             seed: 0,
             min_responsibility: DEFAULT_MIN_RESPONSIBILITY,
             repair_share: 0.0,
@@ -94,6 +100,18 @@ impl BaumWelchParams {
     #[must_use]
     pub fn n_init(mut self, n_init: usize) -> Self {
         self.n_init = n_init;
+        self
+    }
+
+    /// Confirmation restarts of [`BaumWelch::fit_from_data`]: when no other restart reached
+    /// the best final objective (within [`CONFIRM_TOL`] relative), run `n_init` more, and so
+    /// on until one does or `max_init` restarts have run in all. Restart `r` is the same
+    /// whichever batch it runs in (its own seed stream), so the result is that of the first
+    /// `n` restarts of a plain fit, `n` the number run. `0` or at most `n_init`: off (the
+    /// default).
+    #[must_use]
+    pub fn max_init(mut self, max_init: usize) -> Self {
+        self.max_init = max_init;
         self
     }
 
@@ -460,6 +478,10 @@ pub struct FitReport {
     pub restart: usize,
     /// One summary per restart, in order.
     pub restarts: Vec<RestartSummary>,
+    /// How many restarts reached the kept restart's objective (within [`CONFIRM_TOL`]
+    /// relative; 1: no other did, so another seed may well give another answer). See
+    /// [`BaumWelchParams::max_init`].
+    pub best_reached: usize,
     /// Free parameters of the model ([`Hmm::n_free_params`]).
     pub n_free_params: usize,
     /// Number of observations (steps, summed over sequences).
@@ -580,7 +602,8 @@ impl BaumWelch {
     /// a few more iterations first). Either way a stopped fit depends on timing; one that is not
     /// stopped does not.
     /// Each restart's Viterbi agreement with the kept one is in
-    /// [`RestartSummary::agreement`].
+    /// [`RestartSummary::agreement`]. With [`BaumWelchParams::max_init`], batches of `n_init`
+    /// restarts run until two reach the best objective or `max_init` have run.
     ///
     /// # Errors
     /// As [`BaumWelch::fit`], plus [`HmmError::NoStates`] for `n_states = 0` and
@@ -605,14 +628,75 @@ impl BaumWelch {
         if seqs.is_empty() {
             return Err(HmmError::NoSequences);
         }
-        // The restarts run in parallel on the current thread pool, started in order, each
-        // deterministic given its stream; their progress comes to this thread, which alone
-        // calls the observer (so a callback that must run on the caller's thread can). A stop
-        // ends every restart at its next evaluation and keeps the ones not yet started from
-        // starting.
         let n_init = self.params.n_init;
+        let max_init = self.params.max_init.max(n_init);
         let stop = AtomicBool::new(false);
-        let results: Vec<Slot<E>> = (0..n_init).map(|_| Mutex::new(None)).collect();
+        let mut runs: Vec<Run<E>> = Vec::with_capacity(n_init);
+        // batches of n_init restarts until the best objective is confirmed (max_init)
+        let mut next = 0;
+        'batches: while next < max_init {
+            let batch = next..(next + n_init).min(max_init);
+            next = batch.end;
+            for slot in self.run_batch(options, n_states, &seqs, batch, &stop, &mut observer) {
+                match slot.into_inner().unwrap_or_else(PoisonError::into_inner) {
+                    Some(Ok(run)) => runs.push(run),
+                    Some(Err(e)) => return Err(e),
+                    // not started after a stop: the restarts before it are the fit
+                    None => break 'batches,
+                }
+            }
+            if stop.load(Ordering::Relaxed) || Self::reached_best(&runs) >= 2 {
+                break;
+            }
+        }
+        if runs.is_empty() {
+            // stopped before any restart ran (an observer that stops at once): run the first
+            // so that there is a model to return
+            runs.push(self.restart(options, n_states, &seqs, 0, &mut |_| true)?);
+        }
+        // Strictly better replaces: ties go to the earliest restart.
+        let best = (1..runs.len()).fold(0, |b, i| {
+            if runs[i].objective() > runs[b].objective() {
+                i
+            } else {
+                b
+            }
+        });
+        Self::finish(runs, best, &seqs)
+    }
+
+    /// How many restarts reached the best final objective ([`CONFIRM_TOL`]).
+    fn reached_best<E>(runs: &[Run<E>]) -> usize {
+        let best = runs
+            .iter()
+            .map(Run::objective)
+            .fold(f64::NEG_INFINITY, f64::max);
+        runs.iter()
+            .filter(|r| relative(best, r.objective()) <= CONFIRM_TOL)
+            .count()
+    }
+
+    /// Runs the restarts `batch` in parallel on the current thread pool, started in order,
+    /// each deterministic given its stream; their progress comes to this thread, which alone
+    /// calls the observer (so a callback that must run on the caller's thread can). A stop
+    /// (`stop`) ends every restart at its next evaluation and keeps the ones not yet started
+    /// from starting.
+    fn run_batch<E, F, C>(
+        &self,
+        options: &E::InitOptions,
+        n_states: usize,
+        seqs: &[&E::Sequence],
+        batch: std::ops::Range<usize>,
+        stop: &AtomicBool,
+        observer: &mut F,
+    ) -> Vec<Slot<E>>
+    where
+        E: LearnEmission,
+        F: FnMut(&Progress) -> C,
+        C: FitControl,
+    {
+        let results: Vec<Slot<E>> = batch.clone().map(|_| Mutex::new(None)).collect();
+        let first = batch.start;
         // From a thread outside the pool (the usual case) the caller only relays progress and
         // every restart waits for the observer's answer, so a stop is immediate. From inside
         // the pool (a worker that must also run restarts, which cannot wait for itself) the
@@ -620,8 +704,8 @@ impl BaumWelch {
         let wait_for_answer = rayon::current_thread_index().is_none();
         let (tx, rx) = mpsc::channel::<(Progress, Option<mpsc::Sender<bool>>)>();
         rayon::in_place_scope_fifo(|scope| {
-            for r in 0..n_init {
-                let (tx, stop, results, seqs) = (tx.clone(), &stop, &results, &seqs);
+            for r in batch.clone() {
+                let (tx, results) = (tx.clone(), &results);
                 scope.spawn_fifo(move |_| {
                     if stop.load(Ordering::Relaxed) {
                         return;
@@ -641,7 +725,9 @@ impl BaumWelch {
                     if result.is_err() {
                         stop.store(true, Ordering::Relaxed);
                     }
-                    *results[r].lock().unwrap_or_else(PoisonError::into_inner) = Some(result);
+                    *results[r - first]
+                        .lock()
+                        .unwrap_or_else(PoisonError::into_inner) = Some(result);
                 });
             }
             drop(tx);
@@ -672,29 +758,7 @@ impl BaumWelch {
                 }
             }
         });
-        let mut runs: Vec<Run<E>> = Vec::with_capacity(n_init);
-        for slot in results {
-            match slot.into_inner().unwrap_or_else(PoisonError::into_inner) {
-                Some(Ok(run)) => runs.push(run),
-                Some(Err(e)) => return Err(e),
-                // not started after a stop: the restarts before it are the fit
-                None => break,
-            }
-        }
-        if runs.is_empty() {
-            // stopped before any restart ran (an observer that stops at once): run the first
-            // so that there is a model to return
-            runs.push(self.restart(options, n_states, &seqs, 0, &mut |_| true)?);
-        }
-        // Strictly better replaces: ties go to the earliest restart.
-        let best = (1..runs.len()).fold(0, |b, i| {
-            if runs[i].objective() > runs[b].objective() {
-                i
-            } else {
-                b
-            }
-        });
-        Self::finish(runs, best, &seqs)
+        results
     }
 
     /// Restart `r`: its initialisation (see [`BaumWelch::fit_from_data`]) and its run.
@@ -747,6 +811,7 @@ impl BaumWelch {
                 agreement,
             });
         }
+        let best_reached = Self::reached_best(&runs);
         let stopped = runs.iter().any(|r| r.termination == Termination::Stopped);
         let run = runs.into_iter().nth(best).expect("best is a valid restart");
         let log_likelihood = *run.history.last().expect("at least the starting model");
@@ -766,6 +831,7 @@ impl BaumWelch {
             repairs: run.repairs,
             restart: best,
             restarts,
+            best_reached,
             n_free_params: run.model.n_free_params(),
             n_observations: run.n_observations,
             aic: run.model.aic(log_likelihood),

@@ -85,8 +85,9 @@ pub use compare::agreement;
 pub use emission::{Emission, LearnEmission, MStep};
 pub use error::{EmissionStage, GaussianParameter, HmmError, Operand, Setting};
 pub use fit::{
-    BaumWelch, BaumWelchParams, DEFAULT_MAX_ITER, DEFAULT_MAX_REPAIRS, DEFAULT_MIN_RESPONSIBILITY,
-    DEFAULT_TOL, FitControl, FitReport, FitWarning, Progress, Repair, RestartSummary, Termination,
+    BaumWelch, BaumWelchParams, CONFIRM_TOL, DEFAULT_MAX_ITER, DEFAULT_MAX_REPAIRS,
+    DEFAULT_MIN_RESPONSIBILITY, DEFAULT_TOL, FitControl, FitReport, FitWarning, Progress, Repair,
+    RestartSummary, Termination,
 };
 pub use gaussian::{GaussianEmission, GaussianInit, GaussianState, GaussianStats, kmeans};
 pub use inference::{

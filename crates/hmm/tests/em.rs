@@ -273,6 +273,73 @@ fn restarts_keep_the_best() {
 }
 
 #[test]
+fn confirmation_restarts_run_until_the_best_is_reached_twice() {
+    // a landscape with several optima: 5 states on data from 3, few iterations per restart
+    let mut rng = ChaCha8Rng::seed_from_u64(41);
+    let truth = random_gaussian_model(3, 2, 2.0, &mut rng);
+    let seqs = sample_sequences(&truth, &[150, 80], 41);
+    let fit = |n_init: usize, max_init: usize, seed: u64| {
+        BaumWelchParams::new()
+            .n_init(n_init)
+            .max_init(max_init)
+            .seed(seed)
+            .max_iter(40)
+            .build()
+            .unwrap()
+            .fit_from_data::<GaussianEmission, _, _, _>(&GaussianInit::default(), 5, &seqs, |_| {})
+            .unwrap()
+    };
+    // two objectives within CONFIRM_TOL of the best
+    let confirmed = |objectives: &[f64]| {
+        let best = objectives.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        objectives
+            .iter()
+            .filter(|&&o| (best - o) / best.abs() <= hmm::CONFIRM_TOL)
+            .count()
+            >= 2
+    };
+    let mut extended = 0;
+    for seed in 0..6 {
+        let (model, report) = fit(2, 10, seed);
+        let n = report.restarts.len();
+        let objectives: Vec<f64> = report.restarts.iter().map(|r| r.objective).collect();
+        // whole batches of n_init, stopping at the first batch that confirms the best
+        assert!(n % 2 == 0 && (2..=10).contains(&n), "{n} restarts");
+        assert!(
+            confirmed(&objectives) || n == 10,
+            "seed {seed}: stopped unconfirmed"
+        );
+        let best = objectives[report.restart];
+        let reached = objectives
+            .iter()
+            .filter(|&&o| (best - o) / best.abs() <= hmm::CONFIRM_TOL)
+            .count();
+        assert_eq!(report.best_reached, reached);
+        for end in (2..n).step_by(2) {
+            assert!(
+                !confirmed(&objectives[..end]),
+                "seed {seed}: ran a batch after confirmation"
+            );
+        }
+        if n > 2 {
+            extended += 1;
+        }
+        // the same as a plain fit of as many restarts
+        let (plain, plain_report) = fit(n, 0, seed);
+        assert_eq!(plain_report.restarts.len(), n);
+        assert_eq!(plain_report.log_likelihood, report.log_likelihood);
+        assert_eq!(format!("{plain:?}"), format!("{model:?}"));
+    }
+    assert!(
+        extended > 0,
+        "no seed needed a second batch: the test shows nothing"
+    );
+    // off by default and at max_init <= n_init
+    assert_eq!(fit(3, 0, 1).1.restarts.len(), 3);
+    assert_eq!(fit(3, 2, 1).1.restarts.len(), 3);
+}
+
+#[test]
 fn report_convergence_and_iteration_limit() {
     let mut rng = ChaCha8Rng::seed_from_u64(31);
     let truth = random_gaussian_model(2, 2, 4.0, &mut rng);

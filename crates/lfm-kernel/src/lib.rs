@@ -151,7 +151,9 @@ pub use emission::{FirstPoint, InitStrategy, LfmEmission, LfmInit, LfmState, MSt
 #[cfg(feature = "model")]
 pub use hmm::semi::Segment;
 #[cfg(feature = "model")]
-pub use hmm::{FitControl, FitWarning, HmmError, Pairwise, Posteriors, RowMatrix, Termination};
+pub use hmm::{
+    CONFIRM_TOL, FitControl, FitWarning, HmmError, Pairwise, Posteriors, RowMatrix, Termination,
+};
 #[cfg(feature = "model")]
 pub use lfm_error::LfmError;
 #[cfg(feature = "model")]

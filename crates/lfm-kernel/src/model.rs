@@ -190,6 +190,10 @@ pub struct FitReport {
     pub restart: usize,
     /// Every restart, in order.
     pub restarts: Vec<RestartReport>,
+    /// How many restarts reached the kept one's objective (within [`crate::CONFIRM_TOL`]
+    /// relative, in the engine's units); 1: no other did, so another seed may well give
+    /// another answer ([`FitOptions::max_init`]).
+    pub best_reached: usize,
     /// Free parameters of the model.
     pub n_free_params: usize,
     /// Segments of the training data (the observations of AIC/BIC).
@@ -388,6 +392,7 @@ impl HmmLfm {
             .max_iter(options.max_iter)
             .tol(options.tol)
             .n_init(options.n_init)
+            .max_init(options.get_max_init())
             .seed(options.seed)
             .pseudo_count(options.pseudo_count)
             .repair_share(options.repair_share)
@@ -472,6 +477,7 @@ impl HmmLfm {
                     agreement: r.agreement,
                 })
                 .collect(),
+            best_reached: report.best_reached,
             n_free_params: report.n_free_params,
             n_segments,
             n_values,
@@ -611,6 +617,17 @@ impl HmmLfm {
                     agreement: f64::NAN,
                 })
                 .collect(),
+            best_reached: {
+                let best = rep
+                    .restarts
+                    .iter()
+                    .map(|r| r.objective)
+                    .fold(f64::NEG_INFINITY, f64::max);
+                rep.restarts
+                    .iter()
+                    .filter(|r| (best - r.objective) / best.abs() <= crate::CONFIRM_TOL)
+                    .count()
+            },
             n_free_params: n_free,
             n_segments,
             n_values: n_values_exact,

@@ -256,6 +256,7 @@ pub struct FitOptions {
     pub(crate) first_point: FirstPoint,
     pub(crate) scale: crate::model::Scale,
     pub(crate) n_init: usize,
+    pub(crate) max_init: Option<usize>,
     pub(crate) max_iter: usize,
     pub(crate) tol: f64,
     pub(crate) seed: u64,
@@ -282,6 +283,7 @@ impl Default for FitOptions {
             first_point: defaults::FIRST_POINT,
             scale: defaults::SCALE,
             n_init: defaults::N_INIT,
+            max_init: None,
             max_iter: defaults::MAX_ITER,
             tol: defaults::TOL,
             seed: defaults::SEED,
@@ -435,6 +437,24 @@ impl FitOptions {
     /// Restarts.
     pub fn get_n_init(&self) -> usize {
         self.n_init
+    }
+
+    /// Confirmation restarts: when no other restart reached the best final objective (within
+    /// [`CONFIRM_TOL`](crate::CONFIRM_TOL) relative), `n_init` more run, and so on, until one
+    /// does or `max_init` have run in all; unset or at most `n_init` (the default): exactly
+    /// `n_init` restarts. A landscape with one dominant optimum costs nothing extra; one whose
+    /// restarts all end in different optima costs up to `max_init / n_init` times as much
+    /// ([`FitReport::best_reached`](crate::FitReport::best_reached) says how many restarts
+    /// reached the kept objective). Variable-length fits run `n_init` restarts.
+    #[must_use]
+    pub fn max_init(mut self, max_init: usize) -> Self {
+        self.max_init = Some(max_init);
+        self
+    }
+
+    /// The most restarts a fit runs ([`FitOptions::max_init`]; `n_init` unless set higher).
+    pub fn get_max_init(&self) -> usize {
+        self.max_init.unwrap_or(self.n_init).max(self.n_init)
     }
     /// EM iteration limit.
     pub fn get_max_iter(&self) -> usize {

@@ -43,12 +43,14 @@ struct Settings {
     repair_share: f64,
     split_trials: usize,
     learn_start: bool,
+    /// `None`: the library's rule ([`FitOptions::get_max_init`]).
+    max_init: Option<usize>,
 }
 
 impl Settings {
     fn fit_options(&self) -> FitOptions {
         let default = FitOptions::new();
-        FitOptions::new()
+        let options = FitOptions::new()
             .n_states(self.n_states)
             .n_forces(self.n_forces)
             .segment_lengths(self.segment_len.0, self.segment_len.1)
@@ -64,7 +66,11 @@ impl Settings {
             .priors(self.prior.clone())
             .repair_share(self.repair_share)
             .split_trials(self.split_trials)
-            .learn_start(self.learn_start)
+            .learn_start(self.learn_start);
+        match self.max_init {
+            Some(m) => options.max_init(m),
+            None => options,
+        }
     }
 
     /// The settings that describe a loaded model (fit settings at their defaults).
@@ -94,6 +100,7 @@ impl Settings {
             repair_share: default.get_repair_share(),
             split_trials: default.get_split_trials(),
             learn_start: em.has_start(),
+            max_init: None,
         }
     }
 }
@@ -537,6 +544,7 @@ fn report_dict<'py>(
         restarts.append(rd)?;
     }
     d.set_item("restarts", restarts)?;
+    d.set_item("best_reached", report.best_reached)?;
     let repairs = PyList::empty(py);
     for r in &report.repairs {
         let rd = PyDict::new(py);
@@ -624,7 +632,7 @@ fn write_atomic(path: &Path, text: &str) -> Result<()> {
 ///
 /// ``HmmLfm(n_states, n_forces=1, segment_len=20, times=(0.1, 5.1), first_point="condition",
 /// scale="max-abs", n_init=None, max_iter=100, tol=1e-6, seed=None, outputs=None, fix=None,
-/// tie=None, prior="default", repair_share=0.25, split_trials=1, learn_start=True)``
+/// tie=None, prior="default", repair_share=0.25, split_trials=1, learn_start=True, max_init=None)``
 ///
 /// - ``n_states``: number of hidden states K (primitives).
 /// - ``n_forces``: latent forces Q per state.
@@ -654,6 +662,9 @@ fn write_atomic(path: &Path, text: &str) -> Result<()> {
 /// - ``split_trials``: rejected split trials per restart, at most (``0`` turns them off).
 /// - ``learn_start``: learn each state's distribution of a trajectory's first frame
 ///   (condition mode), so the first frame is modelled and samples start from it.
+/// - ``max_init``: at most this many restarts in all: while no other restart has reached the
+///   best objective, ``n_init`` more run (``None``: exactly ``n_init`` restarts;
+///   ``fit_report_["best_reached"]`` says how many reached the kept objective).
 ///
 /// Every invalid input raises ``HmmLfmError`` (a ValueError) naming the argument. Fitting,
 /// decoding and sampling release the GIL. Parameters are in model units (data divided by
@@ -788,13 +799,13 @@ impl PyHmmLfm {
             n_states = None, n_forces = None, segment_len = None, times = None, first_point = None,
             scale = None, n_init = None, max_iter = None, tol = None, seed = None, outputs = None,
             fix = None, tie = None, prior = None, repair_share = None, split_trials = None,
-            learn_start = None, n_components = None
+            learn_start = None, max_init = None, n_components = None
         ),
         text_signature = "(n_states=None, n_forces=1, segment_len=20, times=(0.1, 5.1), \
                           first_point='condition', scale='max-abs', n_init=None, max_iter=100, \
                           tol=1e-06, seed=None, outputs=None, fix=None, tie=None, \
                           prior='default', repair_share=0.25, split_trials=1, learn_start=True, \
-                          n_components=None)"
+                          max_init=None, n_components=None)"
     )]
     #[allow(clippy::too_many_arguments)]
     fn new<'py>(
@@ -815,6 +826,7 @@ impl PyHmmLfm {
         repair_share: Option<&Bound<'py, PyAny>>,
         split_trials: Option<&Bound<'py, PyAny>>,
         learn_start: Option<&Bound<'py, PyAny>>,
+        max_init: Option<&Bound<'py, PyAny>>,
         n_components: Option<&Bound<'py, PyAny>>,
     ) -> Result<Self> {
         let default = FitOptions::new();
@@ -881,6 +893,9 @@ impl PyHmmLfm {
             learn_start: given(learn_start).map_or(Ok(default.get_learn_start()), |x| {
                 boolean(&x, "learn_start")
             })?,
+            max_init: given(max_init)
+                .map(|x| count(&x, "max_init", 0))
+                .transpose()?,
         };
         settings.fit_options().check()?;
         Ok(Self {
@@ -1392,6 +1407,7 @@ impl PyHmmLfm {
                 pyo3::types::PyBool::new(py, s.learn_start)
                     .to_owned()
                     .into_any(),
+                s.max_init.into_pyobject(py)?.into_any(),
             ],
         )?;
         let state = me.current().map(|m| (m.to_json(), me.fit_report_(py)));

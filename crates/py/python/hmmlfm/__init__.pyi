@@ -153,6 +153,7 @@ class HmmLfm:
         repair_share: float = 0.25,
         split_trials: int = 1,
         learn_start: bool = True,
+        max_init: Optional[int] = None,
         n_components: Optional[int] = None,
     ) -> "HmmLfm": ...
     def fit(
