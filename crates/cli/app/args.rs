@@ -630,7 +630,8 @@ pub struct TrainArgs {
     /// At most N restarts in all: while no other restart has reached the best objective, run
     /// --n-init more (the answer then depends far less on --seed; a fit whose restarts agree
     /// costs nothing extra; the summary says how many restarts reached the kept objective).
-    /// Default: --n-init (exactly the restarts asked for), e.g. `--max-init 12`.
+    /// Default: --n-init (exactly the restarts asked for); variable-length fits ignore it,
+    /// e.g. `--max-init 12`.
     #[arg(long, value_name = "N", value_parser = whole, help_heading = "Fitting", allow_negative_numbers = true)]
     pub max_init: Option<usize>,
     /// Seed of every random choice, e.g. `--seed 7`.

@@ -294,7 +294,7 @@ fn confirmation_restarts_run_until_the_best_is_reached_twice() {
         let best = objectives.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         objectives
             .iter()
-            .filter(|&&o| (best - o) / best.abs() <= hmm::CONFIRM_TOL)
+            .filter(|&&o| (best - o) / o.abs() <= hmm::CONFIRM_TOL)
             .count()
             >= 2
     };
@@ -312,7 +312,7 @@ fn confirmation_restarts_run_until_the_best_is_reached_twice() {
         let best = objectives[report.restart];
         let reached = objectives
             .iter()
-            .filter(|&&o| (best - o) / best.abs() <= hmm::CONFIRM_TOL)
+            .filter(|&&o| (best - o) / o.abs() <= hmm::CONFIRM_TOL)
             .count();
         assert_eq!(report.best_reached, reached);
         for end in (2..n).step_by(2) {

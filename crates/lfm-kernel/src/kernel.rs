@@ -1065,12 +1065,20 @@ impl<'a> KernelEval<'a> {
         };
         let mean_nodes = |z: C64, l: f64| -> Vec<C64> {
             let rho = radius(l);
-            (0..n_mean)
+            let mut v: Vec<C64> = (0..n_mean)
                 .map(|k| {
                     let theta = std::f64::consts::PI * (2 * k + 1) as f64 / n_mean as f64;
                     z + C64::from_polar(rho, theta)
                 })
-                .collect()
+                .collect();
+            // around a real root, points k and N−1−k are exact conjugates (their tables are
+            // conjugated below)
+            if z.im == 0.0 {
+                for k in n_mean.div_ceil(2)..n_mean {
+                    v[k] = v[n_mean - 1 - k].conj();
+                }
+            }
+            v
         };
         let mut mean_tables: std::collections::BTreeMap<(usize, usize, usize), Vec<Table>> =
             std::collections::BTreeMap::new();

@@ -63,6 +63,22 @@ pub enum LfmError {
     /// An error of the HMM engine (E-step, Viterbi, sampling, …).
     #[error(transparent)]
     Hmm(#[from] Box<hmm::HmmError>),
+    /// A fit's objective became non-finite (NaN or infinite): a numerical failure on valid
+    /// input, not expected to happen; the values name what was not finite.
+    #[error(
+        "the fit's objective is not finite at restart {restart}, iteration {iteration} \
+         (log-likelihood {log_likelihood}, log prior {log_prior}); please report it with the data"
+    )]
+    NonFiniteObjective {
+        /// The restart (0-based).
+        restart: usize,
+        /// M-steps done in it.
+        iteration: usize,
+        /// The log-likelihood of the data (model units).
+        log_likelihood: f64,
+        /// The log prior (emission priors and Dirichlet terms).
+        log_prior: f64,
+    },
     /// The caller's observer stopped work that has no partial result to return (a model
     /// selection).
     #[error("stopped by the caller")]
@@ -100,7 +116,9 @@ impl LfmError {
             if let Some(e) = current.downcast_ref::<LfmError>() {
                 input = !matches!(
                     e,
-                    LfmError::Hmm(_) | LfmError::Kernel(KernelError::NotPositiveDefinite { .. })
+                    LfmError::Hmm(_)
+                        | LfmError::NonFiniteObjective { .. }
+                        | LfmError::Kernel(KernelError::NotPositiveDefinite { .. })
                 );
             } else if let Some(KernelError::NotPositiveDefinite { .. }) =
                 current.downcast_ref::<KernelError>()

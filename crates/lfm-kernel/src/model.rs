@@ -623,9 +623,13 @@ impl HmmLfm {
                     .iter()
                     .map(|r| r.objective)
                     .fold(f64::NEG_INFINITY, f64::max);
+                // as the engine compares: relative to the other objective
                 rep.restarts
                     .iter()
-                    .filter(|r| (best - r.objective) / best.abs() <= crate::CONFIRM_TOL)
+                    .filter(|r| {
+                        (best - r.objective) / r.objective.abs().max(f64::MIN_POSITIVE)
+                            <= crate::CONFIRM_TOL
+                    })
                     .count()
             },
             n_free_params: n_free,

@@ -469,13 +469,11 @@ impl SemiLfm {
                         &mut model.durations.pmf.iter().flatten(),
                     );
             if !obj.is_finite() {
-                return Err(LfmError::InvalidSpec {
-                    what: "fit",
-                    item: format!("restart {restart}, iteration {iterations}"),
-                    reason: format!(
-                        "the objective is not finite ({obj}; log-likelihood {ll}): the data \
-                         or the options leave a state without any possible segment"
-                    ),
+                return Err(LfmError::NonFiniteObjective {
+                    restart,
+                    iteration: iterations,
+                    log_likelihood: ll,
+                    log_prior: obj - ll,
                 });
             }
             history.push(ll);

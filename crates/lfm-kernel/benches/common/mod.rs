@@ -33,9 +33,9 @@ pub fn params_mixed() -> LfmParams {
 }
 
 /// A state fitted to walking (subject 07, knees and elbows, `--forces 3`): every output
-/// over-damped, the slow roots of two of them small enough (`|g + g'| t_max < 0.1`) that their
-/// pairs take the small-sum path (the mean over a circle) — the regime real fits spend most
-/// of their time in.
+/// over-damped, the slow root of one of them small enough (`|g + g'| t_max < 0.1` on 0.1 … 5.1)
+/// that its pair with itself takes the small-sum path (the mean over a circle) — the regime
+/// real fits spend most of their time in.
 #[allow(dead_code)]
 pub fn params_walking() -> LfmParams {
     LfmParams::new(

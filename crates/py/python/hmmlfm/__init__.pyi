@@ -72,6 +72,7 @@ class _FitReport(TypedDict):
     n_missing: int
     restart: int
     restarts: list[_RestartSummary]
+    best_reached: int
     repairs: list[_Repair]
     warnings: list[dict[str, Any]]
     seed: int
