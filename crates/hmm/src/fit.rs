@@ -541,6 +541,16 @@ impl<E> Run<E> {
     }
 }
 
+/// How many of the final `objectives` reach the best one: within [`CONFIRM_TOL`] relative to
+/// each (what [`FitReport::best_reached`] counts; for restarts run outside the engine).
+pub fn reaching_best(objectives: &[f64]) -> usize {
+    let best = objectives.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    objectives
+        .iter()
+        .filter(|&&o| relative(best, o) <= CONFIRM_TOL)
+        .count()
+}
+
 /// Relative change, safe for a zero denominator.
 fn relative(new: f64, old: f64) -> f64 {
     (new - old) / old.abs().max(f64::MIN_POSITIVE)
@@ -667,13 +677,7 @@ impl BaumWelch {
 
     /// How many restarts reached the best final objective ([`CONFIRM_TOL`]).
     fn reached_best<E>(runs: &[Run<E>]) -> usize {
-        let best = runs
-            .iter()
-            .map(Run::objective)
-            .fold(f64::NEG_INFINITY, f64::max);
-        runs.iter()
-            .filter(|r| relative(best, r.objective()) <= CONFIRM_TOL)
-            .count()
+        reaching_best(&runs.iter().map(Run::objective).collect::<Vec<_>>())
     }
 
     /// Runs the restarts `batch` in parallel on the current thread pool, started in order,

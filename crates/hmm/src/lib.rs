@@ -87,7 +87,7 @@ pub use error::{EmissionStage, GaussianParameter, HmmError, Operand, Setting};
 pub use fit::{
     BaumWelch, BaumWelchParams, CONFIRM_TOL, DEFAULT_MAX_ITER, DEFAULT_MAX_REPAIRS,
     DEFAULT_MIN_RESPONSIBILITY, DEFAULT_TOL, FitControl, FitReport, FitWarning, Progress, Repair,
-    RestartSummary, Termination,
+    RestartSummary, Termination, reaching_best,
 };
 pub use gaussian::{GaussianEmission, GaussianInit, GaussianState, GaussianStats, kmeans};
 pub use inference::{

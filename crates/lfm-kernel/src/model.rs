@@ -617,21 +617,9 @@ impl HmmLfm {
                     agreement: f64::NAN,
                 })
                 .collect(),
-            best_reached: {
-                let best = rep
-                    .restarts
-                    .iter()
-                    .map(|r| r.objective)
-                    .fold(f64::NEG_INFINITY, f64::max);
-                // as the engine compares: relative to the other objective
-                rep.restarts
-                    .iter()
-                    .filter(|r| {
-                        (best - r.objective) / r.objective.abs().max(f64::MIN_POSITIVE)
-                            <= crate::CONFIRM_TOL
-                    })
-                    .count()
-            },
+            best_reached: hmm::reaching_best(
+                &rep.restarts.iter().map(|r| r.objective).collect::<Vec<_>>(),
+            ),
             n_free_params: n_free,
             n_segments,
             n_values: n_values_exact,
