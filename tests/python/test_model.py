@@ -54,7 +54,8 @@ def test_the_callback_sees_every_iteration_and_nothing_is_printed(thesis_model, 
     model = hmmlfm.HmmLfm(3, n_init=2, max_iter=4, seed=1)
     report = model.fit(train, callback=calls.append).fit_report_
     assert set(calls[0]) == {"restart", "iteration", "log_likelihood", "objective",
-                             "relative_improvement"}
+                             "relative_improvement", "stage"}
+    assert {c["stage"] for c in calls} == {"em"}
     assert calls[0]["iteration"] == 0 and calls[0]["relative_improvement"] is None
     # restarts run in parallel: their reports interleave, each restart's in order
     for r, summary in enumerate(report["restarts"]):

@@ -17,7 +17,12 @@ def test_a_variable_length_fit_segments_with_boundaries(fitted, tmp_path):
     m = hmmlfm.HmmLfm(3, segment_len=(6, 12), times=(0.1, 3.0), n_init=1, max_iter=5, seed=0)
     assert m.segment_len == (6, 12)
     assert "segment_len=(6, 12)" in repr(m)
-    m.fit(test)
+    calls = []
+    m.fit(test, callback=calls.append)
+    # the restart begins with its fixed-length start on 6-frame segments, then EM
+    stages = [c["stage"] for c in calls]
+    assert stages[0] == "fixed_start" and stages[-1] == "em"
+    assert stages == sorted(stages, key=lambda s: s != "fixed_start")
     assert m.segment_len == (6, 12)
     d = m.durations
     assert (d["min"], d["max"]) == (6, 12)

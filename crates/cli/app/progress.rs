@@ -4,7 +4,7 @@ use std::io::IsTerminal;
 use std::time::Duration;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use lfm_kernel::FitProgress as Progress;
+use lfm_kernel::{FitProgress as Progress, FitStage as Stage};
 
 /// Renders the fit observer's reports: restart, iteration, log-likelihood, relative
 /// improvement and elapsed time.
@@ -13,6 +13,7 @@ pub struct FitProgress {
     n_init: usize,
     max_init: usize,
     restart: Option<usize>,
+    stage: Option<Stage>,
 }
 
 impl FitProgress {
@@ -42,14 +43,16 @@ impl FitProgress {
             n_init,
             max_init,
             restart: None,
+            stage: None,
         }
     }
 
     /// One report of the fit.
     pub fn update(&mut self, p: &Progress) {
-        if self.restart != Some(p.restart) {
+        if self.restart != Some(p.restart) || self.stage != Some(p.stage) {
             self.restart = Some(p.restart);
-            self.bar.set_prefix(if p.restart < self.n_init {
+            self.stage = Some(p.stage);
+            let restart = if p.restart < self.n_init {
                 format!("restart {}/{}", p.restart + 1, self.n_init)
             } else {
                 format!(
@@ -57,6 +60,10 @@ impl FitProgress {
                     p.restart + 1,
                     self.max_init
                 )
+            };
+            self.bar.set_prefix(match p.stage {
+                Stage::FixedStart => format!("{restart}, fixed-length start"),
+                _ => restart,
             });
         }
         self.bar.set_position(p.iteration as u64);

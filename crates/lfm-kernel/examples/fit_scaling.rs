@@ -161,5 +161,25 @@ fn main() -> Result<(), LfmError> {
         secs / iterations as f64,
         report.log_likelihood
     );
+    if trace {
+        let truth_ll: f64 = data
+            .iter()
+            .map(|t| truth.score(t))
+            .sum::<Result<f64, LfmError>>()?;
+        eprintln!("generating model's log-likelihood {truth_ll:.2}");
+        for (i, r) in report.restarts.iter().enumerate() {
+            eprintln!(
+                "restart {i}: objective {:.2}, {} iterations ({}), {} repairs/splits, {} rejected splits",
+                r.objective,
+                r.iterations,
+                r.termination,
+                r.repairs.len(),
+                r.rejected_splits
+            );
+            for rep in &r.repairs {
+                eprintln!("  {rep:?}");
+            }
+        }
+    }
     Ok(())
 }

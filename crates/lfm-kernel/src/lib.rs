@@ -158,8 +158,8 @@ pub use hmm::{
 pub use lfm_error::LfmError;
 #[cfg(feature = "model")]
 pub use model::{
-    FitInfo, FitProgress, FitReport, HmmLfm, RestartReport, Scale, ScoreDetails, Segmentation,
-    linspace,
+    FitInfo, FitProgress, FitReport, FitStage, HmmLfm, RestartReport, Scale, ScoreDetails,
+    Segmentation, linspace,
 };
 #[cfg(feature = "model")]
 pub use options::{FitOption, FitOptions, OptionError, defaults};

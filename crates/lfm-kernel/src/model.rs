@@ -139,8 +139,22 @@ pub struct FitProgress {
     /// Log-likelihood plus log prior (user units).
     pub objective: f64,
     /// Relative improvement of the objective EM tests against `tol` (computed in model
-    /// units, as the engine does); `None` at iteration 0.
+    /// units, as the engine does); `None` at iteration 0 and in a variable-length fit.
     pub relative_improvement: Option<f64>,
+    /// What the fit is doing.
+    pub stage: FitStage,
+}
+
+/// What a fit is doing when it reports [`FitProgress`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum FitStage {
+    /// EM of the model asked for.
+    Em,
+    /// The fixed-length fit on the shortest segments that each restart of a variable-length
+    /// fit begins from ([`FitOptions::segment_lengths`]); its log-likelihood and objective
+    /// are that fixed-length model's, of the data cut into shortest segments.
+    FixedStart,
 }
 
 /// One restart of a fit.
@@ -422,6 +436,7 @@ impl HmmLfm {
                     log_likelihood: p.log_likelihood + shift,
                     objective: p.objective + shift,
                     relative_improvement: p.relative_improvement,
+                    stage: FitStage::Em,
                 });
                 if stop.stop() {
                     std::ops::ControlFlow::Break(())
@@ -531,6 +546,11 @@ impl HmmLfm {
             seed: options.seed,
             duration_pseudo_count: crate::semi::DURATION_PSEUDO_COUNT,
             pseudo_count: options.pseudo_count,
+            fixed_start: Some(crate::semi::FixedStart {
+                repair_share: options.repair_share,
+                max_repairs: options.max_repairs,
+                split_trials: options.split_trials,
+            }),
         };
         let d = trajectories[0].n_outputs();
         let learns_start = options.learn_start;
@@ -547,13 +567,34 @@ impl HmmLfm {
             n_values += v;
             shift -= v as f64 * ln_c;
         }
-        let (semi, rep) = SemiLfm::fit(scaled, &semi_options, &mut |restart, it, ll, obj| {
+        // the fixed-length start's values: its segments' values, in the data's units
+        let first_point = semi_options.init.first_point;
+        let start_shift = -(trajectories
+            .iter()
+            .map(|t| {
+                crate::emission::segment_values(
+                    t,
+                    min,
+                    first_point,
+                    learns_start && first_point == FirstPoint::Condition,
+                )
+                .iter()
+                .sum::<usize>()
+            })
+            .sum::<usize>() as f64)
+            * ln_c;
+        let (semi, rep) = SemiLfm::fit(scaled, &semi_options, &mut |p| {
+            let (stage, shift) = match p.stage {
+                crate::semi::SemiStage::FixedStart => (FitStage::FixedStart, start_shift),
+                crate::semi::SemiStage::Em => (FitStage::Em, shift),
+            };
             observer(&FitProgress {
-                restart,
-                iteration: it,
-                log_likelihood: ll + shift,
-                objective: obj + shift,
+                restart: p.restart,
+                iteration: p.iteration,
+                log_likelihood: p.log_likelihood + shift,
+                objective: p.objective + shift,
                 relative_improvement: None,
+                stage,
             })
             .stop()
         })?;

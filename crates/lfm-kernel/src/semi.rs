@@ -169,6 +169,49 @@ pub struct SemiFitOptions {
     pub duration_pseudo_count: f64,
     /// Dirichlet pseudo-count added to the counts of `π` and `A`.
     pub pseudo_count: f64,
+    /// How each restart's states begin: `Some`, from a fixed-length fit on `min`-frame
+    /// segments (the default of [`crate::HmmLfm::fit`]); `None`, from clusters of the
+    /// `min`-frame segments and one M-step each (the fixed-length fit's own start).
+    pub fixed_start: Option<FixedStart>,
+}
+
+/// The fixed-length fit each restart of a variable-length fit begins from
+/// ([`SemiFitOptions::fixed_start`]): one restart of the engine's EM on `min`-frame segments,
+/// with the restart's seed and the fit's `max_iter`, `tol` and pseudo-count, and these
+/// repair settings ([`hmm::BaumWelchParams`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FixedStart {
+    /// See [`hmm::BaumWelchParams::repair_share`].
+    pub repair_share: f64,
+    /// See [`hmm::BaumWelchParams::max_repairs`].
+    pub max_repairs: usize,
+    /// See [`hmm::BaumWelchParams::split_trials`].
+    pub split_trials: usize,
+}
+
+/// What a variable-length fit is doing when it reports progress.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SemiStage {
+    /// The restart's fixed-length start ([`FixedStart`]): the log-likelihood and objective
+    /// are the fixed-length model's on `min`-frame segments.
+    FixedStart,
+    /// EM over segmentations.
+    Em,
+}
+
+/// One report of [`SemiLfm::fit`] to its observer (model units).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SemiProgress {
+    /// What is being fitted.
+    pub stage: SemiStage,
+    /// Restart index (0-based).
+    pub restart: usize,
+    /// M-steps done so far in this stage of the restart.
+    pub iteration: usize,
+    /// Log-likelihood of the current model.
+    pub log_likelihood: f64,
+    /// Log-likelihood plus log prior.
+    pub objective: f64,
 }
 
 impl SemiLfm {
@@ -344,15 +387,16 @@ impl SemiLfm {
     }
 
     /// Fits by EM (module documentation) from `options.n_init` restarts, keeping the best.
-    /// `observer(restart, iteration, log-likelihood, objective)` sees every evaluation and
-    /// returns `true` to stop (the best model so far is returned).
+    /// `observer` sees every evaluation, of the fixed-length start too
+    /// ([`SemiFitOptions::fixed_start`]), and returns `true` to stop (the best model so far
+    /// is returned).
     ///
     /// # Errors
     /// Initialisation and engine errors.
     pub fn fit(
         trajectories: &[Trajectory],
         options: &SemiFitOptions,
-        observer: &mut dyn FnMut(usize, usize, f64, f64) -> bool,
+        observer: &mut dyn FnMut(&SemiProgress) -> bool,
     ) -> Result<(Self, SemiFitReport), LfmError> {
         let mut best: Option<(Self, SemiFitReport)> = None;
         let mut restarts = Vec::new();
@@ -388,7 +432,7 @@ impl SemiLfm {
         trajectories: &[Trajectory],
         options: &SemiFitOptions,
         restart: usize,
-        observer: &mut dyn FnMut(usize, usize, f64, f64) -> bool,
+        observer: &mut dyn FnMut(&SemiProgress) -> bool,
     ) -> Result<(Self, SemiFitReport), LfmError> {
         let k = options.n_states;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
@@ -419,17 +463,55 @@ impl SemiLfm {
             });
         }
         let mut emission = LfmEmission::initialize(&options.init, &long, k, &mut rng)?;
-        // the states start from clusters of the shortest segments (a longest window spans
-        // several segments of different states); priors and constraints stay the longest
-        // grid's
+        // the states start from the shortest segments (a longest window spans several
+        // segments of different states): a fixed-length fit on them, or their clusters;
+        // priors and constraints stay the longest grid's
+        let mut stopped = false;
         if options.min < options.max {
             let mut short = options.init.clone();
             short.sample_locations.truncate(options.min);
-            let start = LfmEmission::initialize(&short, &refs, k, &mut rng)?;
+            let start = match options.fixed_start {
+                Some(fs) => {
+                    let fitter = hmm::BaumWelchParams::new()
+                        .max_iter(options.max_iter)
+                        .tol(options.tol)
+                        .n_init(1)
+                        .seed(rng.random::<u64>())
+                        .pseudo_count(options.pseudo_count)
+                        .repair_share(fs.repair_share)
+                        .max_repairs(fs.max_repairs)
+                        .split_trials(fs.split_trials)
+                        .build()?;
+                    let (hmm, _) =
+                        fitter.fit_from_data::<LfmEmission, _, _, _>(&short, k, &refs, |p| {
+                            let stop = observer(&SemiProgress {
+                                stage: SemiStage::FixedStart,
+                                restart,
+                                iteration: p.iteration,
+                                log_likelihood: p.log_likelihood,
+                                objective: p.objective,
+                            });
+                            stopped |= stop;
+                            if stop {
+                                std::ops::ControlFlow::Break(())
+                            } else {
+                                std::ops::ControlFlow::Continue(())
+                            }
+                        })?;
+                    hmm.into_parts().2
+                }
+                None => {
+                    let mut start = LfmEmission::initialize(&short, &refs, k, &mut rng)?;
+                    for s in 0..k {
+                        let mut st = start.states()[s].clone();
+                        st.start.clone_from(&emission.states()[s].start);
+                        start.set_state(s, st)?;
+                    }
+                    start
+                }
+            };
             for s in 0..k {
-                let mut st = start.states()[s].clone();
-                st.start.clone_from(&emission.states()[s].start);
-                emission.set_state(s, st)?;
+                emission.set_state(s, start.states()[s].clone())?;
             }
         }
         let mut model = Self {
@@ -441,7 +523,6 @@ impl SemiLfm {
         let mut history = Vec::new();
         let mut objective: Vec<f64> = Vec::new();
         let mut converged = false;
-        let mut stopped = false;
         let mut iterations = 0;
         let mut state_weights;
         loop {
@@ -479,7 +560,16 @@ impl SemiLfm {
             history.push(ll);
             let last = objective.last().copied();
             objective.push(obj);
-            if observer(restart, iterations, ll, obj) {
+            // stopped in the fixed-length start: this first evaluation is the result
+            if stopped
+                || observer(&SemiProgress {
+                    stage: SemiStage::Em,
+                    restart,
+                    iteration: iterations,
+                    log_likelihood: ll,
+                    objective: obj,
+                })
+            {
                 stopped = true;
                 break;
             }

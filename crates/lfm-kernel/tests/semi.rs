@@ -7,7 +7,7 @@
 mod common;
 
 use common::thesis::{best_permutation_accuracy, generating_model};
-use lfm_kernel::semi::{Durations, SemiFitOptions, SemiLfm, with_emission};
+use lfm_kernel::semi::{Durations, FixedStart, SemiFitOptions, SemiLfm, with_emission};
 use lfm_kernel::{
     Cholesky, FirstPoint, InitStrategy, LfmEmission, LfmInit, MStepOptions, PriorChoice,
     Trajectory, kyy_grid,
@@ -103,6 +103,37 @@ fn one_duration_is_the_fixed_length_model() {
     assert_eq!(got.len(), states.len());
 }
 
+/// The settings of the fits below: `n_states` and durations of `truth`, one force, default
+/// priors and repairs, no pseudo-count on `π` and `A`.
+fn fit_options(truth: &SemiLfm, n_init: usize, max_iter: usize, seed: u64) -> SemiFitOptions {
+    SemiFitOptions {
+        n_states: truth.initial.len(),
+        min: truth.durations.min,
+        max: truth.durations.max,
+        init: LfmInit {
+            n_forces: 1,
+            sample_locations: truth.emission.sample_locations().to_vec(),
+            first_point: FirstPoint::Condition,
+            strategy: InitStrategy::Cluster,
+            m_step: MStepOptions::default(),
+            constraints: Default::default(),
+            priors: PriorChoice::Default,
+            learn_start: false,
+        },
+        n_init,
+        max_iter,
+        tol: 1e-6,
+        seed,
+        duration_pseudo_count: 0.1,
+        pseudo_count: 0.0,
+        fixed_start: Some(FixedStart {
+            repair_share: lfm_kernel::defaults::REPAIR_SHARE,
+            max_repairs: lfm_kernel::defaults::MAX_REPAIRS,
+            split_trials: lfm_kernel::defaults::SPLIT_TRIALS,
+        }),
+    }
+}
+
 /// Frame labels of a segmentation (a shared frame takes the later segment's state).
 fn frame_states(segments: &[hmm::semi::Segment], n: usize) -> Vec<usize> {
     let mut out = vec![0; n];
@@ -133,30 +164,10 @@ fn em_recovers_a_variable_duration_model_from_scratch() {
     let data: Vec<(Trajectory, Vec<hmm::semi::Segment>)> =
         (0..8).map(|i| truth.sample(14, 100 + i).unwrap()).collect();
     let train: Vec<Trajectory> = data.iter().map(|x| x.0.clone()).collect();
-    let options = SemiFitOptions {
-        n_states: 3,
-        min,
-        max,
-        init: LfmInit {
-            n_forces: 1,
-            sample_locations: truth.emission.sample_locations().to_vec(),
-            first_point: FirstPoint::Condition,
-            strategy: InitStrategy::Cluster,
-            m_step: MStepOptions::default(),
-            constraints: Default::default(),
-            priors: PriorChoice::Default,
-            learn_start: false,
-        },
-        n_init: 2,
-        max_iter: 60,
-        tol: 1e-6,
-        seed: 3,
-        duration_pseudo_count: 0.1,
-        pseudo_count: 0.0,
-    };
+    let options = fit_options(&truth, 2, 60, 3);
     let truth_ll: f64 = train.iter().map(|t| truth.score(t).unwrap().0).sum();
     let t0 = std::time::Instant::now();
-    let (fitted, report) = SemiLfm::fit(&train, &options, &mut |_, _, _, _| false).unwrap();
+    let (fitted, report) = SemiLfm::fit(&train, &options, &mut |_| false).unwrap();
     eprintln!(
         "fit: {} iterations, converged {}, {:.1} s, log-likelihood {:.1} (the true model: {truth_ll:.1})",
         report.iterations,
@@ -204,18 +215,90 @@ fn em_recovers_a_variable_duration_model_from_scratch() {
         centres,
         perm
     );
-    // What EM from scratch reaches robustly, not the variable-length issue's goal (95 % of
-    // frames, every mean duration within 3): seeds 0-3 of this set give 82.7-94.6 % of
-    // frames, median boundary error 0, the short state's duration within 1.6 of the truth and
-    // the long one's 23.5-30.9 frames (35 true) — local optima, all below the true model's
-    // log-likelihood (17830 against 13516-16651), so the shortfall is the search's.
-    assert!(acc >= 0.8, "{acc}");
+    // Each restart starts from a fixed-length fit on 10-frame segments (`FixedStart`). Seeds
+    // 0-7 of this set: 97.2-98.0 % of frames, median boundary error 0, short and medium
+    // durations within 1 of the truth; the long state's mean 33.0-33.1 at six seeds, 26.9 and
+    // 27.8 (a local optimum below the true model's log-likelihood) at two. From the clusters
+    // of 10-frame segments alone (`fixed_start: None`), seeds 0-3 gave 82.7-94.6 %.
+    assert!(acc >= 0.95, "{acc}");
     assert!(median <= 1, "{median}");
-    let short = means[perm[0]];
+    let fitted_means: Vec<f64> = perm.iter().map(|&k| means[k]).collect();
+    for (got, want) in fitted_means.iter().zip(&centres).take(2) {
+        assert!(
+            (got - want).abs() < 3.0,
+            "mean durations {fitted_means:?}, truth {centres:?}"
+        );
+    }
     assert!(
-        (short - centres[0]).abs() < 3.0,
-        "short state: mean duration {short}"
+        fitted_means[2] > fitted_means[1],
+        "mean durations {fitted_means:?}, truth {centres:?}"
     );
+}
+
+/// Each restart begins with its fixed-length start (reported as such, in the fixed-length
+/// model's values), then EM over segmentations; EM is monotone from either start; a stop in
+/// the start ends the fit with the one evaluation of the model it reached.
+#[test]
+fn restarts_begin_with_a_fixed_length_fit_or_clusters() {
+    use lfm_kernel::semi::{SemiProgress, SemiStage};
+    let truth = model(4, 9, false);
+    let train: Vec<Trajectory> = (0..3).map(|i| truth.sample(8, 70 + i).unwrap().0).collect();
+    let mut options = SemiFitOptions {
+        max_iter: 6,
+        tol: 1e-9,
+        ..fit_options(&truth, 2, 6, 1)
+    };
+    options.init.learn_start = true;
+    for fixed in [true, false] {
+        if !fixed {
+            options.fixed_start = None;
+        }
+        let mut seen: Vec<SemiProgress> = Vec::new();
+        let (_, report) = SemiLfm::fit(&train, &options, &mut |p| {
+            seen.push(*p);
+            false
+        })
+        .unwrap();
+        for r in 0..2 {
+            let stages: Vec<SemiStage> = seen
+                .iter()
+                .filter(|p| p.restart == r)
+                .map(|p| p.stage)
+                .collect();
+            let n_start = stages
+                .iter()
+                .filter(|&&s| s == SemiStage::FixedStart)
+                .count();
+            let first_em = stages.iter().position(|&s| s == SemiStage::Em).unwrap();
+            // the start's reports, all before EM's (iterations 0..=6 of the start's EM)
+            assert_eq!(first_em, n_start, "{stages:?}");
+            if fixed {
+                assert!((2..=7).contains(&n_start), "{stages:?}");
+            } else {
+                assert_eq!(n_start, 0);
+            }
+        }
+        assert!(
+            report
+                .objective
+                .windows(2)
+                .all(|w| w[1] >= w[0] - 1e-8 * w[0].abs()),
+            "EM decreased ({fixed}): {:?}",
+            report.objective
+        );
+    }
+    // stopped during the first restart's start: one evaluation, no EM report
+    options.fixed_start = fit_options(&truth, 2, 6, 1).fixed_start;
+    let mut calls = 0;
+    let (_, report) = SemiLfm::fit(&train, &options, &mut |p| {
+        calls += 1;
+        assert_eq!(p.stage, SemiStage::FixedStart);
+        p.iteration == 2
+    })
+    .unwrap();
+    assert!(report.stopped);
+    assert_eq!(calls, 3);
+    assert_eq!((report.history.len(), report.restarts.len()), (1, 1));
 }
 
 /// The model type users call: `FitOptions::segment_lengths` fits variable-length segments;

@@ -450,6 +450,13 @@ fn report_progress(
         d.set_item("log_likelihood", p.log_likelihood)?;
         d.set_item("objective", p.objective)?;
         d.set_item("relative_improvement", p.relative_improvement)?;
+        d.set_item(
+            "stage",
+            match p.stage {
+                lfm_kernel::FitStage::FixedStart => "fixed_start",
+                _ => "em",
+            },
+        )?;
         let r = cb.call1(py, (d,))?;
         // exactly `False` stops; None (no return) and anything else go on
         go_on = !r.bind(py).is(pyo3::types::PyBool::new(py, false));

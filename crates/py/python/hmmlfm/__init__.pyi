@@ -31,6 +31,7 @@ class _Progress(TypedDict):
     log_likelihood: float
     objective: float
     relative_improvement: Optional[float]
+    stage: Literal["em", "fixed_start"]
 
 class _RestartSummary(TypedDict):
     termination: _Termination
