@@ -2167,7 +2167,8 @@ fn a_recording_with_a_tenth_of_its_values_missing_is_segmented_as_the_complete_o
 
 /// Variable-length segments (issue 15): `fit --segment-len MIN:MAX` writes a model with
 /// durations; `segment` reports segments of MIN…MAX frames that share their boundaries (CSV and
-/// JSON end frames), `score` and `sample` work, and what needs fixed lengths says so.
+/// JSON end frames), `score`, `predict`, `plot segmentation` and `sample` work, and what
+/// needs fixed lengths says so.
 #[test]
 fn variable_length_segments_from_the_command_line() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -2224,6 +2225,47 @@ fn variable_length_segments_from_the_command_line() {
     let j: serde_json::Value = serde_json::from_str(&j).expect("json");
     assert!(j["sequences"][0]["end_frames"].as_array().is_some());
     run_ok(["score".as_ref(), model.as_os_str(), data.as_os_str()]);
+    // predictions follow the segmentation: every frame up to the last segment's end, the
+    // state of the segment holding it (a shared frame the later one's)
+    let pred = run_ok([
+        "predict".as_ref(),
+        model.as_os_str(),
+        data.as_os_str(),
+        "-o".as_ref(),
+        "-".as_ref(),
+    ]);
+    let (ph, prow) = read_csv(&pred);
+    let pcol = |n: &str| ph.iter().position(|h| h == n).expect(n);
+    let (ps, pf, pz) = (pcol("sequence"), pcol("frame"), pcol("state"));
+    let mut checked = 0;
+    for r in &rows {
+        let (b, e): (usize, usize) = (r[cb].parse().unwrap(), r[ce].parse().unwrap());
+        let frames: Vec<&Vec<String>> = prow
+            .iter()
+            .filter(|p| p[ps] == r[cs])
+            .filter(|p| (b..e).contains(&p[pf].parse::<usize>().unwrap()))
+            .collect();
+        assert_eq!(frames.len(), e - b, "{r:?}");
+        assert!(frames.iter().all(|p| p[pz] == r[col("state")]), "{r:?}");
+        checked += frames.len();
+    }
+    // and each sequence's last frame
+    let n_seq = rows
+        .iter()
+        .map(|r| r[cs].as_str())
+        .collect::<std::collections::BTreeSet<_>>()
+        .len();
+    assert_eq!(checked + n_seq, prow.len());
+    let fig = d.join("semi.svg");
+    run_ok([
+        "plot".as_ref(),
+        "segmentation".as_ref(),
+        model.as_os_str(),
+        data.as_os_str(),
+        "-o".as_ref(),
+        fig.as_os_str(),
+    ]);
+    assert!(std::fs::read_to_string(&fig).expect("svg").contains("<svg"));
     let sample = run_ok([
         "sample".as_ref(),
         model.as_os_str(),
@@ -2238,8 +2280,8 @@ fn variable_length_segments_from_the_command_line() {
     );
     for (args, want) in [
         (
-            vec!["predict", "M", "D"],
-            "predictions need fixed-length segments",
+            vec!["predict", "M", "D", "--missing", "y3"],
+            "predictions with missing outputs or values need fixed-length segments",
         ),
         (
             vec!["segment", "M", "D", "--posteriors"],

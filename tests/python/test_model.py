@@ -384,7 +384,8 @@ def test_predict_outputs_fills_a_missing_output_with_calibrated_bands(thesis_mod
         p = thesis_model.predict_outputs(y, missing=["y3"])
         f = 8 * 19 + 1
         assert set(p) == {"mean", "sd", "sd_noise_free", "states", "segment_states",
-                          "log_probability"}
+                          "segment_starts", "log_probability"}
+        assert np.array_equal(p["segment_starts"], 19 * np.arange(8))
         for key in ("mean", "sd", "sd_noise_free"):
             assert p[key].shape == (f, 4) and p[key].dtype == np.float64
         assert p["states"].shape == (f,) and p["segment_states"].shape == (8,)

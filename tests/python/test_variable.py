@@ -39,8 +39,16 @@ def test_a_variable_length_fit_segments_with_boundaries(fitted, tmp_path):
     assert len(labels) == len(test[0])
     assert labels[starts[1] + 1] == seg["states"][1]
     assert np.isfinite(m.score(test[0]))
+    # predictions follow the segmentation and stay near the observed values they condition on
+    p = m.predict_outputs(test[0])
+    assert np.array_equal(p["segment_starts"], starts)
+    assert np.array_equal(p["segment_states"], seg["states"])
+    assert p["mean"].shape == (ends[-1] + 1, test[0].shape[1])
+    f = ends[-1] + 1
+    assert np.all(np.abs(p["mean"] - test[0][:f]) <= 4 * p["sd"])
+    assert np.array_equal(p["states"][starts], seg["states"])
     with pytest.raises(hmmlfm.HmmLfmError, match="need fixed-length segments"):
-        m.predict_outputs(test[0])
+        m.predict_outputs(test[0], missing=[0])
     # the model file carries the durations; the command line segments the same way
     path = tmp_path / "m.json"
     m.save(path)

@@ -184,7 +184,6 @@ struct Panels<'a> {
     /// Frames of the sequence (user units), row-major `F × D`.
     values: Vec<f64>,
     prediction: OutputPrediction,
-    segment_len: usize,
     /// Seconds per frame, if known.
     dt: Option<f64>,
     /// Outputs drawn (all, or the missing ones).
@@ -269,7 +268,6 @@ fn data_figure(a: PlotDataArgs, missing_kind: bool) -> Result<(), CliError> {
         outputs: model.outputs(),
         values: seq.trajectory.as_slice().to_vec(),
         prediction,
-        segment_len: model.emission().segment_len(),
         dt: rate.map(|r| 1.0 / r),
         shown,
         missing: missing_kind,
@@ -318,7 +316,7 @@ fn draw_panels<DB: DrawingBackend>(
     let x = |f: usize| p.dt.map_or(f as f64, |dt| f as f64 * dt);
     let x_desc = if p.dt.is_some() { "time (s)" } else { "frame" };
     let frames_axis = |v: &f64| format!("{v:.0}");
-    let step = p.segment_len - 1;
+    let starts = &p.prediction.segment_starts;
     let areas = root.split_evenly((p.shown.len(), 1));
     for (panel, (&o, area)) in p.shown.iter().zip(areas.iter()).enumerate() {
         let last = panel + 1 == p.shown.len();
@@ -363,9 +361,10 @@ fn draw_panels<DB: DrawingBackend>(
         // segment boundaries
         chart
             .draw_series(
-                (0..=p.prediction.segment_states.len())
-                    .map(|n| n * step)
-                    .filter(|&f| f < frames)
+                starts
+                    .iter()
+                    .copied()
+                    .chain(std::iter::once(frames - 1))
                     .map(|f| {
                         PathElement::new(
                             vec![(x(f), ya), (x(f), yb)],
@@ -383,7 +382,7 @@ fn draw_panels<DB: DrawingBackend>(
             .map_err(err)?;
         // the data, coloured by the Viterbi state of each segment
         for (n, &z) in p.prediction.segment_states.iter().enumerate() {
-            let (a, b) = (n * step, ((n + 1) * step).min(frames - 1));
+            let (a, b) = (starts[n], starts.get(n + 1).map_or(frames - 1, |&e| e));
             let style = if p.missing {
                 BLACK.stroke_width(1)
             } else {

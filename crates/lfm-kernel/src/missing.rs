@@ -79,8 +79,13 @@ impl SegmentObs {
     /// The observation of segment `n` of `t` (segment length `s`), with `steps` the
     /// trajectory's [`step_variances`].
     pub fn of_segment(t: &Trajectory, n: usize, s: usize, steps: &[f64]) -> Self {
+        Self::of_window(t, Trajectory::segment_start(n, s), s, steps)
+    }
+
+    /// [`SegmentObs::of_segment`] of the `s` frames from frame `f0` (a segment of a
+    /// variable-length segmentation).
+    pub fn of_window(t: &Trajectory, f0: usize, s: usize, steps: &[f64]) -> Self {
         let d = t.n_outputs();
-        let f0 = Trajectory::segment_start(n, s);
         let y0 = t.frame(f0);
         let mut rows: Vec<(usize, Option<usize>)> = (0..d).map(|o| (o, None)).collect();
         let mut values = vec![0.0; d];

@@ -16,7 +16,8 @@ use crate::trajectory::Trajectory;
 /// Per-frame predictions of a trajectory ([`HmmLfm::predict_outputs`]), user units.
 ///
 /// Frames are those the model covers: `N (S − 1) + 1` for `N` whole segments of `S` frames
-/// (trailing frames after the last whole segment are not modelled). Matrices are frame-major:
+/// (trailing frames after the last whole segment are not modelled); with variable-length
+/// segments, up to the last frame of the Viterbi segmentation. Matrices are frame-major:
 /// entry `(frame, output)` is at `frame · D + output`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct OutputPrediction {
@@ -26,6 +27,8 @@ pub struct OutputPrediction {
     pub states: Vec<usize>,
     /// The Viterbi path, one state per segment (on the observed outputs).
     pub segment_states: Vec<usize>,
+    /// First frame of every segment of the path (the previous segment's last).
+    pub segment_starts: Vec<usize>,
     /// `log p(Y_observed, z*)` of the path, user units.
     pub log_probability: f64,
     /// Predictive mean of every frame and output.
@@ -180,17 +183,21 @@ impl HmmLfm {
     /// noise variance). The variance of a missing output grows along the trajectory: nothing
     /// observed pins its level.
     ///
+    /// With variable-length segments every segment of the Viterbi segmentation is predicted
+    /// from its state's LFM on its first sample locations, as it is scored; missing outputs or
+    /// values need fixed-length segments in this version.
+    ///
     /// # Errors
     /// [`LfmError::InvalidOption`] for a repeated or out-of-range index or every output
-    /// missing; a trajectory of the wrong width or shorter than one segment.
+    /// missing; a trajectory of the wrong width or shorter than one segment;
+    /// [`LfmError::InvalidSpec`] for missing outputs or values with variable-length segments.
     pub fn predict_outputs(
         &self,
         t: &Trajectory,
         missing: &[usize],
     ) -> Result<OutputPrediction, LfmError> {
-        self.fixed_only("predictions")?;
         let em = self.emission();
-        let (d, s) = (em.n_outputs(), em.segment_len());
+        let d = em.n_outputs();
         check_outputs(missing, d, FitOption::Missing, "missing", true)?;
         if missing.len() >= d {
             return Err(OptionError::new(
@@ -200,7 +207,10 @@ impl HmmLfm {
             )
             .into());
         }
-        crate::model::check_trajectories(std::slice::from_ref(t), d, s)?;
+        crate::model::check_trajectories(std::slice::from_ref(t), d, self.segment_lengths().0)?;
+        if !missing.is_empty() || t.n_missing() > 0 {
+            self.fixed_only("predictions with missing outputs or values")?;
+        }
         // the outputs named missing are missing in every frame
         let t = if missing.is_empty() {
             t.clone()
@@ -225,8 +235,7 @@ impl HmmLfm {
         let c2 = c * c;
         let model = t.scaled(1.0 / c);
         let steps = crate::missing::step_variances(&model);
-        let n_seg = path.states.len();
-        let n_frames = n_seg * (s - 1) + 1;
+        let n_frames = path.end_frames.last().map_or(1, |e| e + 1);
         let mut mean = vec![0.0; n_frames * d];
         let mut var_obs = vec![0.0; n_frames * d];
         let mut var_nf = vec![0.0; n_frames * d];
@@ -249,8 +258,13 @@ impl HmmLfm {
             })
             .collect();
         for (n, &k) in path.states.iter().enumerate() {
-            let f0 = n * (s - 1);
-            let obs = SegmentObs::of_segment(&model, n, s, &steps);
+            // the segment's frames: all `S` of a fixed-length one, the first `s` of the
+            // state's longest one with variable lengths (leading blocks of its covariances)
+            let (f0, s) = (
+                path.start_frames[n],
+                path.end_frames[n] - path.start_frames[n] + 1,
+            );
+            let obs = SegmentObs::of_window(&model, f0, s, &steps);
             let (mf, vf) = cov[k]
                 .as_ref()
                 .expect("covariances of every state on the path")
@@ -287,6 +301,7 @@ impl HmmLfm {
         Ok(OutputPrediction {
             n_outputs: d,
             states,
+            segment_starts: path.start_frames,
             segment_states: path.states,
             log_probability: path.log_probability,
             mean,

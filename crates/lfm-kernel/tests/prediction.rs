@@ -204,29 +204,35 @@ fn missing_values_are_the_marginal_and_conditional_of_the_joint_gaussian() {
     }
 }
 
-#[test]
-fn with_every_output_observed_each_segment_is_the_one_segment_gp_prediction() {
-    let truth = generating_model();
-    let (y, z) = truth.sample(4, 5).unwrap();
-    let p = truth.predict_outputs(&y, &[]).unwrap();
-    let seg = truth.segment(&y).unwrap();
-    assert_eq!(p.segment_states, seg.states);
-    assert_eq!(p.log_probability, seg.log_probability);
-    assert!(z.iter().zip(&seg.states).filter(|(a, b)| a == b).count() >= 3);
+/// Every segment of `seg` (fixed or variable length) is predicted in `p` as the one-segment GP
+/// predictor `HmmLfm::predict` on its sample locations says, given its first sample and every
+/// later value; a boundary frame by the later segment.
+fn each_segment_is_the_one_segment_prediction(
+    truth: &HmmLfm,
+    y: &Trajectory,
+    p: &lfm_kernel::OutputPrediction,
+    seg: &lfm_kernel::Segmentation,
+) {
     let chi = truth.emission().sample_locations().to_vec();
-    let (d, s) = (4, chi.len());
+    let d = y.n_outputs();
     for (n, &k) in seg.states.iter().enumerate() {
-        let f0 = n * (s - 1);
+        let (f0, len) = (
+            seg.start_frames[n],
+            seg.end_frames[n] - seg.start_frames[n] + 1,
+        );
         let start = y.frame(f0).to_vec();
         let mut obs = Vec::new();
-        for (i, &t) in chi.iter().enumerate().skip(1) {
+        for (i, &t) in chi[..len].iter().enumerate().skip(1) {
             for o in 0..d {
                 obs.push((t, o, y.frame(f0 + i)[o]));
             }
         }
-        let (mean, var) = truth.predict(k, &start, &obs, &chi).unwrap();
-        // a boundary frame is predicted by the later segment
-        let last = if n + 1 == seg.states.len() { s } else { s - 1 };
+        let (mean, var) = truth.predict(k, &start, &obs, &chi[..len]).unwrap();
+        let last = if n + 1 == seg.states.len() {
+            len
+        } else {
+            len - 1
+        };
         for i in 0..last {
             assert_eq!(p.states[f0 + i], k);
             for o in 0..d {
@@ -242,6 +248,55 @@ fn with_every_output_observed_each_segment_is_the_one_segment_gp_prediction() {
                 );
             }
         }
+    }
+}
+
+#[test]
+fn with_every_output_observed_each_segment_is_the_one_segment_gp_prediction() {
+    let truth = generating_model();
+    let (y, z) = truth.sample(4, 5).unwrap();
+    let p = truth.predict_outputs(&y, &[]).unwrap();
+    let seg = truth.segment(&y).unwrap();
+    assert_eq!(p.segment_states, seg.states);
+    assert_eq!(p.log_probability, seg.log_probability);
+    assert!(z.iter().zip(&seg.states).filter(|(a, b)| a == b).count() >= 3);
+    each_segment_is_the_one_segment_prediction(&truth, &y, &p, &seg);
+}
+
+/// With variable-length segments each segment of the Viterbi segmentation is the one-segment
+/// GP prediction on its first sample locations; missing values are refused by name.
+#[test]
+fn variable_length_segments_are_predicted_on_their_leading_sample_locations() {
+    let fixed = generating_model();
+    let truth = fixed
+        .clone()
+        .with_durations(lfm_kernel::semi::Durations::uniform(3, 8, 20).unwrap())
+        .unwrap();
+    let (y, segs) = truth.sample_segments(6, 9).unwrap();
+    let p = truth.predict_outputs(&y, &[]).unwrap();
+    let seg = truth.segment(&y).unwrap();
+    assert_eq!(p.segment_states, seg.states);
+    assert_eq!(p.segment_starts, seg.start_frames);
+    assert_eq!(p.log_probability, seg.log_probability);
+    assert_eq!(p.n_frames(), seg.end_frames.last().unwrap() + 1);
+    let lengths: Vec<usize> = seg
+        .start_frames
+        .iter()
+        .zip(&seg.end_frames)
+        .map(|(a, b)| b - a + 1)
+        .collect();
+    assert!(
+        lengths.iter().any(|&l| l != lengths[0]),
+        "segments of one length only: {lengths:?} (sampled {segs:?})"
+    );
+    each_segment_is_the_one_segment_prediction(&truth, &y, &p, &seg);
+    // missing outputs or values need fixed-length segments
+    let mut holed = y.as_slice().to_vec();
+    holed[9] = f64::NAN;
+    let holed = Trajectory::new(4, holed).unwrap();
+    for (t, missing) in [(&y, vec![3]), (&holed, vec![])] {
+        let e = truth.predict_outputs(t, &missing).unwrap_err().to_string();
+        assert!(e.contains("need fixed-length segments"), "{e}");
     }
 }
 

@@ -1256,6 +1256,8 @@ impl PyHmmLfm {
             out.set_item("sd_noise_free", mat(p.sd_noise_free))?;
             out.set_item("states", PyArray1::from_vec(py, states))?;
             out.set_item("segment_states", PyArray1::from_vec(py, path))?;
+            let starts: Vec<i64> = p.segment_starts.iter().map(|&s| s as i64).collect();
+            out.set_item("segment_starts", PyArray1::from_vec(py, starts))?;
             out.set_item("log_probability", p.log_probability)?;
             Ok(out.into_any())
         })

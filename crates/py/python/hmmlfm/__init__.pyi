@@ -125,6 +125,7 @@ class _OutputPrediction(TypedDict):
     sd_noise_free: npt.NDArray[np.float64]
     states: npt.NDArray[np.int64]
     segment_states: npt.NDArray[np.int64]
+    segment_starts: npt.NDArray[np.int64]
     log_probability: float
 
 @final
