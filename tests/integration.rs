@@ -2175,20 +2175,23 @@ fn variable_length_segments_from_the_command_line() {
     let d = dir.path();
     let data = example("synthetic.csv");
     let model = d.join("semi.json");
-    let out = run([
-        "fit".as_ref(),
-        data.as_os_str(),
-        "--segment-len".as_ref(),
-        "10:30".as_ref(),
-        "--times".as_ref(),
-        "0.1:7.73".as_ref(),
-        "--n-init".as_ref(),
-        "1".as_ref(),
-        "--max-iter".as_ref(),
-        "8".as_ref(),
-        "-o".as_ref(),
-        model.as_os_str(),
-    ]);
+    let fit = |data: &Path, iterations: &str, model: &Path| {
+        run([
+            "fit".as_ref(),
+            data.as_os_str(),
+            "--segment-len".as_ref(),
+            "10:30".as_ref(),
+            "--times".as_ref(),
+            "0.1:7.73".as_ref(),
+            "--n-init".as_ref(),
+            "1".as_ref(),
+            "--max-iter".as_ref(),
+            iterations.as_ref(),
+            "-o".as_ref(),
+            model.as_os_str(),
+        ])
+    };
+    let out = fit(&data, "8", &model);
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(stderr(&out).contains("in segments of 10-30 frames"));
     let json: serde_json::Value =
@@ -2266,6 +2269,43 @@ fn variable_length_segments_from_the_command_line() {
         fig.as_os_str(),
     ]);
     assert!(std::fs::read_to_string(&fig).expect("svg").contains("<svg"));
+    // missing values and outputs: a holed copy of the data fits, segments and predicts
+    let text = std::fs::read_to_string(&data).expect("data");
+    let holed: String = text
+        .lines()
+        .enumerate()
+        .map(|(i, line)| {
+            let mut cells: Vec<&str> = line.split(',').collect();
+            if i > 0 && i % 7 == 3 {
+                let j = 3 + i % (cells.len() - 3);
+                cells[j] = "";
+            }
+            cells.join(",") + "\n"
+        })
+        .collect();
+    let holed_csv = d.join("holed.csv");
+    std::fs::write(&holed_csv, holed).expect("write");
+    let holed_model = d.join("holed.json");
+    let out = fit(&holed_csv, "3", &holed_model);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stderr(&out).contains("missing"), "{}", stderr(&out));
+    run_ok([
+        "segment".as_ref(),
+        holed_model.as_os_str(),
+        holed_csv.as_os_str(),
+    ]);
+    let pred = run_ok([
+        "predict".as_ref(),
+        model.as_os_str(),
+        holed_csv.as_os_str(),
+        "--missing".as_ref(),
+        "y3".as_ref(),
+        "-o".as_ref(),
+        "-".as_ref(),
+    ]);
+    let (ph, prow) = read_csv(&pred);
+    let sd3 = ph.iter().position(|h| h == "y3_sd").expect("y3_sd");
+    assert!(prow.iter().all(|r| r[sd3].parse::<f64>().unwrap() >= 0.0));
     let sample = run_ok([
         "sample".as_ref(),
         model.as_os_str(),
@@ -2279,10 +2319,6 @@ fn variable_length_segments_from_the_command_line() {
         srows.len()
     );
     for (args, want) in [
-        (
-            vec!["predict", "M", "D", "--missing", "y3"],
-            "predictions with missing outputs or values need fixed-length segments",
-        ),
         (
             vec!["segment", "M", "D", "--posteriors"],
             "posteriors need fixed-length",

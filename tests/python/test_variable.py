@@ -47,8 +47,13 @@ def test_a_variable_length_fit_segments_with_boundaries(fitted, tmp_path):
     f = ends[-1] + 1
     assert np.all(np.abs(p["mean"] - test[0][:f]) <= 4 * p["sd"])
     assert np.array_equal(p["states"][starts], seg["states"])
-    with pytest.raises(hmmlfm.HmmLfmError, match="need fixed-length segments"):
-        m.predict_outputs(test[0], missing=[0])
+    # missing values: NaN is missing, here as with fixed lengths
+    holed = test[0].copy()
+    holed[::5, 1] = np.nan
+    assert np.isfinite(m.score(holed))
+    assert m.segmentation(holed)["end_frames"][-1] == ends[-1]
+    q = m.predict_outputs(holed, missing=[0])
+    assert q["mean"].shape[1] == p["mean"].shape[1] and np.all(np.isfinite(q["sd"]))
     # the model file carries the durations; the command line segments the same way
     path = tmp_path / "m.json"
     m.save(path)

@@ -108,6 +108,28 @@ impl StartDist {
     }
 }
 
+impl StartDist {
+    /// Adds `g0` times a first frame `y0` to a state's start statistics `(Σ g, Σ g y, Σ g y²)`
+    /// (per output); a missing value enters with its expectation under this start.
+    pub(crate) fn add_first_frame(
+        &self,
+        y0: &[f64],
+        g0: f64,
+        (w, s1, s2): &mut (f64, Vec<f64>, Vec<f64>),
+    ) {
+        *w += g0;
+        for (o, &y) in y0.iter().enumerate() {
+            let (e1, e2) = if y.is_nan() {
+                (self.mean[o], self.mean[o] * self.mean[o] + self.var[o])
+            } else {
+                (y, y * y)
+            };
+            s1[o] += g0 * e1;
+            s2[o] += g0 * e2;
+        }
+    }
+}
+
 impl LfmState {
     /// A state without a learned start.
     pub fn new(params: LfmParams, noise: NoiseVar) -> Self {
@@ -1419,18 +1441,7 @@ impl LearnEmission for LfmEmission {
             stats.weights[k] += g.iter().sum::<f64>();
             if let (true, Some(g0), Some(st)) = (self.has_start(), g.first(), &self.states[k].start)
             {
-                // a missing first value enters with its expectation under the current start
-                let (w, s1, s2) = &mut stats.start[k];
-                *w += g0;
-                for (o, &y) in y0.iter().enumerate() {
-                    let (e1, e2) = if y.is_nan() {
-                        (st.mean[o], st.mean[o] * st.mean[o] + st.var[o])
-                    } else {
-                        (y, y * y)
-                    };
-                    s1[o] += g0 * e1;
-                    s2[o] += g0 * e2;
-                }
+                st.add_first_frame(y0, *g0, &mut stats.start[k]);
             }
             // segments with missing values have zero columns in `r`
             let rw = Mat::<f64>::from_fn(r.nrows(), r.ncols(), |i, n| r[(i, n)] * g[n]);

@@ -193,6 +193,66 @@ impl SegmentObs {
     }
 }
 
+/// A window's observation with its factor, for the segments of every length that start with
+/// it (variable-length segments): the rows of a segment of `f` frames are the rows of frames
+/// `< f`, a prefix of the window's (rows come in frame order and each depends only on earlier
+/// frames), so its `M` is a leading block of the window's and its factor the leading block of
+/// the window's factor.
+pub(crate) struct Prefixes<'a> {
+    obs: &'a SegmentObs,
+    chol: Cholesky,
+    /// `L⁻¹ z`.
+    white: Vec<f64>,
+    /// Rows of the segments of `f + 1` frames, for `f` below the window's length.
+    rows_upto: Vec<usize>,
+}
+
+impl<'a> Prefixes<'a> {
+    /// Factorises the window's `M` under `K` (`n_outputs` outputs, `frames` frames).
+    pub fn new(
+        obs: &'a SegmentObs,
+        k: MatRef<'_, f64>,
+        n_outputs: usize,
+        frames: usize,
+    ) -> Result<Self, LfmError> {
+        let chol = Cholesky::new(obs.project(k).as_ref())?;
+        let mut w = Mat::<f64>::from_fn(obs.len(), 1, |a, _| obs.values[a]);
+        chol.solve_lower_in_place(w.as_mut());
+        let white = w.col_as_slice(0).to_vec();
+        let rows_upto = (0..frames)
+            .map(|f| {
+                obs.rows
+                    .iter()
+                    .take_while(|(i, _)| i / n_outputs <= f)
+                    .count()
+            })
+            .collect();
+        Ok(Self {
+            obs,
+            chol,
+            white,
+            rows_upto,
+        })
+    }
+
+    /// `log N(z_f; 0, M_f)` of the segment of `f` frames (`1 ≤ f ≤` the window's length).
+    pub fn log_density(&self, f: usize) -> f64 {
+        let m = self.rows_upto[f - 1];
+        let l = self.chol.factor();
+        let (mut q, mut logdet) = (0.0, 0.0);
+        for a in 0..m {
+            q += self.white[a] * self.white[a];
+            logdet += l[(a, a)].ln();
+        }
+        -0.5 * q - logdet - 0.5 * m as f64 * 1.837_877_066_409_345_5
+    }
+
+    /// Number of rows (values, the first sample's included) of the segment of `f` frames.
+    pub fn n_rows(&self, f: usize) -> usize {
+        self.rows_upto[f - 1]
+    }
+}
+
 /// One state's view of one segment with missing values: the factor of `M = A K Aᵀ`.
 pub(crate) struct Projected {
     pub chol: Cholesky,
@@ -227,6 +287,11 @@ impl Expected {
         }
     }
 
+    /// Total weight added.
+    pub fn weight(&self) -> f64 {
+        self.weight
+    }
+
     /// Adds segment `obs` with weight `w` (its factor under the state, `p`).
     pub fn add(&mut self, obs: &SegmentObs, p: &Projected, w: f64) {
         if w == 0.0 {
@@ -248,6 +313,62 @@ impl Expected {
         let minv = p.chol.inverse();
         obs.add_sandwich(-w, minv.as_ref(), &mut self.inner);
         self.weight += w;
+    }
+
+    /// Adds the segments of `f` frames that start with the window of `p`, with weights
+    /// `weights` (`(f, w)` pairs): `u_f = X_fᵀ (L⁻¹ z)_f` and `G_f = X_fᵀ X_f` with `X = L⁻¹ A`
+    /// and `_f` the first `n_rows(f)` rows, so `Σ w_f G_f = Σ_a τ_a x_a x_aᵀ` with `τ_a` the
+    /// weight of the segments that hold row `a`.
+    pub fn add_prefixes(&mut self, p: &Prefixes<'_>, weights: &[(usize, f64)]) {
+        let total: f64 = weights.iter().map(|x| x.1).sum();
+        if total == 0.0 {
+            return;
+        }
+        let n = self.inner.nrows();
+        let m = weights.iter().map(|&(f, _)| p.n_rows(f)).max().unwrap_or(0);
+        // X = L⁻¹ A over the rows any segment uses (the factor's leading block)
+        let mut x = Mat::<f64>::zeros(m, n);
+        for (a, &(i, r)) in p.obs.rows.iter().take(m).enumerate() {
+            x[(a, i)] += 1.0;
+            if let Some(r) = r {
+                x[(a, r)] -= 1.0;
+            }
+        }
+        let l = p.chol.factor().submatrix(0, 0, m, m);
+        faer::linalg::triangular_solve::solve_lower_triangular_in_place(
+            l,
+            x.as_mut(),
+            faer::Par::Seq,
+        );
+        // τ_a, and u_f by cumulative sums over the rows
+        let mut tau = vec![0.0; m];
+        for &(f, w) in weights {
+            for t in tau.iter_mut().take(p.n_rows(f)) {
+                *t += w;
+            }
+        }
+        let mut sorted: Vec<(usize, f64)> = weights.to_vec();
+        sorted.sort_by_key(|x| x.0);
+        // rows √w_f u_f of U and √τ_a x_a of Y: Σ w u uᵀ − Σ τ x xᵀ = UᵀU − YᵀY
+        let mut uu = Mat::<f64>::zeros(sorted.len(), n);
+        let mut u = vec![0.0; n];
+        let mut done = 0;
+        for (row, &(f, w)) in sorted.iter().enumerate() {
+            for a in done..p.n_rows(f) {
+                let za = p.white[a];
+                for (i, ui) in u.iter_mut().enumerate() {
+                    *ui += x[(a, i)] * za;
+                }
+            }
+            done = done.max(p.n_rows(f));
+            let sw = w.sqrt();
+            for (i, &ui) in u.iter().enumerate() {
+                uu[(row, i)] = sw * ui;
+            }
+        }
+        let y = Mat::<f64>::from_fn(m, n, |a, i| tau[a].sqrt() * x[(a, i)]);
+        self.inner += uu.transpose() * &uu - y.transpose() * &y;
+        self.weight += total;
     }
 
     /// `Σ w E[r rᵀ | z] = K (Σ w (u uᵀ − G)) K + (Σ w) K`, symmetric.
@@ -314,6 +435,43 @@ mod tests {
             }
         });
         (cx, b)
+    }
+
+    /// The segments of every length that start with one window, from the window's factor,
+    /// are the segments one by one: densities and expected scatter.
+    #[test]
+    fn prefixes_of_a_window_are_its_shorter_segments() {
+        let nan = f64::NAN;
+        // 2 outputs, 9 frames; output 0 misses the window's first frame (a level from frame
+        // 1), output 1 a middle frame; frame 0 is before the window
+        let v = vec![
+            0.1, 0.2, 0.3, 0.1, nan, 0.0, 0.5, 0.4, 0.2, nan, 0.7, 0.9, 0.3, 0.2, nan, nan, 1.0,
+            0.5,
+        ];
+        let t = Trajectory::new(2, v).unwrap();
+        let steps = step_variances(&t);
+        let (b, frames) = (2, 7);
+        let k = spd(2 * frames);
+        let obs = SegmentObs::of_window(&t, b, frames, &steps);
+        let p = Prefixes::new(&obs, k.as_ref(), 2, frames).unwrap();
+        let weights = [(3, 0.2), (5, 0.5), (6, 0.1), (7, 0.7)];
+        let mut fast = Expected::new(2 * frames);
+        fast.add_prefixes(&p, &weights);
+        let mut slow = Expected::new(2 * frames);
+        for &(f, w) in &weights {
+            let of = SegmentObs::of_window(&t, b, f, &steps);
+            let pf = Projected::new(&of, k.as_ref()).unwrap();
+            let want = pf.log_density(&of).unwrap();
+            assert!((p.log_density(f) - want).abs() < 1e-12, "{f}");
+            assert_eq!(p.n_rows(f), of.len());
+            slow.add(&of, &pf, w);
+        }
+        let (a, e) = (fast.scatter(k.as_ref()), slow.scatter(k.as_ref()));
+        for i in 0..a.nrows() {
+            for j in 0..a.ncols() {
+                assert!((a[(i, j)] - e[(i, j)]).abs() < 1e-11, "({i}, {j})");
+            }
+        }
     }
 
     #[test]

@@ -528,13 +528,6 @@ impl HmmLfm {
         C: FitControl,
     {
         let min = options.segment_len;
-        if let Some(t) = trajectories.iter().find(|t| t.n_missing() > 0) {
-            return Err(LfmError::InvalidSpec {
-                what: "data",
-                item: format!("{} missing values", t.n_missing()),
-                reason: "variable-length segments need complete data for now".into(),
-            });
-        }
         let semi_options = SemiFitOptions {
             n_states: options.n_states,
             min,
@@ -552,18 +545,16 @@ impl HmmLfm {
                 split_trials: options.split_trials,
             }),
         };
-        let d = trajectories[0].n_outputs();
         let learns_start = options.learn_start;
         let ln_c = input_scale.ln();
-        // the values of the data: every frame after the first up to the last frame a
-        // segmentation can end on (every duration has a positive probability), and the first
-        // with a start
+        // the values of the data: every observed value after the first frame up to the last
+        // frame a segmentation can end on (every duration has a positive probability), and
+        // the first frame's with a start
         let mut shift = 0.0;
         let mut n_values = 0usize;
         for t in trajectories {
-            let v = (crate::semi::last_reachable_frame(t.n_frames(), min, max)
-                + usize::from(learns_start))
-                * d;
+            let end = crate::semi::last_reachable_frame(t.n_frames(), min, max);
+            let v = crate::semi::value_count(t, end, learns_start);
             n_values += v;
             shift -= v as f64 * ln_c;
         }
@@ -664,7 +655,7 @@ impl HmmLfm {
             n_free_params: n_free,
             n_segments,
             n_values: n_values_exact,
-            n_missing: 0,
+            n_missing: trajectories.iter().map(Trajectory::n_missing).sum(),
             aic: 2.0 * k - 2.0 * log_likelihood,
             bic: k * (n_segments.max(1) as f64).ln() - 2.0 * log_likelihood,
         };
@@ -853,11 +844,11 @@ impl HmmLfm {
         })
     }
 
-    /// The values a variable-length segmentation ending at `end` covers: every frame after
-    /// the first, and the first under a learned start.
-    fn semi_values(&self, end: usize) -> usize {
-        let em = self.emission();
-        (end + usize::from(em.has_start())) * em.n_outputs()
+    /// The values a variable-length segmentation of `t` ending at `end` covers: every
+    /// observed value after the first frame, and the first frame's under a learned start
+    /// (`semi::value_count`).
+    fn semi_values(&self, t: &Trajectory, end: usize) -> usize {
+        crate::semi::value_count(t, end, self.emission().has_start())
     }
 
     /// [`LfmError::InvalidOption`] for a call that needs fixed-length segments.
@@ -917,7 +908,7 @@ impl HmmLfm {
             let end = path.segments.last().map_or(0, |x| x.start + x.frames - 1);
             return Ok(Segmentation {
                 log_probability: path.log_probability
-                    + self.semi_values(end) as f64 * self.log_jacobian_per_value(),
+                    + self.semi_values(&model, end) as f64 * self.log_jacobian_per_value(),
                 states: path.segments.iter().map(|x| x.state).collect(),
                 start_frames: path.segments.iter().map(|x| x.start).collect(),
                 end_frames: path
@@ -974,7 +965,7 @@ impl HmmLfm {
         let model = self.to_model_units(t)?;
         if let Some(semi) = self.semi() {
             let (ll, end) = semi.score(&model)?;
-            return Ok(ll + self.semi_values(end) as f64 * self.log_jacobian_per_value());
+            return Ok(ll + self.semi_values(&model, end) as f64 * self.log_jacobian_per_value());
         }
         let n_values: usize = self.emission().segment_values(&model).iter().sum();
         Ok(self.hmm.score(&model)? + n_values as f64 * self.log_jacobian_per_value())
@@ -992,11 +983,11 @@ impl HmmLfm {
             // segments: those of the Viterbi path; no per-segment figures (the segmentation
             // is uncertain)
             let (ll, end) = semi.score(&model)?;
-            let n_values = self.semi_values(end);
+            let n_values = self.semi_values(&model, end);
             return Ok(ScoreDetails {
                 log_likelihood: ll + n_values as f64 * self.log_jacobian_per_value(),
                 n_segments: semi.segment(&model)?.segments.len(),
-                n_frames: n_values / em.n_outputs(),
+                n_frames: end + usize::from(em.has_start()),
                 n_values,
                 per_segment: Vec::new(),
             });

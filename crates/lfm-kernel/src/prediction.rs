@@ -184,13 +184,11 @@ impl HmmLfm {
     /// observed pins its level.
     ///
     /// With variable-length segments every segment of the Viterbi segmentation is predicted
-    /// from its state's LFM on its first sample locations, as it is scored; missing outputs or
-    /// values need fixed-length segments in this version.
+    /// from its state's LFM on its first sample locations, as it is scored.
     ///
     /// # Errors
     /// [`LfmError::InvalidOption`] for a repeated or out-of-range index or every output
-    /// missing; a trajectory of the wrong width or shorter than one segment;
-    /// [`LfmError::InvalidSpec`] for missing outputs or values with variable-length segments.
+    /// missing; a trajectory of the wrong width or shorter than one segment.
     pub fn predict_outputs(
         &self,
         t: &Trajectory,
@@ -208,9 +206,6 @@ impl HmmLfm {
             .into());
         }
         crate::model::check_trajectories(std::slice::from_ref(t), d, self.segment_lengths().0)?;
-        if !missing.is_empty() || t.n_missing() > 0 {
-            self.fixed_only("predictions with missing outputs or values")?;
-        }
         // the outputs named missing are missing in every frame
         let t = if missing.is_empty() {
             t.clone()

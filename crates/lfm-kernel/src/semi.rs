@@ -35,6 +35,7 @@ use rayon::prelude::*;
 use crate::emission::{FirstPoint, LfmEmission, LfmInit, LfmStats};
 use crate::error::KernelError;
 use crate::lfm_error::LfmError;
+use crate::missing::{Expected, Prefixes, SegmentObs};
 use crate::trajectory::Trajectory;
 
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
@@ -231,20 +232,17 @@ impl SemiLfm {
 
     /// The log-density of every possible segment of `t` (model units) under every state.
     ///
+    /// A segment with missing values (`NaN`) has the exact marginal density of what it
+    /// observes (`crate::missing`), from one factor per start frame and state for all its
+    /// lengths (leading blocks).
+    ///
     /// # Errors
-    /// A trajectory of the wrong width, with missing values (not supported with variable
-    /// lengths yet) or shorter than the shortest segment.
+    /// A trajectory of the wrong width or shorter than the shortest segment.
     pub fn segment_table(&self, t: &Trajectory) -> Result<SegmentTable, LfmError> {
         let em = &self.emission;
         let (d, smax) = (em.n_outputs(), em.segment_len());
         crate::model::check_trajectories(std::slice::from_ref(t), d, self.durations.min)?;
-        if t.n_missing() > 0 {
-            return Err(LfmError::InvalidSpec {
-                what: "data",
-                item: format!("{} missing values", t.n_missing()),
-                reason: "variable-length segments need complete data for now".into(),
-            });
-        }
+        let holes = Holes::of(t);
         let (min, max) = (self.durations.min, self.durations.max);
         debug_assert_eq!(max, smax);
         let n_frames = t.n_frames();
@@ -269,8 +267,23 @@ impl SemiLfm {
                 if avail < min {
                     break;
                 }
+                // the lengths whose frames are all observed, then those with missing values
+                let complete = holes.complete_frames(b, avail);
+                if complete < avail {
+                    let obs = SegmentObs::of_window(t, b, avail, &holes.steps);
+                    let p = Prefixes::new(&obs, em.kmat(k).as_ref(), d, avail)?;
+                    for frames in (complete + 1).max(min)..=avail {
+                        let mut v = p.log_density(frames) + lead;
+                        if b == 0
+                            && let Some(s) = start
+                        {
+                            v += s;
+                        }
+                        table.set(b, frames, k, v);
+                    }
+                }
                 let (mut q, mut logdet) = (0.0, 0.0);
-                for f in 0..avail {
+                for f in 0..complete {
                     for o in 0..d {
                         let i = f * d + o;
                         q += z[(i, b)] * z[(i, b)];
@@ -685,6 +698,29 @@ fn windows(t: &Trajectory, smax: usize) -> Mat<f64> {
     })
 }
 
+/// The values a segmentation of `t` up to frame `end` covers: every observed value of frames
+/// `1…end` (each is predicted once, by the segment that ends at or passes it), the observed
+/// values of frame 0 with a learned start, less one per output missing at frame 0 and observed
+/// later (its first observed value is the reference its differences are measured from;
+/// `crate::missing`). The same for every segmentation.
+pub(crate) fn value_count(t: &Trajectory, end: usize, has_start: bool) -> usize {
+    let d = t.n_outputs();
+    let observed = |f: usize| t.frame(f).iter().filter(|y| !y.is_nan()).count();
+    let mut n: usize = (1..=end).map(observed).sum();
+    if has_start {
+        n += observed(0);
+    }
+    let references = (0..d)
+        .filter(|&o| t.frame(0)[o].is_nan() && (1..=end).any(|f| !t.frame(f)[o].is_nan()))
+        .count();
+    n - references
+}
+
+/// Segments with missing values whose posterior probability is at most this are left out of
+/// the expected statistics (each costs a triangular solve of its window; together they weigh
+/// at most `1e-10` per start frame, state and length, far below the tolerance of EM).
+const HOLED_WEIGHT_FLOOR: f64 = 1e-10;
+
 /// Expected statistics of an explicit-duration E-step.
 struct SemiStats {
     initial: Vec<f64>,
@@ -743,8 +779,11 @@ impl SemiStats {
         }
         let z_all = windows(t, smax);
         let n_frames = t.n_frames();
+        let holes = Holes::of(t);
         for s in 0..k {
             let l = em.factor(s).factor();
+            // segments with missing values: their expected scatter given what they observe
+            let mut holed = Expected::new(n);
             let mut z = z_all.clone();
             solve_lower_triangular_in_place(l.as_ref(), z.as_mut(), faer::Par::Seq);
             // τ_b(f) per entry, the columns of Z scaled by it
@@ -752,12 +791,25 @@ impl SemiStats {
             let mut c = vec![0.0; n];
             let mut weight = 0.0;
             for b in 0..n_frames {
+                let avail = smax.min(n_frames - b);
+                let complete = holes.complete_frames(b, avail);
+                if complete < avail && avail >= min {
+                    let weights: Vec<(usize, f64)> = ((complete + 1).max(min)..=avail)
+                        .map(|frames| (frames, post.segments.get(b, frames, s).max(0.0)))
+                        .filter(|x| x.1 > HOLED_WEIGHT_FLOOR)
+                        .collect();
+                    if !weights.is_empty() {
+                        let obs = SegmentObs::of_window(t, b, avail, &holes.steps);
+                        let p = Prefixes::new(&obs, em.kmat(s).as_ref(), d, avail)?;
+                        holed.add_prefixes(&p, &weights);
+                    }
+                }
                 let mut tail = 0.0;
                 let mut taus = vec![0.0; smax];
                 for f in (0..smax).rev() {
-                    // segments of f + 1 frames or more cover frame f
+                    // segments of f + 1 frames or more cover frame f (the complete ones)
                     let frames = f + 1;
-                    if frames >= min && b + frames <= n_frames {
+                    if frames >= min && frames <= complete {
                         tail += post.segments.get(b, frames, s).max(0.0);
                     }
                     taus[f] = tail;
@@ -772,6 +824,11 @@ impl SemiStats {
                     zt[(i, b)] = tau * z[(i, b)];
                 }
             }
+            if holed.weight() > 0.0 {
+                self.lfm.weights[s] += holed.weight();
+                self.lfm.scatter[s] += holed.scatter(em.kmat(s).as_ref());
+            }
+            self.add_start(em, s, t, post.initial[s]);
             if weight == 0.0 {
                 continue;
             }
@@ -800,17 +857,49 @@ impl SemiStats {
             }
             self.lfm.weights[s] += weight;
             self.lfm.scatter[s] += &scatter;
-            if em.states()[s].start.is_some() {
-                let g0 = post.initial[s];
-                let (w, s1, s2) = &mut self.lfm.start[s];
-                *w += g0;
-                for (o, &y) in t.frame(0).iter().enumerate() {
-                    s1[o] += g0 * y;
-                    s2[o] += g0 * y * y;
-                }
-            }
         }
         Ok(())
+    }
+
+    /// The learned start's statistics of state `s` from `t`'s first frame (weight `g0`): a
+    /// missing value enters with its expectation under the current start, as in the
+    /// fixed-length fit.
+    fn add_start(&mut self, em: &LfmEmission, s: usize, t: &Trajectory, g0: f64) {
+        if let Some(st) = &em.states()[s].start {
+            st.add_first_frame(t.frame(0), g0, &mut self.lfm.start[s]);
+        }
+    }
+}
+
+/// Where a trajectory's missing values are: the first frame with one at or after every frame,
+/// and the outputs' step variances (`crate::missing`).
+struct Holes {
+    first_from: Vec<usize>,
+    steps: Vec<f64>,
+}
+
+impl Holes {
+    fn of(t: &Trajectory) -> Self {
+        let n = t.n_frames();
+        let mut first_from = vec![n; n + 1];
+        let steps = if t.n_missing() > 0 {
+            for f in (0..n).rev() {
+                first_from[f] = if t.frame(f).iter().any(|y| y.is_nan()) {
+                    f
+                } else {
+                    first_from[f + 1]
+                };
+            }
+            crate::missing::step_variances(t)
+        } else {
+            Vec::new()
+        };
+        Self { first_from, steps }
+    }
+
+    /// How many of the `avail` frames from `b` on are complete.
+    fn complete_frames(&self, b: usize, avail: usize) -> usize {
+        (self.first_from[b] - b).min(avail)
     }
 }
 
@@ -831,6 +920,37 @@ mod tests {
     use super::*;
     use crate::emission::LfmState;
     use crate::params::{LfmParams, NoiseVar};
+
+    /// The values of a segmentation with missing values are the fixed-length model's for any
+    /// cut of the same frames (its segments' observed rows less their first samples).
+    #[test]
+    fn a_segmentation_covers_the_values_a_fixed_length_cut_does() {
+        let nan = f64::NAN;
+        let mut v: Vec<f64> = (0..26).map(|i| (i as f64 * 0.37).sin()).collect();
+        for i in [0, 2, 5, 9, 16, 17] {
+            v[i] = nan;
+        }
+        let t = Trajectory::new(2, v).unwrap();
+        for start in [false, true] {
+            for s in [3, 4, 5, 7, 13] {
+                let n = t.n_segments(s);
+                let fixed: usize =
+                    crate::emission::segment_values(&t, s, FirstPoint::Condition, start)
+                        .iter()
+                        .sum();
+                assert_eq!(
+                    value_count(&t, n * (s - 1), start),
+                    fixed,
+                    "s = {s}, {start}"
+                );
+            }
+        }
+        // output 0 is first observed at frame 2 (its reference, no value); output 1 misses
+        // frame 2
+        assert_eq!(value_count(&t, 1, false), 1);
+        assert_eq!(value_count(&t, 2, false), 1);
+        assert_eq!(value_count(&t, 2, true), 2);
+    }
 
     fn emission(s: usize) -> LfmEmission {
         let states = (0..2)

@@ -290,14 +290,60 @@ fn variable_length_segments_are_predicted_on_their_leading_sample_locations() {
         "segments of one length only: {lengths:?} (sampled {segs:?})"
     );
     each_segment_is_the_one_segment_prediction(&truth, &y, &p, &seg);
-    // missing outputs or values need fixed-length segments
-    let mut holed = y.as_slice().to_vec();
-    holed[9] = f64::NAN;
-    let holed = Trajectory::new(4, holed).unwrap();
-    for (t, missing) in [(&y, vec![3]), (&holed, vec![])] {
-        let e = truth.predict_outputs(t, &missing).unwrap_err().to_string();
-        assert!(e.contains("need fixed-length segments"), "{e}");
+}
+
+/// With variable-length segments and missing values inside segments, each segment is
+/// predicted as a one-state fixed-length model of its length predicts it alone (the
+/// fixed-length predictions are tested against joint Gaussians above).
+#[test]
+fn variable_length_segments_with_missing_values_are_predicted_segment_by_segment() {
+    let fixed = generating_model();
+    let chi = fixed.emission().sample_locations().to_vec();
+    let one_state = |locations: &[f64]| {
+        let mut st = fixed.emission().states()[1].clone();
+        st.start = None;
+        let em = LfmEmission::new(locations.to_vec(), FirstPoint::Condition, vec![st]).unwrap();
+        HmmLfm::from_parts(fixed.outputs().to_vec(), 1.5, vec![1.0], &[vec![1.0]], em).unwrap()
+    };
+    let semi = one_state(&chi)
+        .with_durations(lfm_kernel::semi::Durations::uniform(1, 8, 20).unwrap())
+        .unwrap();
+    let (y, _) = semi.sample_segments(6, 4).unwrap();
+    let d = 4;
+    let mut v = y.as_slice().to_vec();
+    for (i, x) in v.iter_mut().enumerate() {
+        if i > d && (i * 31) % 11 == 0 {
+            *x = f64::NAN;
+        }
     }
+    let holed = Trajectory::new(d, v).unwrap();
+    let p = semi.predict_outputs(&holed, &[]).unwrap();
+    let seg = semi.segment(&holed).unwrap();
+    let mut compared = 0;
+    for (n, (&b, &e)) in seg.start_frames.iter().zip(&seg.end_frames).enumerate() {
+        if holed.frame(b).iter().any(|x| x.is_nan()) {
+            continue; // a missing first value is measured from before the segment
+        }
+        let len = e - b + 1;
+        let slice = Trajectory::new(d, holed.as_slice()[b * d..(e + 1) * d].to_vec()).unwrap();
+        let alone = one_state(&chi[..len]).predict_outputs(&slice, &[]).unwrap();
+        let last = if n + 1 == seg.states.len() {
+            len
+        } else {
+            len - 1
+        };
+        for i in 0..last {
+            for o in 0..d {
+                close(p.mean_at(b + i, o), alone.mean_at(i, o), 1e-9, "mean");
+                close(p.sd_at(b + i, o), alone.sd_at(i, o), 1e-9, "sd");
+            }
+        }
+        compared += 1;
+    }
+    assert!(compared >= 3, "{compared} of {} segments", seg.states.len());
+    // a whole output missing: predicted for every frame, its spread growing from the start
+    let q = semi.predict_outputs(&holed, &[2]).unwrap();
+    assert!((0..q.n_frames()).all(|f| q.sd_at(f, 2).is_finite()));
 }
 
 #[test]

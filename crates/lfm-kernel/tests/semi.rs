@@ -80,6 +80,99 @@ fn every_duration_has_the_density_of_its_leading_block() {
     assert_eq!(table.get(t.n_frames() - 3, 4, 0), f64::NEG_INFINITY);
 }
 
+/// `t` with values deleted: output 1 of frame 0 (the start), a few segment-start frames,
+/// a whole frame, and a scattering of single values.
+fn holed(t: &Trajectory) -> Trajectory {
+    let d = t.n_outputs();
+    let mut v = t.as_slice().to_vec();
+    let nan = f64::NAN;
+    v[1] = nan;
+    for f in [4, 8, 12, 16] {
+        v[f * d + (f / 4) % d] = nan;
+    }
+    for o in 0..d {
+        v[10 * d + o] = nan;
+    }
+    for (i, x) in v.iter_mut().enumerate() {
+        if i > d && (i * 7919) % 13 == 0 {
+            *x = nan;
+        }
+    }
+    Trajectory::new(d, v).unwrap()
+}
+
+/// With missing values every entry of the table is the exact marginal density of what the
+/// segment observes: the fixed-length emission's density of that segment (tested against the
+/// joint Gaussian in `crate::missing`), on the first sample locations, where the segment is
+/// one of a fixed-length cut of the trajectory.
+#[test]
+fn segments_with_missing_values_have_the_fixed_length_marginal_density() {
+    use hmm::Emission;
+    let m = model(4, 9, true);
+    let (t, _) = m.sample(6, 21).unwrap();
+    let t = holed(&t);
+    assert!(t.n_missing() > 10);
+    let table = m.segment_table(&t).unwrap();
+    let chi = m.emission.sample_locations().to_vec();
+    let mut checked = 0;
+    for frames in 4..=9 {
+        let fixed = LfmEmission::new(
+            chi[..frames].to_vec(),
+            FirstPoint::Condition,
+            m.emission.states().to_vec(),
+        )
+        .unwrap();
+        let n_seg = fixed.n_steps(&t);
+        let mut out = hmm::RowMatrix::zeros(n_seg, 3);
+        fixed.log_likelihoods(&t, &mut out).unwrap();
+        for n in 0..n_seg {
+            for k in 0..3 {
+                let want = out.row(n)[k];
+                let got = table.get(n * (frames - 1), frames, k);
+                assert!(
+                    (got - want).abs() < 1e-9 * want.abs().max(1.0),
+                    "segment {n} of {frames} frames, state {k}: {got} vs {want}"
+                );
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked > 100, "{checked}");
+}
+
+/// Missing values: the model's segmentation of a holed recording is (nearly) its segmentation
+/// of the complete one, and EM on holed data is monotone.
+#[test]
+fn missing_values_keep_the_segmentation_and_em_monotone() {
+    let truth = model(6, 12, false);
+    let (mut same, mut total) = (0, 0);
+    for i in 0..4 {
+        let (t, _) = truth.sample(12, 950 + i).unwrap();
+        let h = holed(&t);
+        let (a, b) = (truth.segment(&t).unwrap(), truth.segment(&h).unwrap());
+        let (fa, fb) = (
+            frame_states(&a.segments, t.n_frames()),
+            frame_states(&b.segments, t.n_frames()),
+        );
+        same += fa.iter().zip(&fb).filter(|(x, y)| x == y).count();
+        total += fa.len();
+    }
+    let agreement = same as f64 / total as f64;
+    eprintln!(
+        "holed against complete: {:.1} % of frames in the same state",
+        100.0 * agreement
+    );
+    assert!(agreement >= 0.9, "{agreement}");
+    let train: Vec<Trajectory> = (0..4)
+        .map(|i| holed(&truth.sample(12, 300 + i).unwrap().0))
+        .collect();
+    let mut options = fit_options(&truth, 1, 12, 2);
+    options.init.learn_start = true;
+    let (_, report) = SemiLfm::fit(&train, &options, &mut |_| false).unwrap();
+    assert!(report.iterations >= 5, "{}", report.iterations);
+    assert_monotone(&report.objective);
+}
+
 #[test]
 fn one_duration_is_the_fixed_length_model() {
     let truth = generating_model();
@@ -134,6 +227,16 @@ fn fit_options(truth: &SemiLfm, n_init: usize, max_iter: usize, seed: u64) -> Se
     }
 }
 
+/// EM's objective never decreases (to roundoff).
+fn assert_monotone(objective: &[f64]) {
+    assert!(
+        objective
+            .windows(2)
+            .all(|w| w[1] >= w[0] - 1e-8 * w[0].abs()),
+        "EM decreased: {objective:?}"
+    );
+}
+
 /// Frame labels of a segmentation (a shared frame takes the later segment's state).
 fn frame_states(segments: &[hmm::semi::Segment], n: usize) -> Vec<usize> {
     let mut out = vec![0; n];
@@ -175,14 +278,7 @@ fn em_recovers_a_variable_duration_model_from_scratch() {
         t0.elapsed().as_secs_f64(),
         report.history.last().unwrap()
     );
-    assert!(
-        report
-            .objective
-            .windows(2)
-            .all(|w| w[1] >= w[0] - 1e-8 * w[0].abs()),
-        "EM decreased: {:?}",
-        report.objective
-    );
+    assert_monotone(&report.objective);
     // held-out sequences
     let test: Vec<(Trajectory, Vec<hmm::semi::Segment>)> =
         (0..4).map(|i| truth.sample(14, 900 + i).unwrap()).collect();
@@ -278,14 +374,7 @@ fn restarts_begin_with_a_fixed_length_fit_or_clusters() {
                 assert_eq!(n_start, 0);
             }
         }
-        assert!(
-            report
-                .objective
-                .windows(2)
-                .all(|w| w[1] >= w[0] - 1e-8 * w[0].abs()),
-            "EM decreased ({fixed}): {:?}",
-            report.objective
-        );
+        assert_monotone(&report.objective);
     }
     // stopped during the first restart's start: one evaluation, no EM report
     options.fixed_start = fit_options(&truth, 2, 6, 1).fixed_start;
@@ -351,7 +440,7 @@ fn hmm_lfm_fits_segments_scores_and_saves_variable_lengths() {
     let again = lfm_kernel::io::parse_model("m.json", json.as_bytes()).unwrap();
     assert_eq!(again.score(t).unwrap(), m.score(t).unwrap());
     assert_eq!(again.segment(t).unwrap(), seg);
-    assert!(m.posteriors(t).is_err() && m.predict_outputs(t, &[]).is_err());
+    assert!(m.posteriors(t).is_err());
     let (sampled, segs) = m.sample_segments(5, 1).unwrap();
     assert_eq!(
         sampled.n_frames(),
