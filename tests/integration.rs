@@ -2296,7 +2296,7 @@ fn variable_length_segments_from_the_command_line() {
     ]);
     let pred = run_ok([
         "predict".as_ref(),
-        model.as_os_str(),
+        holed_model.as_os_str(),
         holed_csv.as_os_str(),
         "--missing".as_ref(),
         "y3".as_ref(),

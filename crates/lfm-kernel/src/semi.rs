@@ -786,6 +786,17 @@ impl SemiStats {
             let mut holed = Expected::new(n);
             let mut z = z_all.clone();
             solve_lower_triangular_in_place(l.as_ref(), z.as_mut(), faer::Par::Seq);
+            // entries from a window's first missing frame on are not used by any complete
+            // length (z_i depends on the window's entries up to i only); zero them, or their
+            // NaN would reach every entry of the products below (0 · NaN is NaN)
+            if t.n_missing() > 0 {
+                for b in 0..n_frames {
+                    let from = holes.complete_frames(b, smax.min(n_frames - b)) * d;
+                    for i in from..n {
+                        z[(i, b)] = 0.0;
+                    }
+                }
+            }
             // τ_b(f) per entry, the columns of Z scaled by it
             let mut zt = Mat::<f64>::zeros(n, n_frames);
             let mut c = vec![0.0; n];
@@ -988,10 +999,25 @@ mod tests {
     fn complete_windows_give_the_fixed_length_statistics() {
         let s = 5;
         let m = with_emission(emission(s), Durations::uniform(2, s, s).unwrap());
-        let (t, _) = m.sample(6, 3).unwrap();
+        let (complete, _) = m.sample(6, 3).unwrap();
+        // and with missing values: a segment's first frame (shared with the one before), a
+        // first value, single values inside segments
+        let mut v = complete.as_slice().to_vec();
+        let width = complete.n_outputs();
+        for (f, o) in [(0, 1), (4, 0), (6, 1), (9, 0), (13, 1), (16, 0), (16, 1)] {
+            v[f * width + o] = f64::NAN;
+        }
+        let holed = Trajectory::new(width, v).unwrap();
+        for t in [complete, holed] {
+            statistics_match_the_fixed_length_ones(&m, &t, s);
+        }
+    }
+
+    fn statistics_match_the_fixed_length_ones(m: &SemiLfm, t: &Trajectory, s: usize) {
+        let t = t.clone();
         let post = m.posteriors(&t).unwrap();
-        let mut st = SemiStats::new(&m);
-        st.add(&m, &t, &post).unwrap();
+        let mut st = SemiStats::new(m);
+        st.add(m, &t, &post).unwrap();
         let n = t.n_segments(s);
         let mut gamma = RowMatrix::zeros(n, 2);
         for i in 0..n {

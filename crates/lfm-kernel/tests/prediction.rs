@@ -264,7 +264,7 @@ fn with_every_output_observed_each_segment_is_the_one_segment_gp_prediction() {
 }
 
 /// With variable-length segments each segment of the Viterbi segmentation is the one-segment
-/// GP prediction on its first sample locations; missing values are refused by name.
+/// GP prediction on its first sample locations.
 #[test]
 fn variable_length_segments_are_predicted_on_their_leading_sample_locations() {
     let fixed = generating_model();
