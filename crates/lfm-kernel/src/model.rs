@@ -629,7 +629,7 @@ impl HmmLfm {
                 - rep.history.last().copied().unwrap_or(0.0),
             history: rep.history.iter().map(|v| v + shift).collect(),
             objective_history: rep.objective.iter().map(|v| v + shift).collect(),
-            warnings: Vec::new(),
+            warnings: rep.warnings.clone(),
             repairs: Vec::new(),
             restart: rep.restart,
             restarts: rep

@@ -145,6 +145,9 @@ pub struct SemiFitReport {
     pub stopped: bool,
     /// Expected number of segments per state at the last evaluation.
     pub state_weights: Vec<f64>,
+    /// Failures of the LFM M-steps of the kept restart, in order (the state kept its
+    /// parameters, or moved to the best improving point the solver found).
+    pub warnings: Vec<hmm::FitWarning>,
 }
 
 /// Settings of [`SemiLfm::fit`].
@@ -537,6 +540,7 @@ impl SemiLfm {
         let mut objective: Vec<f64> = Vec::new();
         let mut converged = false;
         let mut iterations = 0;
+        let mut warnings = Vec::new();
         let mut state_weights;
         loop {
             let (ll, stats) = model.e_step(trajectories)?;
@@ -596,7 +600,13 @@ impl SemiLfm {
             if iterations >= options.max_iter {
                 break;
             }
-            model.m_step(&stats, options.duration_pseudo_count, options.pseudo_count)?;
+            model.m_step(
+                &stats,
+                options.duration_pseudo_count,
+                options.pseudo_count,
+                iterations + 1,
+                &mut warnings,
+            )?;
             iterations += 1;
         }
         Ok((
@@ -610,6 +620,7 @@ impl SemiLfm {
                 restarts: Vec::new(),
                 stopped,
                 state_weights,
+                warnings,
             },
         ))
     }
@@ -636,7 +647,15 @@ impl SemiLfm {
         Ok((total, stats))
     }
 
-    fn m_step(&mut self, stats: &SemiStats, pseudo: f64, pi_pseudo: f64) -> Result<(), LfmError> {
+    /// One M-step (the `iteration`-th); solver failures go to `warnings`.
+    fn m_step(
+        &mut self,
+        stats: &SemiStats,
+        pseudo: f64,
+        pi_pseudo: f64,
+        iteration: usize,
+        warnings: &mut Vec<hmm::FitWarning>,
+    ) -> Result<(), LfmError> {
         let k = self.initial.len();
         let norm = |v: &[f64]| -> Vec<f64> {
             let s: f64 = v.iter().sum();
@@ -661,11 +680,19 @@ impl SemiLfm {
             .collect();
         for (s, step) in steps.into_iter().enumerate() {
             match step? {
-                MStep::Update(p)
-                | MStep::SolverFailed {
-                    params: Some(p), ..
-                } => self.emission.set_state(s, p)?,
-                _ => {}
+                MStep::Update(p) => self.emission.set_state(s, p)?,
+                MStep::SolverFailed { params, reason } => {
+                    warnings.push(hmm::FitWarning::MStepSolverFailed {
+                        iteration,
+                        state: s,
+                        moved: params.is_some(),
+                        reason,
+                    });
+                    if let Some(p) = params {
+                        self.emission.set_state(s, p)?;
+                    }
+                }
+                MStep::Keep => {}
             }
         }
         Ok(())
