@@ -7,7 +7,8 @@
 //! cargo run --release -p hmmlfm-lfm-kernel --example fit_scaling -- \
 //!     [--frames N] [--outputs D] [--states K] [--forces Q] [--segment-len S] \
 //!     [--n-init R] [--max-iter I] [--threads T] [--seed SEED] [--trace 1] [--cold 1] \
-//!     [--m-step-iter N] [--split-trials N] [--repair-share-pct P] [--prior 0|1]
+//!     [--m-step-iter N] [--split-trials N] [--repair-share-pct P] [--prior 0|1] \
+//!     [--max-len MAX]
 //! ```
 //! Prints one line: the shape, the wall time, the iterations and how the fit ended, and the
 //! time per EM iteration. `--trace 1` also prints every restart's log-likelihood at iterations
@@ -42,6 +43,7 @@ fn main() -> Result<(), LfmError> {
             (lfm_kernel::defaults::REPAIR_SHARE * 100.0) as usize,
         ),
         ("--prior", 1),
+        ("--max-len", 0),
     ];
     let args: Vec<String> = std::env::args().skip(1).collect();
     for pair in args.chunks(2) {
@@ -117,6 +119,12 @@ fn main() -> Result<(), LfmError> {
         } else {
             lfm_kernel::PriorChoice::Default
         });
+    // variable-length segments of S…MAX frames (the data stay the fixed-length model's)
+    let options = if get("--max-len") > s {
+        options.segment_lengths(s, get("--max-len"))
+    } else {
+        options
+    };
     let threads = get("--threads");
     let start = Instant::now();
     let options = options.m_step(lfm_kernel::MStepOptions {

@@ -478,7 +478,13 @@ impl SemiLfm {
                 ),
             });
         }
-        let mut emission = LfmEmission::initialize(&options.init, &long, k, &mut rng)?;
+        // the longest grid's emission gives the scales, priors and constraints; its states
+        // are replaced below when segments vary, so they need no clustering there
+        let mut long_init = options.init.clone();
+        if options.min < options.max {
+            long_init.strategy = crate::emission::InitStrategy::Random;
+        }
+        let mut emission = LfmEmission::initialize(&long_init, &long, k, &mut rng)?;
         // the states start from the shortest segments (a longest window spans several
         // segments of different states): a fixed-length fit on them, or their clusters;
         // priors and constraints stay the longest grid's

@@ -312,9 +312,9 @@ fn em_recovers_a_variable_duration_model_from_scratch() {
         perm
     );
     // Each restart starts from a fixed-length fit on 10-frame segments (`FixedStart`). Seeds
-    // 0-7 of this set: 97.2-98.0 % of frames, median boundary error 0, short and medium
-    // durations within 1 of the truth; the long state's mean 33.0-33.1 at six seeds, 26.9 and
-    // 27.8 (a local optimum below the true model's log-likelihood) at two. From the clusters
+    // 0-7 of this set: 97.8-98.0 % of frames, median boundary error 0, short and medium
+    // durations within 1 of the truth; the long state's mean 33.0-33.1 at seven seeds, 30.7
+    // at seed 0 (an earlier random stream: 26.9 and 27.8 at two seeds). From the clusters
     // of 10-frame segments alone (`fixed_start: None`), seeds 0-3 gave 82.7-94.6 %.
     assert!(acc >= 0.95, "{acc}");
     assert!(median <= 1, "{median}");
