@@ -19,14 +19,13 @@ use crate::constraints::{
     path_of, resolve_priors,
 };
 use crate::error::KernelError;
-use crate::gp::{Cholesky, stats_objective};
+use crate::gp::{Cholesky, LN_2PI, stats_objective};
 use crate::kernel::{Layout, kyy};
 use crate::lfm_error::LfmError;
 use crate::missing::{Expected, Projected, SegmentObs, step_variances};
 use crate::params::{LfmParams, NoiseVar};
 use crate::trajectory::Trajectory;
 
-const LN_2PI: f64 = 1.837_877_066_409_345_5;
 /// Whether entry `i` of the flat parameter vector ([`LfmParams::to_vec`] order: springs,
 /// dampers, sensitivities, lengthscales) is a sensitivity, the only unconstrained block.
 fn is_sensitivity(i: usize, d: usize, q: usize) -> bool {

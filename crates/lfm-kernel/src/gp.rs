@@ -15,7 +15,8 @@ use crate::error::KernelError;
 use crate::kernel::{KernelEval, Layout, add_noise};
 use crate::params::{LfmParams, NoiseVar};
 
-const LN_2PI: f64 = 1.837_877_066_409_345_5;
+/// `ln 2π`.
+pub(crate) const LN_2PI: f64 = 1.837_877_066_409_345_5;
 
 /// Jitter schedule of [`Cholesky::with_jitter`]: relative to the mean diagonal, ×10 per try.
 const JITTER_START: f64 = 1e-12;

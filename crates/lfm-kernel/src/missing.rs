@@ -244,7 +244,7 @@ impl<'a> Prefixes<'a> {
             q += self.white[a] * self.white[a];
             logdet += l[(a, a)].ln();
         }
-        -0.5 * q - logdet - 0.5 * m as f64 * 1.837_877_066_409_345_5
+        -0.5 * q - logdet - 0.5 * m as f64 * crate::gp::LN_2PI
     }
 
     /// Number of rows (values, the first sample's included) of the segment of `f` frames.

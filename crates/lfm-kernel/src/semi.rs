@@ -38,7 +38,7 @@ use crate::lfm_error::LfmError;
 use crate::missing::{Expected, Prefixes, SegmentObs};
 use crate::trajectory::Trajectory;
 
-const LN_2PI: f64 = 1.837_877_066_409_345_5;
+use crate::gp::LN_2PI;
 
 /// The pseudo-count added to every duration's expected count in the M-step: a weak
 /// Dirichlet prior that keeps durations never seen in a fit possible.
@@ -270,19 +270,15 @@ impl SemiLfm {
                 if avail < min {
                     break;
                 }
+                // the first-sample term, and the learned start for a segment at frame 0
+                let lead_b = lead + if b == 0 { start.unwrap_or(0.0) } else { 0.0 };
                 // the lengths whose frames are all observed, then those with missing values
                 let complete = holes.complete_frames(b, avail);
                 if complete < avail {
                     let obs = SegmentObs::of_window(t, b, avail, &holes.steps);
                     let p = Prefixes::new(&obs, em.kmat(k).as_ref(), d, avail)?;
                     for frames in (complete + 1).max(min)..=avail {
-                        let mut v = p.log_density(frames) + lead;
-                        if b == 0
-                            && let Some(s) = start
-                        {
-                            v += s;
-                        }
-                        table.set(b, frames, k, v);
+                        table.set(b, frames, k, p.log_density(frames) + lead_b);
                     }
                 }
                 let (mut q, mut logdet) = (0.0, 0.0);
@@ -295,13 +291,7 @@ impl SemiLfm {
                     let frames = f + 1;
                     if frames >= min {
                         let n = (frames * d) as f64;
-                        let mut v = -0.5 * q - logdet - 0.5 * n * LN_2PI + lead;
-                        if b == 0
-                            && let Some(s) = start
-                        {
-                            v += s;
-                        }
-                        table.set(b, frames, k, v);
+                        table.set(b, frames, k, -0.5 * q - logdet - 0.5 * n * LN_2PI + lead_b);
                     }
                 }
             }
