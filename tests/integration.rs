@@ -223,33 +223,42 @@ fn repairs_are_reported_and_their_flags_checked() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let model = tmp.path().join("model.json");
     let data = example("synthetic.csv");
-    // The example's states hold 18, 79 and 23 of 120 segments: with a share of 0.9 (36
-    // segments) the small ones are repaired until the budget of two is spent.
-    let o = hmmlfm()
-        .args([
-            "fit".as_ref(),
-            data.as_os_str(),
-            "-o".as_ref(),
-            model.as_os_str(),
-        ])
-        .args([
-            "--n-init",
-            "1",
-            "--repair-share",
-            "0.9",
-            "--max-repairs",
-            "2",
-        ])
-        .output()
-        .expect("run");
-    assert!(o.status.success(), "{}", stderr(&o));
-    let err = stderr(&o);
-    let lines: Vec<&str> = err
-        .lines()
-        .filter(|l| l.contains("repair before M-step"))
-        .collect();
-    assert_eq!(lines.len(), 2, "{err}");
-    assert!(err.contains("2 repairs"), "{err}");
+    // The example's states start from clusters holding 18, 79 and 23 of 120 segments: with a
+    // share of 0.9 (36 segments) the first convergence has a state to repair, so a budget of
+    // one repair is used exactly once (whether the states are balanced after it depends on
+    // the rounding of the fit's path), and a budget of none turns repairs off.
+    let fit = |budget: &str| {
+        hmmlfm()
+            .args([
+                "fit".as_ref(),
+                data.as_os_str(),
+                "-o".as_ref(),
+                model.as_os_str(),
+            ])
+            .args([
+                "--n-init",
+                "1",
+                "--repair-share",
+                "0.9",
+                "--max-repairs",
+                budget,
+            ])
+            .output()
+            .expect("run")
+    };
+    for (budget, repairs) in [("1", 1), ("0", 0)] {
+        let o = fit(budget);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let err = stderr(&o);
+        let lines = err
+            .lines()
+            .filter(|l| l.contains("repair before M-step"))
+            .count();
+        assert_eq!(lines, repairs, "{err}");
+        if repairs > 0 {
+            assert!(err.contains(&format!("{repairs} repair")), "{err}");
+        }
+    }
     HmmLfm::from_json(&std::fs::read_to_string(&model).expect("read")).expect("json");
     for bad in ["1", "-0.5", "x"] {
         let o = hmmlfm()

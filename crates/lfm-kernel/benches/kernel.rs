@@ -55,14 +55,16 @@ fn bench(c: &mut Criterion) {
     c.bench_function("layout_grid_80", |b| {
         b.iter(|| Layout::grid(4, black_box(&times)))
     });
-    mocap_sized(c);
+    mocap_sized(c, 10);
+    mocap_sized(c, 40);
 }
 
-/// The mocap-sized M-step: D = 12 outputs, Q = 3 forces, S = 10 sample locations (a 120×120
-/// matrix), every output under-damped and away from critical damping.
-fn mocap_sized(c: &mut Criterion) {
+/// The mocap-sized M-step: D = 12 outputs, Q = 3 forces, S sample locations (S = 10: a 120×120
+/// matrix, the fixed-length fit; S = 40: 480×480, the window of a variable-length fit with
+/// segments of up to 40 frames), every output under-damped and away from critical damping.
+fn mocap_sized(c: &mut Criterion, s: usize) {
     let d = 12;
-    let layout = Layout::grid(d, &chi(10)).expect("layout");
+    let layout = Layout::grid(d, &chi(s)).expect("layout");
     let p = params_mocap();
     let noise = NoiseVar::new(vec![1e-3; d]).expect("noise");
     let sc = scatter(layout.n_rows(), d);
@@ -70,26 +72,25 @@ fn mocap_sized(c: &mut Criterion) {
     let w = Mat::<f64>::from_fn(layout.n_rows(), layout.n_rows(), |i, j| {
         1.0 / (1.0 + (i + j) as f64)
     });
-    c.bench_function("d12_q3_s10/kyy", |b| {
+    let name = |what: &str| format!("d12_q3_s{s}/{what}");
+    c.bench_function(&name("kyy"), |b| {
         b.iter(|| kyy(black_box(&p), &noise, &layout).expect("kyy"))
     });
-    c.bench_function("d12_q3_s10/tables_with_gradients", |b| {
+    c.bench_function(&name("tables_with_gradients"), |b| {
         b.iter(|| KernelEval::new(black_box(&p), &layout, true).expect("eval"))
     });
-    c.bench_function("d12_q3_s10/matrix_only", |b| {
-        b.iter(|| black_box(&ev).matrix())
-    });
-    c.bench_function("d12_q3_s10/contract_only", |b| {
+    c.bench_function(&name("matrix_only"), |b| b.iter(|| black_box(&ev).matrix()));
+    c.bench_function(&name("contract_only"), |b| {
         b.iter(|| ev.contract(black_box(w.as_ref())))
     });
     let kmat = kyy(&p, &noise, &layout).expect("kyy");
-    c.bench_function("d12_q3_s10/linalg_only", |b| {
+    c.bench_function(&name("linalg_only"), |b| {
         b.iter(|| {
             let ch = lfm_kernel::Cholesky::new(black_box(kmat.as_ref())).expect("chol");
             lfm_kernel::gp::log_density_stats(&ch, 200.0, sc.as_ref()).expect("stats")
         })
     });
-    c.bench_function("d12_q3_s10/objective_and_gradient", |b| {
+    c.bench_function(&name("objective_and_gradient"), |b| {
         b.iter(|| {
             stats_objective(black_box(&p), &noise, &layout, 200.0, sc.as_ref(), d, 0.0)
                 .expect("objective")

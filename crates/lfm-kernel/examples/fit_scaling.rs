@@ -8,11 +8,12 @@
 //!     [--frames N] [--outputs D] [--states K] [--forces Q] [--segment-len S] \
 //!     [--n-init R] [--max-iter I] [--threads T] [--seed SEED] [--trace 1] [--cold 1] \
 //!     [--m-step-iter N] [--split-trials N] [--repair-share-pct P] [--prior 0|1] \
-//!     [--max-len MAX]
+//!     [--max-len MAX] [--accel 0|1]
 //! ```
 //! Prints one line: the shape, the wall time, the iterations and how the fit ended, and the
-//! time per EM iteration. `--trace 1` also prints every restart's log-likelihood at iterations
-//! 0–9 and every tenth (stderr); `--cold 1` turns off the warm-started M-steps.
+//! time per EM iteration. `--trace 1` also prints every restart's log-likelihood and objective
+//! at every iteration with the seconds since the start (stderr); `--cold 1` turns off the
+//! warm-started M-steps, `--accel 0` the SQUAREM extrapolation of variable-length fits.
 
 #![allow(clippy::print_stdout, clippy::print_stderr)]
 
@@ -44,6 +45,7 @@ fn main() -> Result<(), LfmError> {
         ),
         ("--prior", 1),
         ("--max-len", 0),
+        ("--accel", 1),
     ];
     let args: Vec<String> = std::env::args().skip(1).collect();
     for pair in args.chunks(2) {
@@ -113,6 +115,7 @@ fn main() -> Result<(), LfmError> {
         .max_iter(get("--max-iter"))
         .seed(get("--seed") as u64)
         .split_trials(get("--split-trials"))
+        .accelerate(get("--accel") > 0)
         .repair_share(get("--repair-share-pct") as f64 / 100.0)
         .priors(if get("--prior") == 0 {
             lfm_kernel::PriorChoice::None
@@ -135,15 +138,20 @@ fn main() -> Result<(), LfmError> {
     let trace = get("--trace") > 0;
     let fit = || {
         HmmLfm::fit(&data, &options, |p| {
-            if trace && (p.iteration % 10 == 0 || p.iteration < 10) {
+            if trace {
                 eprintln!(
-                    "restart {} iteration {:>3}: log-likelihood {:.3}",
-                    p.restart, p.iteration, p.log_likelihood
+                    "restart {} iteration {:>3}: log-likelihood {:.3}, objective {:.3} ({:?}, {:.1} s)",
+                    p.restart,
+                    p.iteration,
+                    p.log_likelihood,
+                    p.objective,
+                    p.stage,
+                    start.elapsed().as_secs_f64()
                 );
             }
         })
     };
-    let (_, report) = if threads > 0 {
+    let (fitted, report) = if threads > 0 {
         rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
@@ -175,6 +183,30 @@ fn main() -> Result<(), LfmError> {
             .map(|t| truth.score(t))
             .sum::<Result<f64, LfmError>>()?;
         eprintln!("generating model's log-likelihood {truth_ll:.2}");
+        if let Some(dur) = fitted.durations() {
+            // per state: mean duration and the shortest duration holding 99.9 % of the mass
+            let summary: Vec<String> = dur
+                .pmf
+                .iter()
+                .map(|p| {
+                    let mean: f64 = p
+                        .iter()
+                        .enumerate()
+                        .map(|(i, w)| (dur.min + i) as f64 * w)
+                        .sum();
+                    let mut acc = 0.0;
+                    let q = p
+                        .iter()
+                        .position(|w| {
+                            acc += w;
+                            acc >= 0.999
+                        })
+                        .map_or(dur.max, |i| dur.min + i);
+                    format!("{mean:.1}/{q}")
+                })
+                .collect();
+            eprintln!("durations (mean/99.9 %): {}", summary.join(" "));
+        }
         for (i, r) in report.restarts.iter().enumerate() {
             eprintln!(
                 "restart {i}: objective {:.2}, {} iterations ({}), {} repairs/splits, {} rejected splits",

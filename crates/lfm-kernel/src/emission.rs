@@ -545,6 +545,12 @@ impl LfmEmission {
         self
     }
 
+    /// Takes `other`'s M-step memory (see [`MStepOptions::warm_start`]), leaving `other`
+    /// without one: for a model that replaces `other` in a fit, e.g. an extrapolated one.
+    pub(crate) fn adopt_m_step_memory(&mut self, other: &mut Self) {
+        std::mem::swap(&mut self.warm, &mut other.warm);
+    }
+
     /// The same emission with another first-point mode.
     pub fn with_first_point(mut self, first_point: FirstPoint) -> Self {
         self.first_point = first_point;
@@ -1036,6 +1042,59 @@ impl LfmEmission {
             count[j] += 1;
         }
         sum.iter().zip(&count).map(|(s, &c)| s / c as f64).collect()
+    }
+
+    /// Every state's parameters as unconstrained coordinates, appended to `out` (for the
+    /// extrapolation of accelerated EM, `crate::semi`): logarithms of springs, dampers,
+    /// lengthscales and noise variances, sensitivities as they are.
+    pub(crate) fn push_coords(&self, out: &mut Vec<f64>) {
+        let (d, q) = (self.n_outputs(), self.n_forces());
+        for s in &self.states {
+            for (i, &v) in natural(s).iter().enumerate() {
+                out.push(if is_sensitivity(i, d, q) { v } else { v.ln() });
+            }
+        }
+    }
+
+    /// The number of coordinates [`LfmEmission::push_coords`] appends.
+    pub(crate) fn n_coords(&self) -> usize {
+        let (d, q) = (self.n_outputs(), self.n_forces());
+        self.states.len() * (3 * d + d * q + q)
+    }
+
+    /// Sets every state from coordinates in the order of [`LfmEmission::push_coords`]; where
+    /// `keep[i]`, coordinate `i` keeps the state's current value exactly (no round trip
+    /// through the logarithm). Springs, dampers and lengthscales are clamped to
+    /// `[PARAM_MIN, PARAM_MAX]`, noise variances to the noise floor; constraints are applied
+    /// and the starts kept as in
+    /// [`LearnEmission::set_state`].
+    ///
+    /// # Errors
+    /// A parameter that is not valid (e.g. a noise variance that underflows to 0 without a
+    /// floor) or a `K_yy` whose Cholesky factorisation fails.
+    pub(crate) fn set_coords(&mut self, x: &[f64], keep: &[bool]) -> Result<(), LfmError> {
+        let (d, q) = (self.n_outputs(), self.n_forces());
+        let np = 2 * d + d * q + q;
+        let per = np + d;
+        for k in 0..self.states.len() {
+            let mut theta = natural(&self.states[k]);
+            for (i, slot) in theta.iter_mut().enumerate() {
+                let j = k * per + i;
+                if keep[j] {
+                    continue;
+                }
+                *slot = if i >= np {
+                    x[j].exp().max(self.noise_floor).max(f64::MIN_POSITIVE)
+                } else if is_sensitivity(i, d, q) {
+                    x[j]
+                } else {
+                    x[j].exp().clamp(PARAM_MIN, PARAM_MAX)
+                };
+            }
+            let st = of_natural(d, q, &theta)?;
+            self.set_state(k, st)?;
+        }
+        Ok(())
     }
 
     /// Optimises one state's parameters on the statistics `(n, scatter)` from `start`:

@@ -244,6 +244,13 @@ fn symmetrize(m: &mut Mat<f64>) {
     }
 }
 
+/// From this dimension on, [`log_density_stats`] forms `W` with four triangular solves instead
+/// of `K⁻¹` and two products: 25 % faster at 480 rows (the 40-frame window of 12 outputs), 8 %
+/// at 120, where the products are kept because fits that are sensitive to rounding (the
+/// README's walking fit) would move to other optima (BENCHMARKS.md, *Variable-length
+/// segments*).
+const SOLVES_FROM: usize = 256;
+
 /// The Gaussian log-density summed over vectors given only their sufficient statistics.
 ///
 /// # Formula
@@ -272,16 +279,38 @@ pub fn log_density_stats(
             found: scatter.nrows(),
         });
     }
-    let kinv = chol.inverse();
-    let ks = &kinv * scatter; // K⁻¹ Σ
-    let tr: f64 = (0..p).map(|i| ks[(i, i)]).sum();
-    let value = -0.5 * tr - 0.5 * n * (chol.log_det() + p as f64 * LN_2PI);
-    let mut w = &ks * &kinv; // K⁻¹ Σ K⁻¹
-    for i in 0..p {
-        for j in 0..p {
-            w[(i, j)] = 0.5 * (w[(i, j)] - n * kinv[(i, j)]);
+    if p < SOLVES_FROM {
+        let kinv = chol.inverse();
+        let ks = &kinv * scatter; // K⁻¹ Σ
+        let tr: f64 = (0..p).map(|i| ks[(i, i)]).sum();
+        let value = -0.5 * tr - 0.5 * n * (chol.log_det() + p as f64 * LN_2PI);
+        let mut w = &ks * &kinv; // K⁻¹ Σ K⁻¹
+        for i in 0..p {
+            for j in 0..p {
+                w[(i, j)] = 0.5 * (w[(i, j)] - n * kinv[(i, j)]);
+            }
         }
+        symmetrize(&mut w);
+        return Ok((value, w));
     }
+    // Four triangular solves and no explicit inverse (4p³ flops against 7p³ for K⁻¹, K⁻¹Σ and
+    // K⁻¹ΣK⁻¹ as products): X = L⁻¹ Σ L⁻ᵀ gives tr(K⁻¹Σ) = tr X, and
+    // K⁻¹ Σ K⁻¹ − n K⁻¹ = L⁻ᵀ (X − n I) L⁻¹.
+    let l = chol.l.as_ref();
+    let mut x = scatter.to_owned();
+    solve_lower_triangular_in_place(l, x.as_mut(), Par::Seq); // L⁻¹ Σ
+    let mut x = x.transpose().to_owned(); // Σ L⁻ᵀ (Σ symmetric)
+    solve_lower_triangular_in_place(l, x.as_mut(), Par::Seq); // L⁻¹ Σ L⁻ᵀ
+    let tr: f64 = (0..p).map(|i| x[(i, i)]).sum();
+    let value = -0.5 * tr - 0.5 * n * (chol.log_det() + p as f64 * LN_2PI);
+    for i in 0..p {
+        x[(i, i)] -= n;
+    }
+    symmetrize(&mut x);
+    solve_upper_triangular_in_place(l.transpose(), x.as_mut(), Par::Seq); // L⁻ᵀ (X − nI)
+    let mut w = x.transpose().to_owned(); // (X − nI) L⁻¹
+    solve_upper_triangular_in_place(l.transpose(), w.as_mut(), Par::Seq);
+    w *= faer::Scale(0.5);
     symmetrize(&mut w);
     Ok((value, w))
 }
@@ -514,6 +543,35 @@ mod tests {
         let scatter = &ys * ys.transpose();
         let (stats, _) = log_density_stats(&c, 3.0, scatter.as_ref()).unwrap();
         assert!((direct - stats).abs() < 1e-12 * direct.abs());
+    }
+
+    /// From [`SOLVES_FROM`] rows on, the triangular solves give the value and `W` of the
+    /// inverse-and-products form.
+    #[test]
+    fn stats_by_solves_match_the_inverse_form() {
+        let n = SOLVES_FROM + 17;
+        let k = spd(n);
+        let c = Cholesky::new(k.as_ref()).unwrap();
+        let ys = Mat::from_fn(n, 7, |i, j| ((i * 5 + j * 3) % 11) as f64 * 0.1 - 0.5);
+        let scatter = &ys * ys.transpose();
+        let (value, w) = log_density_stats(&c, 7.0, scatter.as_ref()).unwrap();
+        let kinv = c.inverse();
+        let ks = &kinv * &scatter;
+        let tr: f64 = (0..n).map(|i| ks[(i, i)]).sum();
+        let want = -0.5 * tr - 0.5 * 7.0 * (c.log_det() + n as f64 * LN_2PI);
+        assert!(
+            (value - want).abs() < 1e-10 * want.abs(),
+            "{value} against {want}"
+        );
+        let kk = &ks * &kinv;
+        let scale = (0..n).map(|i| kinv[(i, i)].abs()).fold(0.0, f64::max) * 7.0;
+        for i in 0..n {
+            for j in 0..n {
+                let want = 0.5 * (kk[(i, j)] - 7.0 * kinv[(i, j)]);
+                assert!((w[(i, j)] - want).abs() < 1e-9 * scale, "({i}, {j})");
+                assert_eq!(w[(i, j)], w[(j, i)]);
+            }
+        }
     }
 
     #[test]

@@ -544,6 +544,7 @@ impl HmmLfm {
                 max_repairs: options.max_repairs,
                 split_trials: options.split_trials,
             }),
+            accelerate: options.accelerate,
         };
         let learns_start = options.learn_start;
         let ln_c = input_scale.ln();

@@ -53,6 +53,8 @@ pub mod defaults {
     pub const SPLIT_TRIALS: usize = 1;
     /// Learn each state's distribution of a trajectory's first frame (condition mode).
     pub const LEARN_START: bool = true;
+    /// Variable-length fits extrapolate every second EM iteration (SQUAREM).
+    pub const ACCELERATE: bool = true;
 }
 
 /// An option of a fit or of a model call, for messages.
@@ -267,6 +269,7 @@ pub struct FitOptions {
     pub(crate) max_repairs: usize,
     pub(crate) split_trials: usize,
     pub(crate) learn_start: bool,
+    pub(crate) accelerate: bool,
     pub(crate) constraints: Constraints,
     pub(crate) priors: PriorChoice,
     pub(crate) outputs: Option<Vec<String>>,
@@ -294,6 +297,7 @@ impl Default for FitOptions {
             max_repairs: defaults::MAX_REPAIRS,
             split_trials: defaults::SPLIT_TRIALS,
             learn_start: defaults::LEARN_START,
+            accelerate: defaults::ACCELERATE,
             constraints: Constraints::default(),
             priors: PriorChoice::Default,
             outputs: None,
@@ -368,6 +372,11 @@ impl FitOptions {
         /// (`docs/model.md`, *Learned start*; condition mode only; default
         /// [`defaults::LEARN_START`]).
         learn_start: bool;
+        /// Accelerated EM in variable-length fits: after every two EM iterations, a SQUAREM
+        /// extrapolation along the two steps, kept only when it raises the objective, so EM
+        /// stays monotone (`docs/model.md`, *Variable-length segments*; default
+        /// [`defaults::ACCELERATE`]). Fixed-length fits do not use it.
+        accelerate: bool;
         /// Fixed and tied parameters, values in the user's units (a sensitivity as for
         /// `input_scale` 1, a noise variance in squared data units; `docs/model.md`,
         /// "Constraints"; default none). The model stores them in model units.
@@ -491,6 +500,10 @@ impl FitOptions {
     /// Whether the start is learned.
     pub fn get_learn_start(&self) -> bool {
         self.learn_start
+    }
+    /// Whether variable-length fits are accelerated.
+    pub fn get_accelerate(&self) -> bool {
+        self.accelerate
     }
     /// Rejected split trials per restart, at most.
     pub fn get_split_trials(&self) -> usize {

@@ -123,6 +123,8 @@ pub struct SemiRestart {
     pub converged: bool,
     /// Expected number of segments per state at its last evaluation.
     pub state_weights: Vec<f64>,
+    /// Its accepted SQUAREM extrapolations.
+    pub extrapolations: usize,
 }
 
 /// The result of [`SemiLfm::fit`].
@@ -148,6 +150,8 @@ pub struct SemiFitReport {
     /// Failures of the LFM M-steps of the kept restart, in order (the state kept its
     /// parameters, or moved to the best improving point the solver found).
     pub warnings: Vec<hmm::FitWarning>,
+    /// Accepted SQUAREM extrapolations of the kept restart.
+    pub extrapolations: usize,
 }
 
 /// Settings of [`SemiLfm::fit`].
@@ -177,6 +181,8 @@ pub struct SemiFitOptions {
     /// segments (the default of [`crate::HmmLfm::fit`]); `None`, from clusters of the
     /// `min`-frame segments and one M-step each (the fixed-length fit's own start).
     pub fixed_start: Option<FixedStart>,
+    /// SQUAREM acceleration (module documentation).
+    pub accelerate: bool,
 }
 
 /// The fixed-length fit each restart of a variable-length fit begins from
@@ -218,7 +224,141 @@ pub struct SemiProgress {
     pub objective: f64,
 }
 
+/// The largest extrapolation step `|α|` of the first SQUAREM cycle (module documentation):
+/// the bound is multiplied by [`ALPHA_STEP`] after a cycle whose step reached it and was
+/// kept (or was plain EM at bound 1), and divided by it (down to 1) after one whose step
+/// reached it and was rejected, as in Varadhan & Roland's SQUAREM.
+const ALPHA_MAX_START: f64 = 1.0;
+/// See [`ALPHA_MAX_START`].
+const ALPHA_STEP: f64 = 4.0;
+
+/// The SQUAREM extrapolation (Varadhan & Roland 2008, scheme S3) from `x0` through `x1` to
+/// `model` (coordinates of [`SemiLfm::coords`]): with `r = x₁ − x₀`, `v = x₂ − 2x₁ + x₀` and
+/// `α = −‖r‖/‖v‖` clamped to `[−alpha_max, −1]`, the model at `x₀ − 2αr + α²v`, and `α`.
+/// `None` when `α = −1` (the point is `model` itself) or the model there is not valid.
+/// Coordinates that did not move keep `model`'s values exactly; probabilities are
+/// extrapolated as they are (an entry that would not stay positive takes a tenth of its value
+/// at `x₂`) and renormalised.
+fn extrapolate(x0: &[f64], x1: &[f64], model: &SemiLfm, alpha_max: f64) -> Option<(SemiLfm, f64)> {
+    let x2 = model.coords();
+    let n = x2.len();
+    debug_assert!(x0.len() == n && x1.len() == n);
+    let mut keep: Vec<bool> = (0..n)
+        .map(|i| {
+            !(x0[i].is_finite() && x1[i].is_finite() && x2[i].is_finite())
+                || (x1[i] == x0[i] && x2[i] == x1[i])
+        })
+        .collect();
+    // a probability vector is extrapolated as a whole (it is renormalised) or not at all
+    let ne = model.emission.n_coords();
+    for (lo, hi) in model.probability_blocks() {
+        let block = ne + lo..ne + hi;
+        let finite = block
+            .clone()
+            .all(|i| x0[i].is_finite() && x1[i].is_finite() && x2[i].is_finite());
+        let moved = block.clone().any(|i| x1[i] != x0[i] || x2[i] != x1[i]);
+        keep[block].fill(!(finite && moved));
+    }
+    let (mut rr, mut vv) = (0.0, 0.0);
+    for i in (0..n).filter(|&i| !keep[i]) {
+        let r = x1[i] - x0[i];
+        let v = x2[i] - 2.0 * x1[i] + x0[i];
+        rr += r * r;
+        vv += v * v;
+    }
+    if vv.is_nan() || vv <= 0.0 {
+        return None;
+    }
+    let alpha = (-(rr / vv).sqrt()).clamp(-alpha_max, -1.0);
+    if alpha == -1.0 {
+        return None;
+    }
+    let x: Vec<f64> = (0..n)
+        .map(|i| {
+            let r = x1[i] - x0[i];
+            let v = x2[i] - 2.0 * x1[i] + x0[i];
+            x0[i] - 2.0 * alpha * r + alpha * alpha * v
+        })
+        .collect();
+    let mut cand = model.clone();
+    cand.emission.set_coords(&x[..ne], &keep[..ne]).ok()?;
+    let mut at = ne;
+    // a probability vector moves to the extrapolated point, an entry that would fall to zero
+    // or below to a tenth of its value at x₂, and is renormalised
+    let mut set = |p: &mut Vec<f64>| {
+        let m = p.len();
+        if !keep[at..at + m].iter().all(|&k| k) {
+            let e: Vec<f64> = x[at..at + m]
+                .iter()
+                .zip(p.iter())
+                .map(|(&v, &p2)| if v > 0.0 { v } else { 0.1 * p2 })
+                .collect();
+            let sum: f64 = e.iter().sum();
+            *p = e.iter().map(|v| v / sum).collect();
+        }
+        at += m;
+    };
+    set(&mut cand.initial);
+    for row in &mut cand.transition {
+        set(row);
+    }
+    for row in &mut cand.durations.pmf {
+        set(row);
+    }
+    Some((cand, alpha))
+}
+
 impl SemiLfm {
+    /// Coordinates for extrapolation: the emission's ([`LfmEmission::push_coords`]), then `π`,
+    /// `A` (row by row) and the durations (state by state).
+    fn coords(&self) -> Vec<f64> {
+        let mut x = Vec::with_capacity(self.emission.n_coords());
+        self.emission.push_coords(&mut x);
+        let probs = self
+            .initial
+            .iter()
+            .chain(self.transition.iter().flatten())
+            .chain(self.durations.pmf.iter().flatten());
+        x.extend(probs);
+        x
+    }
+
+    /// The ranges of [`SemiLfm::coords`] after the emission's that are one probability vector.
+    fn probability_blocks(&self) -> Vec<(usize, usize)> {
+        let mut out = Vec::new();
+        let mut at = 0;
+        for m in std::iter::once(self.initial.len())
+            .chain(self.transition.iter().map(Vec::len))
+            .chain(self.durations.pmf.iter().map(Vec::len))
+        {
+            out.push((at, at + m));
+            at += m;
+        }
+        out
+    }
+
+    /// The objective EM increases (model units) at log-likelihood `ll`: plus the log prior of
+    /// the LFM parameters and the Dirichlet pseudo-counts' log-densities.
+    fn objective(&self, ll: f64, options: &SemiFitOptions) -> f64 {
+        // c·Σ ln p (0 without a pseudo-count, where a probability may be exactly 0: 0·ln 0 is
+        // 0 here, not NaN)
+        let dirichlet = |c: f64, p: &mut dyn Iterator<Item = &f64>| -> f64 {
+            if c > 0.0 {
+                c * p.map(|x| x.ln()).sum::<f64>()
+            } else {
+                0.0
+            }
+        };
+        ll + dirichlet(
+            options.pseudo_count,
+            &mut self.initial.iter().chain(self.transition.iter().flatten()),
+        ) + self.emission.log_prior()
+            + dirichlet(
+                options.duration_pseudo_count,
+                &mut self.durations.pmf.iter().flatten(),
+            )
+    }
+
     fn log_initial(&self) -> Vec<f64> {
         self.initial.iter().map(|p| p.ln()).collect()
     }
@@ -415,6 +555,7 @@ impl SemiLfm {
                 iterations: rep.iterations,
                 converged: rep.converged,
                 state_weights: rep.state_weights.clone(),
+                extrapolations: rep.extrapolations,
             });
             stopped = rep.stopped;
             let better = match &best {
@@ -538,30 +679,44 @@ impl SemiLfm {
         let mut iterations = 0;
         let mut warnings = Vec::new();
         let mut state_weights;
+        // the coordinates before the M-steps of the current extrapolation cycle
+        let mut anchors: Vec<Vec<f64>> = Vec::new();
+        let mut alpha_max = ALPHA_MAX_START;
+        let mut extrapolations = 0;
         loop {
-            let (ll, stats) = model.e_step(trajectories)?;
-            state_weights = stats.lfm.weights.clone();
-            // the Dirichlet priors' log-densities, c·Σ ln p (0 without a pseudo-count, where
-            // a probability may be exactly 0: 0·ln 0 is 0 here, not NaN)
-            let dirichlet = |c: f64, p: &mut dyn Iterator<Item = &f64>| -> f64 {
-                if c > 0.0 {
-                    c * p.map(|x| x.ln()).sum::<f64>()
-                } else {
-                    0.0
+            let (mut ll, mut stats) = model.e_step(trajectories)?;
+            let mut obj = model.objective(ll, options);
+            if options.accelerate && anchors.len() == 2 && obj.is_finite() {
+                // SQUAREM (module documentation): θ₀, θ₁ = M(θ₀), θ₂ = M(θ₁) = `model`
+                let (at_bound, accepted) =
+                    match extrapolate(&anchors[0], &anchors[1], &model, alpha_max) {
+                        None => (alpha_max == 1.0, true),
+                        Some((cand, alpha)) => {
+                            // an extrapolated model that cannot be evaluated is not taken
+                            let taken = cand.e_step(trajectories).ok().and_then(|(l, st)| {
+                                let o = cand.objective(l, options);
+                                (o.is_finite() && o > obj).then_some((l, st, o))
+                            });
+                            let accepted = taken.is_some();
+                            if let Some((l, st, o)) = taken {
+                                let mut cand = cand;
+                                cand.emission.adopt_m_step_memory(&mut model.emission);
+                                (model, ll, stats, obj) = (cand, l, st, o);
+                                extrapolations += 1;
+                            }
+                            (alpha <= -alpha_max, accepted)
+                        }
+                    };
+                if at_bound {
+                    alpha_max = if accepted {
+                        alpha_max * ALPHA_STEP
+                    } else {
+                        (alpha_max / ALPHA_STEP).max(1.0)
+                    };
                 }
-            };
-            let obj =
-                ll + dirichlet(
-                    options.pseudo_count,
-                    &mut model
-                        .initial
-                        .iter()
-                        .chain(model.transition.iter().flatten()),
-                ) + model.emission.log_prior()
-                    + dirichlet(
-                        options.duration_pseudo_count,
-                        &mut model.durations.pmf.iter().flatten(),
-                    );
+                anchors.clear();
+            }
+            state_weights = stats.lfm.weights.clone();
             if !obj.is_finite() {
                 return Err(LfmError::NonFiniteObjective {
                     restart,
@@ -596,6 +751,9 @@ impl SemiLfm {
             if iterations >= options.max_iter {
                 break;
             }
+            if options.accelerate {
+                anchors.push(model.coords());
+            }
             model.m_step(
                 &stats,
                 options.duration_pseudo_count,
@@ -617,6 +775,7 @@ impl SemiLfm {
                 stopped,
                 state_weights,
                 warnings,
+                extrapolations,
             },
         ))
     }
@@ -1005,6 +1164,62 @@ mod tests {
             states,
         )
         .unwrap()
+    }
+
+    /// On a sequence converging linearly at one rate, `x_k = x* + c ρᵏ`, one SQUAREM step
+    /// from `x₀, x₁, x₂` lands on the limit `x*` (step `α = −1/(1 − ρ)`); a coordinate that
+    /// does not move keeps its value to the bit.
+    #[test]
+    fn squarem_lands_on_the_limit_of_a_linear_sequence() {
+        let limit = with_emission(emission(5), Durations::uniform(2, 3, 5).unwrap());
+        let mut m2 = limit.clone();
+        let xs = limit.coords();
+        let ne = limit.emission.n_coords();
+        let moved: Vec<f64> = (0..ne)
+            .map(|i| xs[i] + 0.05 * ((i * 7 % 5) as f64 - 2.0))
+            .collect();
+        m2.emission.set_coords(&moved, &vec![false; ne]).unwrap();
+        m2.initial = vec![0.3, 0.7];
+        m2.transition = vec![vec![0.6, 0.4], vec![0.2, 0.8]];
+        m2.durations.pmf = vec![vec![0.5, 0.3, 0.2], vec![0.1, 0.1, 0.8]];
+        let x2 = m2.coords();
+        let rho: f64 = 0.5;
+        // coordinate 2 (output 0's damper of state 0) does not move at all
+        let c: Vec<f64> = (0..xs.len())
+            .map(|i| {
+                if i == 2 {
+                    0.0
+                } else {
+                    (x2[i] - xs[i]) / (rho * rho)
+                }
+            })
+            .collect();
+        let x1: Vec<f64> = (0..xs.len())
+            .map(|i| if i == 2 { x2[i] } else { xs[i] + c[i] * rho })
+            .collect();
+        let x0: Vec<f64> = (0..xs.len())
+            .map(|i| if i == 2 { x2[i] } else { xs[i] + c[i] })
+            .collect();
+        let (got, alpha) = extrapolate(&x0, &x1, &m2, 4.0).unwrap();
+        assert!((alpha + 2.0).abs() < 1e-12, "{alpha}");
+        let xg = got.coords();
+        for i in 0..xs.len() {
+            let want = if i == 2 { x2[i] } else { xs[i] };
+            assert!((xg[i] - want).abs() < 1e-9, "{i}: {} against {want}", xg[i]);
+        }
+        assert_eq!(
+            got.emission.states()[0].params.damper()[0],
+            m2.emission.states()[0].params.damper()[0]
+        );
+        // the step is bounded: at most 1.5 here, short of the limit but along the same line
+        let (short, alpha) = extrapolate(&x0, &x1, &m2, 1.5).unwrap();
+        assert_eq!(alpha, -1.5);
+        let xh = short.coords();
+        let want = x0[5] + 3.0 * (x1[5] - x0[5]) + 2.25 * (x2[5] - 2.0 * x1[5] + x0[5]);
+        assert!((xh[5] - want).abs() < 1e-12);
+        // no step at all when the points do not move, or when the bound is 1 (that point is x₂)
+        assert!(extrapolate(&x2, &x2, &m2, 4.0).is_none());
+        assert!(extrapolate(&x0, &x1, &m2, 1.0).is_none());
     }
 
     #[test]

@@ -224,6 +224,7 @@ fn fit_options(truth: &SemiLfm, n_init: usize, max_iter: usize, seed: u64) -> Se
             max_repairs: lfm_kernel::defaults::MAX_REPAIRS,
             split_trials: lfm_kernel::defaults::SPLIT_TRIALS,
         }),
+        accelerate: true,
     }
 }
 
@@ -272,8 +273,9 @@ fn em_recovers_a_variable_duration_model_from_scratch() {
     let t0 = std::time::Instant::now();
     let (fitted, report) = SemiLfm::fit(&train, &options, &mut |_| false).unwrap();
     eprintln!(
-        "fit: {} iterations, converged {}, {:.1} s, log-likelihood {:.1} (the true model: {truth_ll:.1})",
+        "fit: {} iterations ({} extrapolations), converged {}, {:.1} s, log-likelihood {:.1} (the true model: {truth_ll:.1})",
         report.iterations,
+        report.extrapolations,
         report.converged,
         t0.elapsed().as_secs_f64(),
         report.history.last().unwrap()
@@ -334,6 +336,38 @@ fn em_recovers_a_variable_duration_model_from_scratch() {
 /// Each restart begins with its fixed-length start (reported as such, in the fixed-length
 /// model's values), then EM over segmentations; EM is monotone from either start; a stop in
 /// the start ends the fit with the one evaluation of the model it reached.
+/// Accelerated EM (SQUAREM) keeps the objective monotone and takes extrapolated steps; off,
+/// the fit is plain EM. Here (deterministic data and seed) it also ends higher after the same
+/// number of EM iterations.
+#[test]
+fn accelerated_em_is_monotone_and_gets_further() {
+    let truth = model(4, 9, false);
+    let train: Vec<Trajectory> = (0..3)
+        .map(|i| truth.sample(10, 500 + i).unwrap().0)
+        .collect();
+    let mut options = SemiFitOptions {
+        tol: 0.0,
+        ..fit_options(&truth, 1, 30, 4)
+    };
+    let (_, fast) = SemiLfm::fit(&train, &options, &mut |_| false).unwrap();
+    options.accelerate = false;
+    let (_, plain) = SemiLfm::fit(&train, &options, &mut |_| false).unwrap();
+    let (a, b) = (
+        *fast.objective.last().unwrap(),
+        *plain.objective.last().unwrap(),
+    );
+    eprintln!(
+        "accelerated: {a:.4} ({} extrapolations), plain: {b:.4}, after {} iterations",
+        fast.extrapolations, plain.iterations
+    );
+    assert_monotone(&fast.objective);
+    assert_monotone(&plain.objective);
+    assert_eq!((fast.iterations, plain.iterations), (30, 30));
+    assert_eq!(plain.extrapolations, 0);
+    assert!(fast.extrapolations > 0);
+    assert!(a > b, "{a} against {b}");
+}
+
 #[test]
 fn restarts_begin_with_a_fixed_length_fit_or_clusters() {
     use lfm_kernel::semi::{SemiProgress, SemiStage};
