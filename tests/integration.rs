@@ -223,10 +223,10 @@ fn repairs_are_reported_and_their_flags_checked() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let model = tmp.path().join("model.json");
     let data = example("synthetic.csv");
-    // The example's states start from clusters holding 18, 79 and 23 of 120 segments: with a
-    // share of 0.9 (36 segments) the first convergence has a state to repair, so a budget of
-    // one repair is used exactly once (whether the states are balanced after it depends on
-    // the rounding of the fit's path), and a budget of none turns repairs off.
+    // With a share of 0.99 a state needs 39.6 of the 120 segments' expected 40 to count as
+    // used, which an unbalanced fit (the example's states start from clusters of 18, 79 and 23
+    // segments) does not reach after one repair or two: the budget is spent whatever the
+    // rounding of the fit's path, and a budget of none turns repairs off.
     let fit = |budget: &str| {
         hmmlfm()
             .args([
@@ -239,14 +239,14 @@ fn repairs_are_reported_and_their_flags_checked() {
                 "--n-init",
                 "1",
                 "--repair-share",
-                "0.9",
+                "0.99",
                 "--max-repairs",
                 budget,
             ])
             .output()
             .expect("run")
     };
-    for (budget, repairs) in [("1", 1), ("0", 0)] {
+    for (budget, repairs) in [("2", 2), ("0", 0)] {
         let o = fit(budget);
         assert!(o.status.success(), "{}", stderr(&o));
         let err = stderr(&o);
@@ -256,7 +256,7 @@ fn repairs_are_reported_and_their_flags_checked() {
             .count();
         assert_eq!(lines, repairs, "{err}");
         if repairs > 0 {
-            assert!(err.contains(&format!("{repairs} repair")), "{err}");
+            assert!(err.contains(&format!(", {repairs} repairs,")), "{err}");
         }
     }
     HmmLfm::from_json(&std::fs::read_to_string(&model).expect("read")).expect("json");

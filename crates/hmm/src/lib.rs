@@ -15,6 +15,8 @@
 //! - [`semi`]: explicit-duration (hidden semi-Markov) inference over segmentations whose
 //!   segments have a number of frames drawn per state (forward–backward, Viterbi), for
 //!   variable-length segments.
+//! - [`accel`]: the SQUAREM extrapolation step for accelerating an EM loop that is monotone
+//!   (used by the variable-length fits of `hmmlfm-lfm-kernel`).
 //!
 //! # Layouts
 //! Matrices are [`RowMatrix`]: dense, row-major, contiguous. Emission log-likelihoods and
@@ -71,6 +73,7 @@
 //! # }
 //! ```
 
+pub mod accel;
 mod compare;
 mod emission;
 mod error;

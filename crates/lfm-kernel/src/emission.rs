@@ -1064,9 +1064,9 @@ impl LfmEmission {
 
     /// Sets every state from coordinates in the order of [`LfmEmission::push_coords`]; where
     /// `keep[i]`, coordinate `i` keeps the state's current value exactly (no round trip
-    /// through the logarithm). Springs, dampers and lengthscales are clamped to
-    /// `[PARAM_MIN, PARAM_MAX]`, noise variances to the noise floor; constraints are applied
-    /// and the starts kept as in
+    /// through the logarithm). Springs, dampers and lengthscales are clamped to the M-step's
+    /// range (`[PARAM_MIN, PARAM_MAX]`, narrowed by a prior's support), noise variances to the
+    /// noise floor; constraints are applied and the starts kept as in
     /// [`LearnEmission::set_state`].
     ///
     /// # Errors
@@ -1088,7 +1088,13 @@ impl LfmEmission {
                 } else if is_sensitivity(i, d, q) {
                     x[j]
                 } else {
-                    x[j].exp().clamp(PARAM_MIN, PARAM_MAX)
+                    // the M-step's box (`MStepProblem::decode`): the kernel's range, narrowed
+                    // by the prior's support
+                    let (lo, hi) = match &self.coordinate_priors[k][i] {
+                        Some(p) if p.lower.is_some() || p.upper.is_some() => p.bounds(),
+                        _ => (PARAM_MIN, PARAM_MAX),
+                    };
+                    x[j].exp().clamp(lo, hi)
                 };
             }
             let st = of_natural(d, q, &theta)?;
@@ -1130,8 +1136,9 @@ impl LfmEmission {
             return Ok(MStep::Keep);
         }
         let x0 = self.to_free(k, start);
+        // compared with the best point's objective without the penalty (0 inside the box)
         let f0 = match problem.eval(&x0) {
-            Ok((f, _)) => f,
+            Ok((f, _)) => f - problem.decode(&x0).penalty,
             // The current parameters cannot be evaluated here (e.g. a loaded model below the
             // noise floor): nothing to compare against, keep them.
             Err(_) => return Ok(MStep::Keep),
@@ -1639,6 +1646,46 @@ mod tests {
 
     /// A two-output, two-force state on five sample locations, its emission with constraints
     /// and the default priors, and the statistics of a few segments drawn from it.
+    /// Extrapolated coordinates (accelerated EM) land in the M-step's box and above the noise
+    /// floor, respect fixed and tied parameters, keep the learned start, and coordinates
+    /// marked to keep stay to the bit.
+    #[test]
+    fn set_coords_applies_bounds_constraints_and_keeps_the_start() {
+        let (mut em, _, _) = setup();
+        let mut st = em.states()[0].clone();
+        let start = StartDist {
+            mean: vec![0.1, 0.2],
+            var: vec![0.3, 0.4],
+        };
+        st.start = Some(start.clone());
+        em.set_state(0, st).unwrap();
+        let before = em.states()[0].clone();
+        let mut x = Vec::new();
+        em.push_coords(&mut x);
+        assert_eq!(x.len(), em.n_coords());
+        // coordinates: springs 0–1, dampers 2–3, sensitivities 4–7 (row-major), lengthscales
+        // 8–9, noise 10–11
+        x[0] = 100.0; // far above the box
+        x[5] = 3.0; // sensitivity[0][1], fixed at −0.4
+        x[8] = 0.1; // the two lengthscales, tied
+        x[9] = 0.5;
+        x[10] = -60.0; // noise below the floor
+        x[11] = -61.0;
+        let mut keep = vec![false; x.len()];
+        keep[2] = true;
+        em.set_coords(&x, &keep).unwrap();
+        let s = &em.states()[0];
+        let hi = em.coordinate_priors[0][0]
+            .as_ref()
+            .map_or(PARAM_MAX, |p| p.bounds().1);
+        assert_eq!(s.params.spring()[0], hi);
+        assert_eq!(s.params.damper()[0], before.params.damper()[0]);
+        assert_eq!(s.params.sensitivity(0, 1), -0.4);
+        assert_eq!(s.params.lengthscale()[0], s.params.lengthscale()[1]);
+        assert!(s.noise.as_slice().iter().all(|&v| v >= 1e-8));
+        assert_eq!(s.start.as_ref(), Some(&start));
+    }
+
     fn setup() -> (LfmEmission, f64, Mat<f64>) {
         let chi = crate::model::linspace(0.1, 2.1, 5);
         let d = 2;

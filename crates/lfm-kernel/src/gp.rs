@@ -245,10 +245,11 @@ fn symmetrize(m: &mut Mat<f64>) {
 }
 
 /// From this dimension on, [`log_density_stats`] forms `W` with four triangular solves instead
-/// of `K⁻¹` and two products: 25 % faster at 480 rows (the 40-frame window of 12 outputs), 8 %
-/// at 120, where the products are kept because fits that are sensitive to rounding (the
-/// README's walking fit) would move to other optima (BENCHMARKS.md, *Variable-length
-/// segments*).
+/// of `K⁻¹` and two products: 25 % faster at 480 rows (the 40-frame window of 12 outputs),
+/// about 10 % at 120, where the products are kept because fits that are sensitive to rounding
+/// (the README's walking fit, 4 outputs × 20 frames) would move to other optima; fits with
+/// 256 rows or more (e.g. 12 outputs and segments of 22 frames or more) take the solves
+/// (BENCHMARKS.md, *Accelerated EM and the M-step's solves*).
 const SOLVES_FROM: usize = 256;
 
 /// The Gaussian log-density summed over vectors given only their sufficient statistics.

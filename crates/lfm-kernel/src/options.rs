@@ -374,7 +374,7 @@ impl FitOptions {
         learn_start: bool;
         /// Accelerated EM in variable-length fits: after every two EM iterations, a SQUAREM
         /// extrapolation along the two steps, kept only when it raises the objective, so EM
-        /// stays monotone (`docs/model.md`, *Variable-length segments*; default
+        /// stays monotone (`docs/model.md`, *Accelerated EM*; default
         /// [`defaults::ACCELERATE`]). Fixed-length fits do not use it.
         accelerate: bool;
         /// Fixed and tied parameters, values in the user's units (a sensitivity as for

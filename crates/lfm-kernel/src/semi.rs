@@ -23,6 +23,11 @@
 //! (`f_i` the frame of entry `i`), one product per state and sequence; the M-step of the LFM
 //! parameters is the fixed-length one on `(N_k, Σ_k)`, so EM is monotone. A complete window
 //! (`d = max`) gives `r rᵀ` exactly.
+//!
+//! **Acceleration.** The augmentation leaves most of each window unobserved and EM creeps, so
+//! after every two iterations the fit tries a SQUAREM extrapolation along them
+//! ([`hmm::accel`]; `docs/model.md`, *Accelerated EM*) and keeps it only when its objective is
+//! higher ([`SemiFitOptions::accelerate`]).
 
 use faer::Mat;
 use faer::linalg::triangular_solve::solve_lower_triangular_in_place;
@@ -181,7 +186,7 @@ pub struct SemiFitOptions {
     /// segments (the default of [`crate::HmmLfm::fit`]); `None`, from clusters of the
     /// `min`-frame segments and one M-step each (the fixed-length fit's own start).
     pub fixed_start: Option<FixedStart>,
-    /// SQUAREM acceleration (module documentation).
+    /// SQUAREM acceleration (module documentation, *Acceleration*).
     pub accelerate: bool,
 }
 
@@ -224,88 +229,50 @@ pub struct SemiProgress {
     pub objective: f64,
 }
 
-/// The largest extrapolation step `|α|` of the first SQUAREM cycle (module documentation):
-/// the bound is multiplied by [`ALPHA_STEP`] after a cycle whose step reached it and was
-/// kept (or was plain EM at bound 1), and divided by it (down to 1) after one whose step
-/// reached it and was rejected, as in Varadhan & Roland's SQUAREM.
-const ALPHA_MAX_START: f64 = 1.0;
-/// See [`ALPHA_MAX_START`].
-const ALPHA_STEP: f64 = 4.0;
-
 /// The SQUAREM extrapolation (Varadhan & Roland 2008, scheme S3) from `x0` through `x1` to
 /// `model` (coordinates of [`SemiLfm::coords`]): with `r = x₁ − x₀`, `v = x₂ − 2x₁ + x₀` and
-/// `α = −‖r‖/‖v‖` clamped to `[−alpha_max, −1]`, the model at `x₀ − 2αr + α²v`, and `α`.
-/// `None` when `α = −1` (the point is `model` itself) or the model there is not valid.
+/// `α = −‖r‖/‖v‖` clamped to `[−alpha_max, −1]`, the model at `x₀ − 2αr + α²v` (`None` when
+/// the parameters there are not valid) and `α`; `None` when there is no step (`α = −1`, the
+/// point is `model` itself, or nothing moved).
 /// Coordinates that did not move keep `model`'s values exactly; probabilities are
 /// extrapolated as they are (an entry that would not stay positive takes a tenth of its value
 /// at `x₂`) and renormalised.
-fn extrapolate(x0: &[f64], x1: &[f64], model: &SemiLfm, alpha_max: f64) -> Option<(SemiLfm, f64)> {
+fn extrapolate(
+    x0: &[f64],
+    x1: &[f64],
+    model: &SemiLfm,
+    alpha_max: f64,
+) -> Option<(Option<SemiLfm>, f64)> {
     let x2 = model.coords();
-    let n = x2.len();
-    debug_assert!(x0.len() == n && x1.len() == n);
-    let mut keep: Vec<bool> = (0..n)
-        .map(|i| {
-            !(x0[i].is_finite() && x1[i].is_finite() && x2[i].is_finite())
-                || (x1[i] == x0[i] && x2[i] == x1[i])
-        })
-        .collect();
+    let mut keep = hmm::accel::unmoved(x0, x1, &x2);
     // a probability vector is extrapolated as a whole (it is renormalised) or not at all
     let ne = model.emission.n_coords();
     for (lo, hi) in model.probability_blocks() {
         let block = ne + lo..ne + hi;
-        let finite = block
-            .clone()
-            .all(|i| x0[i].is_finite() && x1[i].is_finite() && x2[i].is_finite());
-        let moved = block.clone().any(|i| x1[i] != x0[i] || x2[i] != x1[i]);
-        keep[block].fill(!(finite && moved));
+        let all = keep[block.clone()].iter().all(|&k| k);
+        keep[block].fill(all);
     }
-    let (mut rr, mut vv) = (0.0, 0.0);
-    for i in (0..n).filter(|&i| !keep[i]) {
-        let r = x1[i] - x0[i];
-        let v = x2[i] - 2.0 * x1[i] + x0[i];
-        rr += r * r;
-        vv += v * v;
-    }
-    if vv.is_nan() || vv <= 0.0 {
-        return None;
-    }
-    let alpha = (-(rr / vv).sqrt()).clamp(-alpha_max, -1.0);
-    if alpha == -1.0 {
-        return None;
-    }
-    let x: Vec<f64> = (0..n)
-        .map(|i| {
-            let r = x1[i] - x0[i];
-            let v = x2[i] - 2.0 * x1[i] + x0[i];
-            x0[i] - 2.0 * alpha * r + alpha * alpha * v
-        })
-        .collect();
+    let (x, alpha) = hmm::accel::squarem_point(x0, x1, &x2, &keep, alpha_max)?;
     let mut cand = model.clone();
-    cand.emission.set_coords(&x[..ne], &keep[..ne]).ok()?;
+    if cand.emission.set_coords(&x[..ne], &keep[..ne]).is_err() {
+        return Some((None, alpha));
+    }
     let mut at = ne;
-    // a probability vector moves to the extrapolated point, an entry that would fall to zero
-    // or below to a tenth of its value at x₂, and is renormalised
-    let mut set = |p: &mut Vec<f64>| {
+    let mut set = |p: &mut Vec<f64>| -> Option<()> {
         let m = p.len();
         if !keep[at..at + m].iter().all(|&k| k) {
-            let e: Vec<f64> = x[at..at + m]
-                .iter()
-                .zip(p.iter())
-                .map(|(&v, &p2)| if v > 0.0 { v } else { 0.1 * p2 })
-                .collect();
-            let sum: f64 = e.iter().sum();
-            *p = e.iter().map(|v| v / sum).collect();
+            *p = hmm::accel::probabilities(&x[at..at + m], p)?;
         }
         at += m;
+        Some(())
     };
-    set(&mut cand.initial);
-    for row in &mut cand.transition {
-        set(row);
+    let valid = set(&mut cand.initial).is_some()
+        && cand.transition.iter_mut().all(|row| set(row).is_some())
+        && cand.durations.pmf.iter_mut().all(|row| set(row).is_some());
+    if !valid {
+        return Some((None, alpha));
     }
-    for row in &mut cand.durations.pmf {
-        set(row);
-    }
-    Some((cand, alpha))
+    Some((Some(cand), alpha))
 }
 
 impl SemiLfm {
@@ -681,39 +648,35 @@ impl SemiLfm {
         let mut state_weights;
         // the coordinates before the M-steps of the current extrapolation cycle
         let mut anchors: Vec<Vec<f64>> = Vec::new();
-        let mut alpha_max = ALPHA_MAX_START;
+        let mut bound = hmm::accel::StepBound::new();
         let mut extrapolations = 0;
         loop {
             let (mut ll, mut stats) = model.e_step(trajectories)?;
             let mut obj = model.objective(ll, options);
             if options.accelerate && anchors.len() == 2 && obj.is_finite() {
-                // SQUAREM (module documentation): θ₀, θ₁ = M(θ₀), θ₂ = M(θ₁) = `model`
-                let (at_bound, accepted) =
-                    match extrapolate(&anchors[0], &anchors[1], &model, alpha_max) {
-                        None => (alpha_max == 1.0, true),
+                // SQUAREM (module documentation, *Acceleration*): θ₀, θ₁ = M(θ₀),
+                // θ₂ = M(θ₁) = `model`
+                let (alpha, accepted) =
+                    match extrapolate(&anchors[0], &anchors[1], &model, bound.get()) {
+                        None => (None, true),
                         Some((cand, alpha)) => {
-                            // an extrapolated model that cannot be evaluated is not taken
-                            let taken = cand.e_step(trajectories).ok().and_then(|(l, st)| {
+                            // an extrapolated model that is not valid or cannot be evaluated
+                            // is rejected
+                            let taken = cand.and_then(|cand| {
+                                let (l, st) = cand.e_step(trajectories).ok()?;
                                 let o = cand.objective(l, options);
-                                (o.is_finite() && o > obj).then_some((l, st, o))
+                                (o.is_finite() && o > obj).then_some((cand, l, st, o))
                             });
                             let accepted = taken.is_some();
-                            if let Some((l, st, o)) = taken {
-                                let mut cand = cand;
+                            if let Some((mut cand, l, st, o)) = taken {
                                 cand.emission.adopt_m_step_memory(&mut model.emission);
                                 (model, ll, stats, obj) = (cand, l, st, o);
                                 extrapolations += 1;
                             }
-                            (alpha <= -alpha_max, accepted)
+                            (Some(alpha), accepted)
                         }
                     };
-                if at_bound {
-                    alpha_max = if accepted {
-                        alpha_max * ALPHA_STEP
-                    } else {
-                        (alpha_max / ALPHA_STEP).max(1.0)
-                    };
-                }
+                bound.update(alpha, accepted);
                 anchors.clear();
             }
             state_weights = stats.lfm.weights.clone();
@@ -1201,6 +1164,7 @@ mod tests {
             .map(|i| if i == 2 { x2[i] } else { xs[i] + c[i] })
             .collect();
         let (got, alpha) = extrapolate(&x0, &x1, &m2, 4.0).unwrap();
+        let got = got.expect("a valid model");
         assert!((alpha + 2.0).abs() < 1e-12, "{alpha}");
         let xg = got.coords();
         for i in 0..xs.len() {
@@ -1213,6 +1177,7 @@ mod tests {
         );
         // the step is bounded: at most 1.5 here, short of the limit but along the same line
         let (short, alpha) = extrapolate(&x0, &x1, &m2, 1.5).unwrap();
+        let short = short.expect("a valid model");
         assert_eq!(alpha, -1.5);
         let xh = short.coords();
         let want = x0[5] + 3.0 * (x1[5] - x0[5]) + 2.25 * (x2[5] - 2.0 * x1[5] + x0[5]);

@@ -333,9 +333,6 @@ fn em_recovers_a_variable_duration_model_from_scratch() {
     );
 }
 
-/// Each restart begins with its fixed-length start (reported as such, in the fixed-length
-/// model's values), then EM over segmentations; EM is monotone from either start; a stop in
-/// the start ends the fit with the one evaluation of the model it reached.
 /// Accelerated EM (SQUAREM) keeps the objective monotone and takes extrapolated steps; off,
 /// the fit is plain EM. Here (deterministic data and seed) it also ends higher after the same
 /// number of EM iterations.
@@ -368,6 +365,9 @@ fn accelerated_em_is_monotone_and_gets_further() {
     assert!(a > b, "{a} against {b}");
 }
 
+/// Each restart begins with its fixed-length start (reported as such, in the fixed-length
+/// model's values), then EM over segmentations; EM is monotone from either start; a stop in
+/// the start ends the fit with the one evaluation of the model it reached.
 #[test]
 fn restarts_begin_with_a_fixed_length_fit_or_clusters() {
     use lfm_kernel::semi::{SemiProgress, SemiStage};
