@@ -23,6 +23,11 @@ def test_a_variable_length_fit_segments_with_boundaries(fitted, tmp_path):
     stages = [c["stage"] for c in calls]
     assert stages[0] == "fixed_start" and stages[-1] == "em"
     assert stages == sorted(stages, key=lambda s: s != "fixed_start")
+    # accelerated EM: each restart counts its accepted extrapolations (at most one per two
+    # iterations); the objective never decreases
+    (restart,) = m.fit_report_["restarts"]
+    assert 0 <= restart["extrapolations"] <= restart["iterations"] // 2
+    assert np.all(np.diff(m.fit_report_["objective_history"]) >= -1e-8 * abs(restart["objective"]))
     assert m.segment_len == (6, 12)
     d = m.durations
     assert (d["min"], d["max"]) == (6, 12)

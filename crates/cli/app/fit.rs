@@ -274,6 +274,9 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
                             if tried == 1 { "" } else { "s" }
                         ));
                     }
+                    if r.extrapolations > 0 {
+                        t.push_str(&format!(", {}", plural(r.extrapolations, "extrapolation")));
+                    }
                     t
                 },
                 if i == report.restart {

@@ -173,6 +173,9 @@ pub struct RestartReport {
     pub repairs: Vec<hmm::Repair>,
     /// Split trials it tried and rejected.
     pub rejected_splits: usize,
+    /// Accepted extrapolations of accelerated EM (variable-length fits,
+    /// [`FitOptions::accelerate`]; 0 otherwise).
+    pub extrapolations: usize,
     /// Share of training segments whose Viterbi state equals the kept restart's, after the
     /// best relabelling of the states (1 for the kept restart; `hmm::agreement`).
     pub agreement: f64,
@@ -489,6 +492,7 @@ impl HmmLfm {
                     state_weights: r.state_weights.clone(),
                     repairs: in_user_units(&r.repairs),
                     rejected_splits: r.rejected_splits,
+                    extrapolations: 0,
                     agreement: r.agreement,
                 })
                 .collect(),
@@ -647,6 +651,7 @@ impl HmmLfm {
                     state_weights: r.state_weights.clone(),
                     repairs: Vec::new(),
                     rejected_splits: 0,
+                    extrapolations: r.extrapolations,
                     agreement: f64::NAN,
                 })
                 .collect(),

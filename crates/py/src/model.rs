@@ -548,6 +548,7 @@ fn report_dict<'py>(
         rd.set_item("agreement", r.agreement)?;
         rd.set_item("repairs", r.repairs.len())?;
         rd.set_item("rejected_splits", r.rejected_splits)?;
+        rd.set_item("extrapolations", r.extrapolations)?;
         restarts.append(rd)?;
     }
     d.set_item("restarts", restarts)?;
@@ -934,8 +935,9 @@ impl PyHmmLfm {
     /// log prior, never decreasing), ``restart`` (the kept one), ``restarts`` (each with
     /// ``termination``, ``iterations``, ``objective``, ``agreement`` — the share of training
     /// segments whose Viterbi state equals the kept restart's after the best relabelling —,
-    /// ``state_weights`` — the expected segments per state —, its number of ``repairs`` and of
-    /// ``rejected_splits``; restarts run in parallel, and the callback sees their iterations
+    /// ``state_weights`` — the expected segments per state —, its number of ``repairs``, of
+    /// ``rejected_splits`` and of accepted ``extrapolations`` of accelerated EM (variable-length
+    /// fits); restarts run in parallel, and the callback sees their iterations
     /// interleaved),
     /// ``repairs`` (of the kept restart:
     /// ``iteration``, ``state``, ``responsibility``, ``donor``, ``segments``, ``moved``,

@@ -41,6 +41,7 @@ class _RestartSummary(TypedDict):
     agreement: float
     repairs: int
     rejected_splits: int
+    extrapolations: int
 
 class _Repair(TypedDict):
     """One repair of a collapsed state, or an accepted split trial (``split``)."""
