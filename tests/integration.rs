@@ -2365,3 +2365,63 @@ fn variable_length_segments_from_the_command_line() {
         assert!(stderr(&out).contains(want), "{args:?}: {}", stderr(&out));
     }
 }
+
+/// Variable-length fits screen their restarts: after `--screen-iter` EM iterations only the
+/// best goes on, and the restart lines and the summary say which were screened out; with
+/// `--screen-iter` at `--max-iter` every restart runs to the end.
+#[test]
+fn variable_length_restarts_are_screened() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let data = example("synthetic.csv");
+    let fit = |screen: &str| {
+        let model = dir.path().join(format!("screen{screen}.json"));
+        let out = run([
+            "fit".as_ref(),
+            data.as_os_str(),
+            "--segment-len".as_ref(),
+            "10:30".as_ref(),
+            "--times".as_ref(),
+            "0.1:7.73".as_ref(),
+            "--n-init".as_ref(),
+            "3".as_ref(),
+            "--max-iter".as_ref(),
+            "6".as_ref(),
+            "--tol".as_ref(),
+            "1e-12".as_ref(),
+            "--screen-iter".as_ref(),
+            screen.as_ref(),
+            "-o".as_ref(),
+            model.as_os_str(),
+        ]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        stderr(&out)
+    };
+    let err = fit("2");
+    let lines: Vec<&str> = err
+        .lines()
+        .filter(|l| l.contains("hmmlfm: restart "))
+        .collect();
+    assert_eq!(lines.len(), 3, "{err}");
+    let screened = lines
+        .iter()
+        .filter(|l| l.contains(", 2 iterations, screened out (another restart went on)"))
+        .count();
+    assert_eq!(screened, 2, "{err}");
+    let kept: Vec<&&str> = lines.iter().filter(|l| l.ends_with(", kept")).collect();
+    assert_eq!(kept.len(), 1, "{err}");
+    assert!(
+        kept[0].contains(", 6 iterations, reached --max-iter"),
+        "{err}"
+    );
+    assert!(
+        err.contains("2 of the 3 restarts screened out after 2 iterations (--screen-iter)"),
+        "{err}"
+    );
+    let err = fit("6");
+    assert!(!err.contains("screened"), "{err}");
+    let done = err
+        .lines()
+        .filter(|l| l.contains("hmmlfm: restart ") && l.contains(", 6 iterations, "))
+        .count();
+    assert_eq!(done, 3, "{err}");
+}

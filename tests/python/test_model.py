@@ -449,9 +449,11 @@ def test_repairs_split_trials_and_the_learned_start_are_constructor_arguments(th
             train).fit_report_
         runs = len(r["restarts"])
         assert runs % n_init == 0 and n_init <= runs <= max_init
-    assert pickle.loads(pickle.dumps(hmmlfm.HmmLfm(3, max_init=7))).__reduce__()[1][-1] == 7
+    assert pickle.loads(pickle.dumps(hmmlfm.HmmLfm(3, max_init=7))).__reduce__()[1][-2] == 7
+    assert pickle.loads(pickle.dumps(hmmlfm.HmmLfm(3, screen_iter=9))).__reduce__()[1][-1] == 9
     for kwargs, match in [({"repair_share": 1.0}, "repair_share"),
                           ({"max_init": -1}, "max_init"),
+                          ({"screen_iter": -1}, "screen_iter"),
                           ({"split_trials": -1}, "split_trials"),
                           ({"learn_start": 1}, "learn_start must be True or False")]:
         with pytest.raises(hmmlfm.HmmLfmError, match=match):

@@ -24,7 +24,7 @@ def test_signatures_are_those_of_the_spec():
         "(n_states=None, n_forces=1, segment_len=20, times=(0.1, 5.1), first_point='condition', "
         "scale='max-abs', n_init=None, max_iter=100, tol=1e-06, seed=None, outputs=None, "
         "fix=None, tie=None, prior='default', repair_share=0.25, split_trials=1, "
-        "learn_start=True, max_init=None, n_components=None)")
+        "learn_start=True, max_init=None, screen_iter=3, n_components=None)")
     assert sig(hmmlfm.lfm_covariance) == "(spring, damper, sensitivity, lengthscale, t, tp=None)"
     assert sig(hmmlfm.classify) == "(models, Ys, class_prior=None)"
     assert sig(hmmlfm.read_amc) == (

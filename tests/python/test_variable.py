@@ -12,6 +12,25 @@ import hmmlfm
 from test_io import _cli_or_skip
 
 
+def test_variable_length_restarts_are_screened(fitted):
+    """With several restarts, each runs ``screen_iter`` EM iterations; only the best goes on."""
+    _, test = fitted
+    kw = dict(segment_len=(6, 12), times=(0.1, 3.0), n_init=3, max_iter=4, tol=1e-12, seed=0)
+    calls = []
+    r = hmmlfm.HmmLfm(3, screen_iter=1, **kw).fit(test, callback=calls.append).fit_report_
+    kept = r["restart"]
+    terms = [x["termination"] for x in r["restarts"]]
+    assert terms[kept] == "max-iter" and r["restarts"][kept]["iterations"] == 4
+    assert sorted(terms[:kept] + terms[kept + 1:]) == ["screened", "screened"]
+    # the one that went on had the highest objective after its screening iteration
+    after_one = {c["restart"]: c["objective"] for c in calls
+                 if c["stage"] == "em" and c["iteration"] == 1}
+    assert max(after_one, key=after_one.get) == kept
+    full = hmmlfm.HmmLfm(3, screen_iter=4, **kw).fit(test).fit_report_
+    assert [x["termination"] for x in full["restarts"]] == ["max-iter"] * 3
+    assert full["restarts"][kept]["objective"] == r["restarts"][kept]["objective"]
+
+
 def test_a_variable_length_fit_segments_with_boundaries(fitted, tmp_path):
     _, test = fitted
     m = hmmlfm.HmmLfm(3, segment_len=(6, 12), times=(0.1, 3.0), n_init=1, max_iter=5, seed=0)

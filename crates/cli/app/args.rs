@@ -634,6 +634,13 @@ pub struct TrainArgs {
     /// e.g. `--max-init 12`.
     #[arg(long, value_name = "N", value_parser = whole, help_heading = "Fitting", allow_negative_numbers = true)]
     pub max_init: Option<usize>,
+    /// Variable-length fits (--segment-len MIN:MAX) with several restarts: every restart runs
+    /// N EM iterations over segmentations after its fixed-length start, then only the one
+    /// with the highest objective goes on to convergence (the others end as `screened`);
+    /// N >= --max-iter runs every restart to the end (docs/model.md, *Screening of
+    /// restarts*), e.g. `--screen-iter 20`.
+    #[arg(long, value_name = "N", default_value_t = defaults::SCREEN_ITER, value_parser = whole, help_heading = "Fitting", allow_negative_numbers = true)]
+    pub screen_iter: usize,
     /// Seed of every random choice, e.g. `--seed 7`.
     #[arg(
         long,
@@ -1121,6 +1128,7 @@ mod tests {
         assert_eq!(a.train.tol, d.get_tol());
         assert_eq!(a.train.n_init, d.get_n_init());
         assert_eq!(a.train.max_init, None);
+        assert_eq!(a.train.screen_iter, d.get_screen_iter());
         assert_eq!(a.train.seed, d.get_seed());
         assert_eq!(InitStrategy::from(a.train.init), d.get_init());
         assert_eq!(a.train.pseudo_count, d.get_pseudo_count());

@@ -41,6 +41,7 @@ pub fn fit_options(states: usize, forces: usize, t: TrainArgs) -> Result<FitOpti
         .repair_share(t.repair_share)
         .max_repairs(t.max_repairs)
         .split_trials(t.split_trials)
+        .screen_iter(t.screen_iter)
         .learn_start(t.start)
         .constraints(Constraints {
             fixed: t.fix,
@@ -258,6 +259,7 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
                 plural(r.iterations, "iteration"),
                 match r.termination {
                     Termination::MaxIterations => "reached --max-iter".to_string(),
+                    Termination::Screened => "screened out (another restart went on)".to_string(),
                     other => other.to_string(),
                 },
                 {
@@ -316,8 +318,17 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
         other => other.to_string(),
     };
     // how many restarts reached the kept optimum (the confirmation of --max-init)
+    let screened = report
+        .restarts
+        .iter()
+        .filter(|r| r.termination == Termination::Screened)
+        .count();
     let confirmation = match (report.best_reached, report.restarts.len()) {
         (_, 1) => String::new(),
+        (_, n) if screened > 0 => format!(
+            "; {screened} of the {n} restarts screened out after {} (--screen-iter)",
+            plural(cfg.options.get_screen_iter(), "iteration")
+        ),
         (1, n) => format!("; no other of the {n} restarts reached its objective"),
         (k, n) => format!("; {k} of the {n} restarts reached its objective"),
     };

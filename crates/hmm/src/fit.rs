@@ -241,7 +241,8 @@ pub struct BaumWelch {
 /// How a fit ended. Reaching the iteration limit is a normal outcome, not an error.
 ///
 /// [`Display`](std::fmt::Display) and [`Termination::name`] give the one name used in every
-/// report (`converged`, `max-iter`, `stopped`, `objective-decreased`, `m-step-failed`);
+/// report (`converged`, `max-iter`, `stopped`, `objective-decreased`, `m-step-failed`,
+/// `screened`);
 /// [`FromStr`](std::str::FromStr) reads it back.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[non_exhaustive]
@@ -259,16 +260,20 @@ pub enum Termination {
     /// In one iteration every state's M-step solver failed without an improving point, so
     /// the emission could not move.
     MStepFailed,
+    /// A restart of a fit that screens its restarts (variable-length fits) was left after the
+    /// screening iterations because another restart had the higher objective.
+    Screened,
 }
 
 impl Termination {
     /// Every termination, in declaration order.
-    pub const ALL: [Termination; 5] = [
+    pub const ALL: [Termination; 6] = [
         Termination::Converged,
         Termination::MaxIterations,
         Termination::Stopped,
         Termination::ObjectiveDecreased,
         Termination::MStepFailed,
+        Termination::Screened,
     ];
 
     /// The name used in reports and files.
@@ -280,6 +285,7 @@ impl Termination {
             Termination::Stopped => "stopped",
             Termination::ObjectiveDecreased => "objective-decreased",
             Termination::MStepFailed => "m-step-failed",
+            Termination::Screened => "screened",
         }
     }
 }

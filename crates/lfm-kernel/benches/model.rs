@@ -1,7 +1,9 @@
 //! Criterion benchmarks of HMM-LFM learning on the toy configuration (D=4, Q=1, S=20, K=3):
 //! one M-step objective with its gradient from sufficient statistics of 200 and of 20 000
 //! segments (the cost must not depend on the number of segments), and the E-step's emission
-//! densities for 200 segments.
+//! densities for 200 segments. Variable-length segments: the E-step's posteriors (every
+//! segment's log-density under every state, then forward–backward over segmentations) against
+//! the frames and the longest duration.
 //!
 //! ```text
 //! cargo bench -p hmmlfm-lfm-kernel --bench model
@@ -77,6 +79,39 @@ fn bench(c: &mut Criterion) {
                 })
             });
         }
+    }
+    // variable-length E-step: linear in the frames, at most quadratic in the longest duration
+    // (durations 5 … max, the thesis' states on `max` sample locations)
+    for (frames, max) in [
+        (1000usize, 20usize),
+        (2000, 20),
+        (4000, 20),
+        (2000, 10),
+        (2000, 40),
+    ] {
+        let dt = 5.0 / 19.0;
+        let chi: Vec<f64> = (0..max).map(|i| 0.1 + dt * i as f64).collect();
+        let emission = lfm_kernel::LfmEmission::new(
+            chi,
+            lfm_kernel::FirstPoint::Condition,
+            em.states().to_vec(),
+        )
+        .expect("emission");
+        let durations = lfm_kernel::semi::Durations::uniform(3, 5, max).expect("durations");
+        let mut semi = lfm_kernel::semi::with_emission(emission, durations);
+        semi.initial = truth.hmm().initial_probs().to_vec();
+        semi.transition = truth.hmm().transition_matrix().to_rows();
+        // every segment adds at least 4 frames: enough segments, then the first `frames`
+        let (t, _) = semi.sample(frames / 4, 7).expect("sample");
+        let t = lfm_kernel::Trajectory::new(
+            t.n_outputs(),
+            (0..frames).flat_map(|f| t.frame(f).to_vec()).collect(),
+        )
+        .expect("trajectory");
+        c.bench_function(
+            &format!("semi_estep_posteriors/{}_frames_max_{max}", t.n_frames()),
+            |b| b.iter(|| semi.posteriors(black_box(&t)).expect("posteriors")),
+        );
     }
 }
 

@@ -8,12 +8,13 @@
 //!     [--frames N] [--outputs D] [--states K] [--forces Q] [--segment-len S] \
 //!     [--n-init R] [--max-iter I] [--threads T] [--seed SEED] [--trace 1] [--cold 1] \
 //!     [--m-step-iter N] [--split-trials N] [--repair-share-pct P] [--prior 0|1] \
-//!     [--max-len MAX] [--accel 0|1]
+//!     [--max-len MAX] [--accel 0|1] [--screen-iter N]
 //! ```
 //! Prints one line: the shape, the wall time, the iterations and how the fit ended, and the
 //! time per EM iteration. `--trace 1` also prints every restart's log-likelihood and objective
 //! at every iteration with the seconds since the start (stderr); `--cold 1` turns off the
-//! warm-started M-steps, `--accel 0` the SQUAREM extrapolation of variable-length fits.
+//! warm-started M-steps, `--accel 0` the SQUAREM extrapolation of variable-length fits,
+//! `--screen-iter N` sets their restarts' screening iterations (`--max-iter` or more: none).
 
 #![allow(clippy::print_stdout, clippy::print_stderr)]
 
@@ -46,6 +47,7 @@ fn main() -> Result<(), LfmError> {
         ("--prior", 1),
         ("--max-len", 0),
         ("--accel", 1),
+        ("--screen-iter", lfm_kernel::defaults::SCREEN_ITER),
     ];
     let args: Vec<String> = std::env::args().skip(1).collect();
     for pair in args.chunks(2) {
@@ -116,6 +118,7 @@ fn main() -> Result<(), LfmError> {
         .seed(get("--seed") as u64)
         .split_trials(get("--split-trials"))
         .accelerate(get("--accel") > 0)
+        .screen_iter(get("--screen-iter"))
         .repair_share(get("--repair-share-pct") as f64 / 100.0)
         .priors(if get("--prior") == 0 {
             lfm_kernel::PriorChoice::None

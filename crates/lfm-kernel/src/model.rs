@@ -539,6 +539,7 @@ impl HmmLfm {
             init,
             n_init: options.n_init,
             max_iter: options.max_iter,
+            screen_iter: options.screen_iter,
             tol: options.tol,
             seed: options.seed,
             duration_pseudo_count: crate::semi::DURATION_PSEUDO_COUNT,
@@ -641,8 +642,12 @@ impl HmmLfm {
                 .restarts
                 .iter()
                 .map(|r| RestartReport {
-                    termination: if r.converged {
+                    termination: if r.stopped {
+                        Termination::Stopped
+                    } else if r.converged {
                         Termination::Converged
+                    } else if r.screened {
+                        Termination::Screened
                     } else {
                         Termination::MaxIterations
                     },

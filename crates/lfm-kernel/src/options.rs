@@ -55,6 +55,9 @@ pub mod defaults {
     pub const LEARN_START: bool = true;
     /// Variable-length fits extrapolate every second EM iteration (SQUAREM).
     pub const ACCELERATE: bool = true;
+    /// Variable-length fits run every restart this many EM iterations over segmentations,
+    /// then only the best goes on.
+    pub const SCREEN_ITER: usize = 3;
 }
 
 /// An option of a fit or of a model call, for messages.
@@ -270,6 +273,7 @@ pub struct FitOptions {
     pub(crate) split_trials: usize,
     pub(crate) learn_start: bool,
     pub(crate) accelerate: bool,
+    pub(crate) screen_iter: usize,
     pub(crate) constraints: Constraints,
     pub(crate) priors: PriorChoice,
     pub(crate) outputs: Option<Vec<String>>,
@@ -298,6 +302,7 @@ impl Default for FitOptions {
             split_trials: defaults::SPLIT_TRIALS,
             learn_start: defaults::LEARN_START,
             accelerate: defaults::ACCELERATE,
+            screen_iter: defaults::SCREEN_ITER,
             constraints: Constraints::default(),
             priors: PriorChoice::Default,
             outputs: None,
@@ -377,6 +382,13 @@ impl FitOptions {
         /// stays monotone (`docs/model.md`, *Accelerated EM*; default
         /// [`defaults::ACCELERATE`]). Fixed-length fits do not use it.
         accelerate: bool;
+        /// Screening of the restarts of variable-length fits: with more than one restart,
+        /// each runs this many EM iterations over segmentations after its fixed-length start,
+        /// and only the one with the highest objective then goes on to `max_iter`; the others
+        /// end as [`Termination::Screened`](crate::Termination::Screened) (`docs/model.md`,
+        /// *Screening of restarts*; default [`defaults::SCREEN_ITER`]). `max_iter` or more
+        /// runs every restart to the end. Fixed-length fits do not use it.
+        screen_iter: usize;
         /// Fixed and tied parameters, values in the user's units (a sensitivity as for
         /// `input_scale` 1, a noise variance in squared data units; `docs/model.md`,
         /// "Constraints"; default none). The model stores them in model units.
@@ -504,6 +516,10 @@ impl FitOptions {
     /// Whether variable-length fits are accelerated.
     pub fn get_accelerate(&self) -> bool {
         self.accelerate
+    }
+    /// The screening iterations of variable-length restarts.
+    pub fn get_screen_iter(&self) -> usize {
+        self.screen_iter
     }
     /// Rejected split trials per restart, at most.
     pub fn get_split_trials(&self) -> usize {

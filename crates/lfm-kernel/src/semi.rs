@@ -28,6 +28,13 @@
 //! after every two iterations the fit tries a SQUAREM extrapolation along them
 //! ([`hmm::accel`]; `docs/model.md`, *Accelerated EM*) and keeps it only when its objective is
 //! higher ([`SemiFitOptions::accelerate`]).
+//!
+//! **Screening.** EM over segmentations costs far more per iteration than the fixed-length
+//! start, so with several restarts each one runs only [`SemiFitOptions::screen_iter`] EM
+//! iterations after its start; the restart with the highest objective then goes on to
+//! convergence, resumed exactly where it paused (the same result as if it had not), and the
+//! others are reported as screened (the short-runs strategy of Biernacki, Celeux & Govaert
+//! 2003, *Choosing starting values for the EM algorithm*).
 
 use faer::Mat;
 use faer::linalg::triangular_solve::solve_lower_triangular_in_place;
@@ -126,6 +133,11 @@ pub struct SemiRestart {
     pub iterations: usize,
     /// Whether it converged.
     pub converged: bool,
+    /// Whether the observer's stop ended it (before convergence).
+    pub stopped: bool,
+    /// Whether it was left after the screening iterations because another restart had the
+    /// higher objective ([`SemiFitOptions::screen_iter`]).
+    pub screened: bool,
     /// Expected number of segments per state at its last evaluation.
     pub state_weights: Vec<f64>,
     /// Its accepted SQUAREM extrapolations.
@@ -174,6 +186,10 @@ pub struct SemiFitOptions {
     pub n_init: usize,
     /// EM iterations per restart.
     pub max_iter: usize,
+    /// With more than one restart, the EM iterations over segmentations every restart runs
+    /// before only the one with the highest objective goes on to `max_iter` (module
+    /// documentation, *Screening*); `max_iter` or more runs every restart to the end.
+    pub screen_iter: usize,
     /// Relative tolerance on the log-likelihood.
     pub tol: f64,
     /// Seed.
@@ -500,6 +516,9 @@ impl SemiLfm {
     }
 
     /// Fits by EM (module documentation) from `options.n_init` restarts, keeping the best.
+    /// With more than one restart, every restart first runs [`SemiFitOptions::screen_iter`]
+    /// EM iterations over segmentations, and only the one with the highest objective then goes
+    /// on to convergence (module documentation, *Screening*).
     /// `observer` sees every evaluation, of the fixed-length start too
     /// ([`SemiFitOptions::fixed_start`]), and returns `true` to stop (the best model so far
     /// is returned).
@@ -511,43 +530,174 @@ impl SemiLfm {
         options: &SemiFitOptions,
         observer: &mut dyn FnMut(&SemiProgress) -> bool,
     ) -> Result<(Self, SemiFitReport), LfmError> {
-        let mut best: Option<(Self, SemiFitReport)> = None;
-        let mut restarts = Vec::new();
-        let mut stopped = false;
-        for restart in 0..options.n_init.max(1) {
-            let (m, mut rep) = Self::fit_once(trajectories, options, restart, observer)?;
-            rep.restart = restart;
-            restarts.push(SemiRestart {
-                objective: *rep.objective.last().expect("one evaluation"),
-                iterations: rep.iterations,
-                converged: rep.converged,
-                state_weights: rep.state_weights.clone(),
-                extrapolations: rep.extrapolations,
-            });
-            stopped = rep.stopped;
-            let better = match &best {
-                None => true,
-                Some((_, b)) => rep.objective.last() > b.objective.last(),
-            };
-            if better {
-                best = Some((m, rep));
-            }
+        let n = options.n_init.max(1);
+        let screen = if n > 1 {
+            options.screen_iter.min(options.max_iter)
+        } else {
+            options.max_iter
+        };
+        let mut runs: Vec<Run> = Vec::with_capacity(n);
+        for restart in 0..n {
+            let mut run = Run::begin(trajectories, options, restart, observer)?;
+            run.advance(trajectories, options, screen, observer)?;
+            let stopped = run.stopped;
+            runs.push(run);
             if stopped {
                 break;
             }
         }
-        let (m, mut rep) = best.expect("at least one restart");
+        let mut stopped = runs.iter().any(|r| r.stopped);
+        let best_of = |runs: &[Run]| {
+            let mut best = 0;
+            for (i, r) in runs.iter().enumerate() {
+                if r.last_objective() > runs[best].last_objective() {
+                    best = i;
+                }
+            }
+            best
+        };
+        let b = if !stopped && screen < options.max_iter {
+            // the screening's best goes on and is kept (EM is monotone, so it stays the
+            // best); the others are left where they are
+            let b = best_of(&runs);
+            runs[b].advance(trajectories, options, options.max_iter, observer)?;
+            stopped = runs[b].stopped;
+            for (i, r) in runs.iter_mut().enumerate() {
+                if i != b {
+                    r.screened = !r.converged;
+                    r.pending = None;
+                }
+            }
+            b
+        } else {
+            best_of(&runs)
+        };
+        let restarts = runs
+            .iter()
+            .map(|r| SemiRestart {
+                objective: r.last_objective(),
+                iterations: r.iterations,
+                converged: r.converged,
+                // a stop during the screening also ends the restarts paused by it
+                stopped: r.stopped || (stopped && !r.converged && !r.screened),
+                screened: r.screened,
+                state_weights: r.state_weights.clone(),
+                extrapolations: r.extrapolations,
+            })
+            .collect();
+        let run = runs.swap_remove(b);
+        let (m, mut rep) = run.finish();
         rep.restarts = restarts;
         rep.stopped = stopped;
         Ok((m, rep))
     }
 
-    fn fit_once(
+    /// One E-step over every trajectory (in parallel, reduced in order): the log-likelihood
+    /// and the expected statistics.
+    fn e_step(&self, trajectories: &[Trajectory]) -> Result<(f64, SemiStats), LfmError> {
+        let parts: Vec<Result<(f64, SemiStats), LfmError>> = trajectories
+            .par_iter()
+            .map(|t| {
+                let post = self.posteriors(t)?;
+                let mut st = SemiStats::new(self);
+                st.add(self, t, &post)?;
+                Ok((post.log_likelihood, st))
+            })
+            .collect();
+        let mut total = 0.0;
+        let mut stats = SemiStats::new(self);
+        for p in parts {
+            let (ll, st) = p?;
+            total += ll;
+            stats.merge(st);
+        }
+        Ok((total, stats))
+    }
+
+    /// One M-step (the `iteration`-th); solver failures go to `warnings`.
+    fn m_step(
+        &mut self,
+        stats: &SemiStats,
+        pseudo: f64,
+        pi_pseudo: f64,
+        iteration: usize,
+        warnings: &mut Vec<hmm::FitWarning>,
+    ) -> Result<(), LfmError> {
+        let k = self.initial.len();
+        let norm = |v: &[f64]| -> Vec<f64> {
+            let s: f64 = v.iter().sum();
+            if s > 0.0 {
+                v.iter().map(|x| x / s).collect()
+            } else {
+                vec![1.0 / v.len() as f64; v.len()]
+            }
+        };
+        let plus = |v: &[f64]| -> Vec<f64> { v.iter().map(|x| x + pi_pseudo).collect() };
+        self.initial = norm(&plus(&stats.initial));
+        for j in 0..k {
+            self.transition[j] = norm(&plus(&stats.transitions[j]));
+        }
+        for s in 0..k {
+            let counts: Vec<f64> = stats.durations[s].iter().map(|c| c + pseudo).collect();
+            self.durations.pmf[s] = norm(&counts);
+        }
+        let steps: Vec<Result<MStep<_>, LfmError>> = (0..k)
+            .into_par_iter()
+            .map(|s| self.emission.m_step_state(s, &stats.lfm))
+            .collect();
+        for (s, step) in steps.into_iter().enumerate() {
+            match step? {
+                MStep::Update(p) => self.emission.set_state(s, p)?,
+                MStep::SolverFailed { params, reason } => {
+                    warnings.push(hmm::FitWarning::MStepSolverFailed {
+                        iteration,
+                        state: s,
+                        moved: params.is_some(),
+                        reason,
+                    });
+                    if let Some(p) = params {
+                        self.emission.set_state(s, p)?;
+                    }
+                }
+                MStep::Keep => {}
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One restart of a variable-length fit, resumable: [`SemiLfm::fit`] screens every restart
+/// for a few iterations and then lets the best go on exactly as if it had not paused.
+struct Run {
+    model: SemiLfm,
+    restart: usize,
+    history: Vec<f64>,
+    objective: Vec<f64>,
+    converged: bool,
+    stopped: bool,
+    /// Left after the screening iterations (another restart went on).
+    screened: bool,
+    iterations: usize,
+    warnings: Vec<hmm::FitWarning>,
+    state_weights: Vec<f64>,
+    /// The coordinates before the M-steps of the current extrapolation cycle.
+    anchors: Vec<Vec<f64>>,
+    bound: hmm::accel::StepBound,
+    extrapolations: usize,
+    /// The statistics of the last E-step when its M-step is still to come.
+    pending: Option<SemiStats>,
+}
+
+impl Run {
+    /// A restart's model before EM over segmentations: its fixed-length start
+    /// ([`SemiFitOptions::fixed_start`]) or clusters, `π` and `A` uniform, every duration
+    /// equally likely.
+    fn begin(
         trajectories: &[Trajectory],
         options: &SemiFitOptions,
         restart: usize,
         observer: &mut dyn FnMut(&SemiProgress) -> bool,
-    ) -> Result<(Self, SemiFitReport), LfmError> {
+    ) -> Result<Self, LfmError> {
         let k = options.n_states;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
             options.seed.wrapping_add(0x5EED * restart as u64),
@@ -634,30 +784,56 @@ impl SemiLfm {
                 emission.set_state(s, start.states()[s].clone())?;
             }
         }
-        let mut model = Self {
+        let model = SemiLfm {
             initial: vec![1.0 / k as f64; k],
             transition: vec![vec![1.0 / k as f64; k]; k],
             durations: Durations::uniform(k, options.min, options.max)?,
             emission,
         };
-        let mut history = Vec::new();
-        let mut objective: Vec<f64> = Vec::new();
-        let mut converged = false;
-        let mut iterations = 0;
-        let mut warnings = Vec::new();
-        let mut state_weights;
-        // the coordinates before the M-steps of the current extrapolation cycle
-        let mut anchors: Vec<Vec<f64>> = Vec::new();
-        let mut bound = hmm::accel::StepBound::new();
-        let mut extrapolations = 0;
+        Ok(Self {
+            model,
+            restart,
+            history: Vec::new(),
+            objective: Vec::new(),
+            converged: false,
+            stopped,
+            screened: false,
+            iterations: 0,
+            warnings: Vec::new(),
+            state_weights: Vec::new(),
+            anchors: Vec::new(),
+            bound: hmm::accel::StepBound::new(),
+            extrapolations: 0,
+            pending: None,
+        })
+    }
+
+    fn last_objective(&self) -> f64 {
+        self.objective.last().copied().unwrap_or(f64::NEG_INFINITY)
+    }
+
+    /// EM until convergence, a stop or `limit` M-steps in all.
+    fn advance(
+        &mut self,
+        trajectories: &[Trajectory],
+        options: &SemiFitOptions,
+        limit: usize,
+        observer: &mut dyn FnMut(&SemiProgress) -> bool,
+    ) -> Result<(), LfmError> {
+        let restart = self.restart;
         loop {
-            let (mut ll, mut stats) = model.e_step(trajectories)?;
-            let mut obj = model.objective(ll, options);
-            if options.accelerate && anchors.len() == 2 && obj.is_finite() {
-                // SQUAREM (module documentation, *Acceleration*): θ₀, θ₁ = M(θ₀),
-                // θ₂ = M(θ₁) = `model`
-                let (alpha, accepted) =
-                    match extrapolate(&anchors[0], &anchors[1], &model, bound.get()) {
+            if self.pending.is_none() {
+                let (mut ll, mut stats) = self.model.e_step(trajectories)?;
+                let mut obj = self.model.objective(ll, options);
+                if options.accelerate && self.anchors.len() == 2 && obj.is_finite() {
+                    // SQUAREM (module documentation, *Acceleration*): θ₀, θ₁ = M(θ₀),
+                    // θ₂ = M(θ₁) = the model
+                    let (alpha, accepted) = match extrapolate(
+                        &self.anchors[0],
+                        &self.anchors[1],
+                        &self.model,
+                        self.bound.get(),
+                    ) {
                         None => (None, true),
                         Some((cand, alpha)) => {
                             // an extrapolated model that is not valid or cannot be evaluated
@@ -669,151 +845,82 @@ impl SemiLfm {
                             });
                             let accepted = taken.is_some();
                             if let Some((mut cand, l, st, o)) = taken {
-                                cand.emission.adopt_m_step_memory(&mut model.emission);
-                                (model, ll, stats, obj) = (cand, l, st, o);
-                                extrapolations += 1;
+                                cand.emission.adopt_m_step_memory(&mut self.model.emission);
+                                (self.model, ll, stats, obj) = (cand, l, st, o);
+                                self.extrapolations += 1;
                             }
                             (Some(alpha), accepted)
                         }
                     };
-                bound.update(alpha, accepted);
-                anchors.clear();
-            }
-            state_weights = stats.lfm.weights.clone();
-            if !obj.is_finite() {
-                return Err(LfmError::NonFiniteObjective {
-                    restart,
-                    iteration: iterations,
-                    log_likelihood: ll,
-                    log_prior: obj - ll,
-                });
-            }
-            history.push(ll);
-            let last = objective.last().copied();
-            objective.push(obj);
-            // stopped in the fixed-length start: this first evaluation is the result
-            if stopped
-                || observer(&SemiProgress {
-                    stage: SemiStage::Em,
-                    restart,
-                    iteration: iterations,
-                    log_likelihood: ll,
-                    objective: obj,
-                })
-            {
-                stopped = true;
-                break;
-            }
-            if let Some(last) = last {
-                let rel = (obj - last) / f64::abs(last).max(1e-300);
-                if rel.abs() < options.tol {
-                    converged = true;
-                    break;
+                    self.bound.update(alpha, accepted);
+                    self.anchors.clear();
+                }
+                self.state_weights = stats.lfm.weights.clone();
+                if !obj.is_finite() {
+                    return Err(LfmError::NonFiniteObjective {
+                        restart,
+                        iteration: self.iterations,
+                        log_likelihood: ll,
+                        log_prior: obj - ll,
+                    });
+                }
+                self.history.push(ll);
+                let last = self.objective.last().copied();
+                self.objective.push(obj);
+                self.pending = Some(stats);
+                // stopped in the fixed-length start: this first evaluation is the result
+                if self.stopped
+                    || observer(&SemiProgress {
+                        stage: SemiStage::Em,
+                        restart,
+                        iteration: self.iterations,
+                        log_likelihood: ll,
+                        objective: obj,
+                    })
+                {
+                    self.stopped = true;
+                }
+                if let Some(last) = last.filter(|_| !self.stopped) {
+                    let rel = (obj - last) / f64::abs(last).max(1e-300);
+                    if rel.abs() < options.tol {
+                        self.converged = true;
+                    }
                 }
             }
-            if iterations >= options.max_iter {
-                break;
+            if self.stopped || self.converged || self.iterations >= limit {
+                return Ok(());
             }
+            let stats = self.pending.take().expect("an E-step's statistics");
             if options.accelerate {
-                anchors.push(model.coords());
+                self.anchors.push(self.model.coords());
             }
-            model.m_step(
+            self.model.m_step(
                 &stats,
                 options.duration_pseudo_count,
                 options.pseudo_count,
-                iterations + 1,
-                &mut warnings,
+                self.iterations + 1,
+                &mut self.warnings,
             )?;
-            iterations += 1;
+            self.iterations += 1;
         }
-        Ok((
-            model,
+    }
+
+    fn finish(self) -> (SemiLfm, SemiFitReport) {
+        (
+            self.model,
             SemiFitReport {
-                history,
-                objective,
-                iterations,
-                converged,
-                restart,
+                history: self.history,
+                objective: self.objective,
+                iterations: self.iterations,
+                converged: self.converged,
+                restart: self.restart,
                 restarts: Vec::new(),
-                stopped,
-                state_weights,
-                warnings,
-                extrapolations,
+                stopped: self.stopped,
+                state_weights: self.state_weights,
+                warnings: self.warnings,
+                extrapolations: self.extrapolations,
             },
-        ))
-    }
-
-    /// One E-step over every trajectory (in parallel, reduced in order): the log-likelihood
-    /// and the expected statistics.
-    fn e_step(&self, trajectories: &[Trajectory]) -> Result<(f64, SemiStats), LfmError> {
-        let parts: Vec<Result<(f64, SemiStats), LfmError>> = trajectories
-            .par_iter()
-            .map(|t| {
-                let post = self.posteriors(t)?;
-                let mut st = SemiStats::new(self);
-                st.add(self, t, &post)?;
-                Ok((post.log_likelihood, st))
-            })
-            .collect();
-        let mut total = 0.0;
-        let mut stats = SemiStats::new(self);
-        for p in parts {
-            let (ll, st) = p?;
-            total += ll;
-            stats.merge(st);
-        }
-        Ok((total, stats))
-    }
-
-    /// One M-step (the `iteration`-th); solver failures go to `warnings`.
-    fn m_step(
-        &mut self,
-        stats: &SemiStats,
-        pseudo: f64,
-        pi_pseudo: f64,
-        iteration: usize,
-        warnings: &mut Vec<hmm::FitWarning>,
-    ) -> Result<(), LfmError> {
-        let k = self.initial.len();
-        let norm = |v: &[f64]| -> Vec<f64> {
-            let s: f64 = v.iter().sum();
-            if s > 0.0 {
-                v.iter().map(|x| x / s).collect()
-            } else {
-                vec![1.0 / v.len() as f64; v.len()]
-            }
-        };
-        let plus = |v: &[f64]| -> Vec<f64> { v.iter().map(|x| x + pi_pseudo).collect() };
-        self.initial = norm(&plus(&stats.initial));
-        for j in 0..k {
-            self.transition[j] = norm(&plus(&stats.transitions[j]));
-        }
-        for s in 0..k {
-            let counts: Vec<f64> = stats.durations[s].iter().map(|c| c + pseudo).collect();
-            self.durations.pmf[s] = norm(&counts);
-        }
-        let steps: Vec<Result<MStep<_>, LfmError>> = (0..k)
-            .into_par_iter()
-            .map(|s| self.emission.m_step_state(s, &stats.lfm))
-            .collect();
-        for (s, step) in steps.into_iter().enumerate() {
-            match step? {
-                MStep::Update(p) => self.emission.set_state(s, p)?,
-                MStep::SolverFailed { params, reason } => {
-                    warnings.push(hmm::FitWarning::MStepSolverFailed {
-                        iteration,
-                        state: s,
-                        moved: params.is_some(),
-                        reason,
-                    });
-                    if let Some(p) = params {
-                        self.emission.set_state(s, p)?;
-                    }
-                }
-                MStep::Keep => {}
-            }
-        }
-        Ok(())
+        )
     }
 }
 

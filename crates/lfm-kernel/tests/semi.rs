@@ -225,6 +225,7 @@ fn fit_options(truth: &SemiLfm, n_init: usize, max_iter: usize, seed: u64) -> Se
             split_trials: lfm_kernel::defaults::SPLIT_TRIALS,
         }),
         accelerate: true,
+        screen_iter: lfm_kernel::defaults::SCREEN_ITER,
     }
 }
 
@@ -363,6 +364,100 @@ fn accelerated_em_is_monotone_and_gets_further() {
     assert_eq!(plain.extrapolations, 0);
     assert!(fast.extrapolations > 0);
     assert!(a > b, "{a} against {b}");
+}
+
+/// Screening: every restart runs `screen_iter` EM iterations, the one with the highest
+/// objective then goes on, the others are reported as screened; the one that goes on ends
+/// exactly where it ends when every restart runs to the end (resuming repeats nothing), and
+/// `screen_iter >= max_iter` is today's fit of every restart.
+#[test]
+fn screening_continues_the_best_restart_exactly() {
+    use std::collections::BTreeMap;
+    let truth = model(4, 9, false);
+    let train: Vec<Trajectory> = (0..3)
+        .map(|i| truth.sample(10, 600 + i).unwrap().0)
+        .collect();
+    let options = SemiFitOptions {
+        tol: 0.0,
+        screen_iter: 3,
+        ..fit_options(&truth, 3, 10, 2)
+    };
+    // each restart's objective after its screening iterations, as the observer saw it
+    let mut at_screen: BTreeMap<usize, f64> = BTreeMap::new();
+    let (_, screened) = SemiLfm::fit(&train, &options, &mut |p| {
+        if p.stage == lfm_kernel::semi::SemiStage::Em && p.iteration == 3 {
+            at_screen.insert(p.restart, p.objective);
+        }
+        false
+    })
+    .unwrap();
+    let full_options = SemiFitOptions {
+        screen_iter: 10,
+        ..options.clone()
+    };
+    let (_, full) = SemiLfm::fit(&train, &full_options, &mut |_| false).unwrap();
+    let kept = screened.restart;
+    assert_eq!(at_screen.len(), 3);
+    let best_at_screen = at_screen
+        .iter()
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .map(|(r, _)| *r)
+        .unwrap();
+    assert_eq!(kept, best_at_screen, "{at_screen:?}");
+    for (i, r) in screened.restarts.iter().enumerate() {
+        if i == kept {
+            assert!(!r.screened);
+            assert_eq!(r.iterations, 10);
+        } else {
+            assert!(r.screened, "restart {i}");
+            assert_eq!(r.iterations, 3);
+            assert_eq!(r.objective, at_screen[&i]);
+            assert!(r.objective <= screened.restarts[kept].objective);
+        }
+    }
+    assert_monotone(&screened.objective);
+    assert_eq!(screened.objective.len(), 11);
+    // resumed exactly: the same restart run without a pause ends on the same bits
+    assert_eq!(
+        full.restarts[kept].objective,
+        screened.restarts[kept].objective
+    );
+    assert_eq!(
+        full.restarts[kept].extrapolations,
+        screened.restarts[kept].extrapolations
+    );
+    assert!(
+        full.restarts
+            .iter()
+            .all(|r| !r.screened && r.iterations == 10)
+    );
+    // a stop during the screening ends the fit: the restart paused by it and the one that
+    // stopped are both reported as stopped, none as screened, and the later ones never ran
+    let (_, cut) = SemiLfm::fit(&train, &options, &mut |p| {
+        p.stage == lfm_kernel::semi::SemiStage::Em && p.restart == 1 && p.iteration == 2
+    })
+    .unwrap();
+    assert!(cut.stopped);
+    assert_eq!(cut.restarts.len(), 2);
+    assert!(cut.restarts.iter().all(|r| r.stopped && !r.screened));
+    assert_eq!(
+        (cut.restarts[0].iterations, cut.restarts[1].iterations),
+        (3, 2)
+    );
+    // and a stop after the screening leaves the others screened
+    let (_, late) = SemiLfm::fit(&train, &options, &mut |p| {
+        p.stage == lfm_kernel::semi::SemiStage::Em && p.iteration == 6
+    })
+    .unwrap();
+    assert!(late.stopped);
+    assert_eq!(late.restart, kept);
+    for (i, r) in late.restarts.iter().enumerate() {
+        assert_eq!(
+            (r.stopped, r.screened),
+            (i == kept, i != kept),
+            "restart {i}"
+        );
+    }
 }
 
 /// Each restart begins with its fixed-length start (reported as such, in the fixed-length

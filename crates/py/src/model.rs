@@ -45,6 +45,8 @@ struct Settings {
     learn_start: bool,
     /// `None`: the library's rule ([`FitOptions::get_max_init`]).
     max_init: Option<usize>,
+    /// The screening iterations of variable-length restarts.
+    screen_iter: usize,
 }
 
 impl Settings {
@@ -66,6 +68,7 @@ impl Settings {
             .priors(self.prior.clone())
             .repair_share(self.repair_share)
             .split_trials(self.split_trials)
+            .screen_iter(self.screen_iter)
             .learn_start(self.learn_start);
         match self.max_init {
             Some(m) => options.max_init(m),
@@ -101,6 +104,7 @@ impl Settings {
             split_trials: default.get_split_trials(),
             learn_start: em.has_start(),
             max_init: None,
+            screen_iter: default.get_screen_iter(),
         }
     }
 }
@@ -619,6 +623,7 @@ pub fn defaults_dict(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
     out.set_item("repair_share", d::REPAIR_SHARE)?;
     out.set_item("split_trials", d::SPLIT_TRIALS)?;
     out.set_item("learn_start", d::LEARN_START)?;
+    out.set_item("screen_iter", d::SCREEN_ITER)?;
     Ok(out)
 }
 
@@ -640,7 +645,8 @@ fn write_atomic(path: &Path, text: &str) -> Result<()> {
 ///
 /// ``HmmLfm(n_states, n_forces=1, segment_len=20, times=(0.1, 5.1), first_point="condition",
 /// scale="max-abs", n_init=None, max_iter=100, tol=1e-6, seed=None, outputs=None, fix=None,
-/// tie=None, prior="default", repair_share=0.25, split_trials=1, learn_start=True, max_init=None)``
+/// tie=None, prior="default", repair_share=0.25, split_trials=1, learn_start=True, max_init=None,
+/// screen_iter=3)``
 ///
 /// - ``n_states``: number of hidden states K (primitives).
 /// - ``n_forces``: latent forces Q per state.
@@ -673,6 +679,9 @@ fn write_atomic(path: &Path, text: &str) -> Result<()> {
 /// - ``max_init``: at most this many restarts in all: while no other restart has reached the
 ///   best objective, ``n_init`` more run (``None``: exactly ``n_init`` restarts;
 ///   ``fit_report_["best_reached"]`` says how many reached the kept objective).
+/// - ``screen_iter``: variable-length fits with several restarts run each restart this many
+///   EM iterations over segmentations, then only the one with the highest objective goes on
+///   (the others end as ``"screened"``); ``max_iter`` or more runs every restart to the end.
 ///
 /// Every invalid input raises ``HmmLfmError`` (a ValueError) naming the argument. Fitting,
 /// decoding and sampling release the GIL. Parameters are in model units (data divided by
@@ -807,13 +816,13 @@ impl PyHmmLfm {
             n_states = None, n_forces = None, segment_len = None, times = None, first_point = None,
             scale = None, n_init = None, max_iter = None, tol = None, seed = None, outputs = None,
             fix = None, tie = None, prior = None, repair_share = None, split_trials = None,
-            learn_start = None, max_init = None, n_components = None
+            learn_start = None, max_init = None, screen_iter = None, n_components = None
         ),
         text_signature = "(n_states=None, n_forces=1, segment_len=20, times=(0.1, 5.1), \
                           first_point='condition', scale='max-abs', n_init=None, max_iter=100, \
                           tol=1e-06, seed=None, outputs=None, fix=None, tie=None, \
                           prior='default', repair_share=0.25, split_trials=1, learn_start=True, \
-                          max_init=None, n_components=None)"
+                          max_init=None, screen_iter=3, n_components=None)"
     )]
     #[allow(clippy::too_many_arguments)]
     fn new<'py>(
@@ -835,6 +844,7 @@ impl PyHmmLfm {
         split_trials: Option<&Bound<'py, PyAny>>,
         learn_start: Option<&Bound<'py, PyAny>>,
         max_init: Option<&Bound<'py, PyAny>>,
+        screen_iter: Option<&Bound<'py, PyAny>>,
         n_components: Option<&Bound<'py, PyAny>>,
     ) -> Result<Self> {
         let default = FitOptions::new();
@@ -904,6 +914,9 @@ impl PyHmmLfm {
             max_init: given(max_init)
                 .map(|x| count(&x, "max_init", 0))
                 .transpose()?,
+            screen_iter: given(screen_iter).map_or(Ok(default.get_screen_iter()), |x| {
+                count(&x, "screen_iter", 0)
+            })?,
         };
         settings.fit_options().check()?;
         Ok(Self {
@@ -1419,6 +1432,7 @@ impl PyHmmLfm {
                     .to_owned()
                     .into_any(),
                 s.max_init.into_pyobject(py)?.into_any(),
+                s.screen_iter.into_pyobject(py)?.into_any(),
             ],
         )?;
         let state = me.current().map(|m| (m.to_json(), me.fit_report_(py)));

@@ -15,7 +15,7 @@ __all__ = ["DEFAULTS", "HmmLfm", "HmmLfmError", "classify", "lfm_covariance", "r
 DEFAULTS: dict[str, Any]
 """The library's default of every constructor argument."""
 
-_Termination = Literal["converged", "max-iter", "stopped", "objective-decreased", "m-step-failed"]
+_Termination = Literal["converged", "max-iter", "stopped", "objective-decreased", "m-step-failed", "screened"]
 
 _ArrayLike = npt.ArrayLike
 _Path = Union[str, "os.PathLike[str]"]
@@ -158,6 +158,7 @@ class HmmLfm:
         split_trials: int = 1,
         learn_start: bool = True,
         max_init: Optional[int] = None,
+        screen_iter: int = 3,
         n_components: Optional[int] = None,
     ) -> "HmmLfm": ...
     def fit(
