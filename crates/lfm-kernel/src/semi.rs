@@ -20,7 +20,9 @@
 //! Σ_k = L (M − diag(c)) Lᵀ + N_k K,   M_ij = Σ_b τ_b(f_i) z_bi z_bj (j ≤ i),   c_i = Σ_b τ_b(f_i)
 //! ```
 //!
-//! (`f_i` the frame of entry `i`), one product per state and sequence; the M-step of the LFM
+//! (`f_i` the frame of entry `i`): per state and sequence one product for the lower triangle
+//! of `M`, and `L (Σ_sequences M − diag(c)) Lᵀ` once per state and E-step (the states of a
+//! sequence in parallel); the M-step of the LFM
 //! parameters is the fixed-length one on `(N_k, Σ_k)`, so EM is monotone. A complete window
 //! (`d = max`) gives `r rᵀ` exactly.
 //!
@@ -611,6 +613,7 @@ impl SemiLfm {
             total += ll;
             stats.merge(st);
         }
+        stats.finish(self);
         Ok((total, stats))
     }
 
@@ -973,12 +976,22 @@ pub(crate) fn value_count(t: &Trajectory, end: usize, has_start: bool) -> usize 
 /// at most `1e-10` per start frame, state and length, far below the tolerance of EM).
 const HOLED_WEIGHT_FLOOR: f64 = 1e-10;
 
+/// One state's share of the statistics of one sequence ([`SemiStats::add`]).
+struct StatePart {
+    holed: Option<(f64, Mat<f64>)>,
+    window: Option<(Mat<f64>, f64)>,
+}
+
 /// Expected statistics of an explicit-duration E-step.
 struct SemiStats {
     initial: Vec<f64>,
     transitions: Vec<Vec<f64>>,
     durations: Vec<Vec<f64>>,
     lfm: LfmStats,
+    /// Per state, the complete windows' `M − diag(c)` summed over sequences (lower triangle;
+    /// empty until a window adds to it) and their weight: [`SemiStats::finish`] turns them
+    /// into `L (M − diag(c)) Lᵀ + N K`, once per state however many sequences there are.
+    windows: Vec<(Mat<f64>, f64)>,
 }
 
 impl SemiStats {
@@ -990,7 +1003,54 @@ impl SemiStats {
             transitions: vec![vec![0.0; k]; k],
             durations: vec![vec![0.0; w]; k],
             lfm: m.emission.new_stats(),
+            windows: vec![(Mat::zeros(0, 0), 0.0); k],
         }
+    }
+
+    /// Adds the complete windows' scatter to the LFM statistics (module documentation:
+    /// `Σ_k = L (M − diag(c)) Lᵀ + N_k K`); call once, after the last [`SemiStats::merge`].
+    fn finish(&mut self, m: &SemiLfm) {
+        let em = &m.emission;
+        let windows = std::mem::take(&mut self.windows);
+        let scatters: Vec<Option<Mat<f64>>> = windows
+            .into_par_iter()
+            .enumerate()
+            .map(|(s, (mut mm, weight))| {
+                (weight > 0.0).then(|| Self::window_scatter(em, s, &mut mm, weight))
+            })
+            .collect();
+        for (s, scatter) in scatters.into_iter().enumerate() {
+            if let Some(scatter) = scatter {
+                self.lfm.scatter[s] += &scatter;
+            }
+        }
+        self.windows = vec![(Mat::zeros(0, 0), 0.0); em.n_states()];
+    }
+
+    /// `L (M − diag(c)) Lᵀ + N K` of state `s` from the lower triangle of `mm`.
+    fn window_scatter(em: &LfmEmission, s: usize, mm: &mut Mat<f64>, weight: f64) -> Mat<f64> {
+        let n = mm.nrows();
+        for i in 0..n {
+            for j in 0..i {
+                mm[(j, i)] = mm[(i, j)];
+            }
+        }
+        let l = em.factor(s).factor();
+        let mut scatter = l * &*mm * l.transpose();
+        let kyy = em.kmat(s);
+        for i in 0..n {
+            for j in 0..n {
+                scatter[(i, j)] += weight * kyy[(i, j)];
+            }
+        }
+        for i in 0..n {
+            for j in 0..i {
+                let v = 0.5 * (scatter[(i, j)] + scatter[(j, i)]);
+                scatter[(i, j)] = v;
+                scatter[(j, i)] = v;
+            }
+        }
+        scatter
     }
 
     fn merge(&mut self, other: SemiStats) {
@@ -1012,14 +1072,23 @@ impl SemiStats {
                 s1[o] += p1[o];
                 s2[o] += p2[o];
             }
+            let (mm, weight) = &mut self.windows[s];
+            let (om, ow) = &other.windows[s];
+            if *ow > 0.0 {
+                if *weight == 0.0 {
+                    *mm = om.clone();
+                } else {
+                    *mm += om;
+                }
+                *weight += ow;
+            }
         }
     }
 
     fn add(&mut self, m: &SemiLfm, t: &Trajectory, post: &SemiPosteriors) -> Result<(), LfmError> {
         let em = &m.emission;
         let k = em.n_states();
-        let (d, smax, min) = (em.n_outputs(), em.segment_len(), m.durations.min);
-        let n = smax * d;
+        let smax = em.segment_len();
         for s in 0..k {
             self.initial[s] += post.initial[s];
             for j in 0..k {
@@ -1030,98 +1099,131 @@ impl SemiStats {
             }
         }
         let z_all = windows(t, smax);
-        let n_frames = t.n_frames();
         let holes = Holes::of(t);
-        for s in 0..k {
-            let l = em.factor(s).factor();
-            // segments with missing values: their expected scatter given what they observe
-            let mut holed = Expected::new(n);
-            let mut z = z_all.clone();
-            solve_lower_triangular_in_place(l.as_ref(), z.as_mut(), faer::Par::Seq);
-            // entries from a window's first missing frame on are not used by any complete
-            // length (z_i depends on the window's entries up to i only); zero them, or their
-            // NaN would reach every entry of the products below (0 · NaN is NaN)
-            if t.n_missing() > 0 {
-                for b in 0..n_frames {
-                    let from = holes.complete_frames(b, smax.min(n_frames - b)) * d;
-                    for i in from..n {
-                        z[(i, b)] = 0.0;
-                    }
-                }
-            }
-            // τ_b(f) per entry, the columns of Z scaled by it
-            let mut zt = Mat::<f64>::zeros(n, n_frames);
-            let mut c = vec![0.0; n];
-            let mut weight = 0.0;
-            for b in 0..n_frames {
-                let avail = smax.min(n_frames - b);
-                let complete = holes.complete_frames(b, avail);
-                if complete < avail && avail >= min {
-                    let weights: Vec<(usize, f64)> = ((complete + 1).max(min)..=avail)
-                        .map(|frames| (frames, post.segments.get(b, frames, s).max(0.0)))
-                        .filter(|x| x.1 > HOLED_WEIGHT_FLOOR)
-                        .collect();
-                    if !weights.is_empty() {
-                        let obs = SegmentObs::of_window(t, b, avail, &holes.steps);
-                        let p = Prefixes::new(&obs, em.kmat(s).as_ref(), d, avail)?;
-                        holed.add_prefixes(&p, &weights);
-                    }
-                }
-                let mut tail = 0.0;
-                let mut taus = vec![0.0; smax];
-                for f in (0..smax).rev() {
-                    // segments of f + 1 frames or more cover frame f (the complete ones)
-                    let frames = f + 1;
-                    if frames >= min && frames <= complete {
-                        tail += post.segments.get(b, frames, s).max(0.0);
-                    }
-                    taus[f] = tail;
-                }
-                if taus[0] == 0.0 {
-                    continue;
-                }
-                weight += taus[0];
-                for i in 0..n {
-                    let tau = taus[i / d];
-                    c[i] += tau;
-                    zt[(i, b)] = tau * z[(i, b)];
-                }
-            }
-            if holed.weight() > 0.0 {
-                self.lfm.weights[s] += holed.weight();
-                self.lfm.scatter[s] += holed.scatter(em.kmat(s).as_ref());
+        // the states in parallel (each its own solve and product), added in order
+        let parts: Vec<Result<StatePart, LfmError>> = (0..k)
+            .into_par_iter()
+            .map(|s| Self::state_part(m, t, post, s, &z_all, &holes))
+            .collect();
+        for (s, part) in parts.into_iter().enumerate() {
+            let part = part?;
+            if let Some((w, scatter)) = part.holed {
+                self.lfm.weights[s] += w;
+                self.lfm.scatter[s] += &scatter;
             }
             self.add_start(em, s, t, post.initial[s]);
-            if weight == 0.0 {
-                continue;
-            }
-            // M (lower triangle exact; M_ij = Σ_b τ_b(f_i) z_bi z_bj for j ≤ i)
-            let full = &zt * z.transpose();
-            let mut mm = Mat::<f64>::from_fn(n, n, |i, j| if j <= i { full[(i, j)] } else { 0.0 });
-            for i in 0..n {
-                for j in 0..i {
-                    mm[(j, i)] = mm[(i, j)];
+            if let Some((mm, weight)) = part.window {
+                let (acc, total) = &mut self.windows[s];
+                if *total == 0.0 {
+                    *acc = mm;
+                } else {
+                    *acc += &mm;
                 }
-                mm[(i, i)] -= c[i];
+                *total += weight;
+                self.lfm.weights[s] += weight;
             }
-            let mut scatter = l * &mm * l.transpose();
-            let kyy = em.kmat(s);
-            for i in 0..n {
-                for j in 0..n {
-                    scatter[(i, j)] += weight * kyy[(i, j)];
-                }
-            }
-            for i in 0..n {
-                for j in 0..i {
-                    let v = 0.5 * (scatter[(i, j)] + scatter[(j, i)]);
-                    scatter[(i, j)] = v;
-                    scatter[(j, i)] = v;
-                }
-            }
-            self.lfm.weights[s] += weight;
-            self.lfm.scatter[s] += &scatter;
         }
         Ok(())
+    }
+
+    /// State `s`'s share of [`SemiStats::add`]: the expected scatter of its segments with
+    /// missing values (weight, scatter) and its complete windows' `M − diag(c)` (lower
+    /// triangle) with their weight.
+    fn state_part(
+        m: &SemiLfm,
+        t: &Trajectory,
+        post: &SemiPosteriors,
+        s: usize,
+        z_all: &Mat<f64>,
+        holes: &Holes,
+    ) -> Result<StatePart, LfmError> {
+        let em = &m.emission;
+        let (d, smax, min) = (em.n_outputs(), em.segment_len(), m.durations.min);
+        let n = smax * d;
+        let n_frames = t.n_frames();
+        let l = em.factor(s).factor();
+        // segments with missing values: their expected scatter given what they observe
+        let mut holed = Expected::new(n);
+        let mut z = z_all.clone();
+        solve_lower_triangular_in_place(l.as_ref(), z.as_mut(), faer::Par::Seq);
+        // entries from a window's first missing frame on are not used by any complete
+        // length (z_i depends on the window's entries up to i only); zero them, or their
+        // NaN would reach every entry of the products below (0 · NaN is NaN)
+        if t.n_missing() > 0 {
+            for b in 0..n_frames {
+                let from = holes.complete_frames(b, smax.min(n_frames - b)) * d;
+                for i in from..n {
+                    z[(i, b)] = 0.0;
+                }
+            }
+        }
+        // τ_b(f) per entry, the columns of Z scaled by it
+        let mut zt = Mat::<f64>::zeros(n, n_frames);
+        let mut c = vec![0.0; n];
+        let mut weight = 0.0;
+        for b in 0..n_frames {
+            let avail = smax.min(n_frames - b);
+            let complete = holes.complete_frames(b, avail);
+            if complete < avail && avail >= min {
+                let weights: Vec<(usize, f64)> = ((complete + 1).max(min)..=avail)
+                    .map(|frames| (frames, post.segments.get(b, frames, s).max(0.0)))
+                    .filter(|x| x.1 > HOLED_WEIGHT_FLOOR)
+                    .collect();
+                if !weights.is_empty() {
+                    let obs = SegmentObs::of_window(t, b, avail, &holes.steps);
+                    let p = Prefixes::new(&obs, em.kmat(s).as_ref(), d, avail)?;
+                    holed.add_prefixes(&p, &weights);
+                }
+            }
+            let mut tail = 0.0;
+            let mut taus = vec![0.0; smax];
+            for f in (0..smax).rev() {
+                // segments of f + 1 frames or more cover frame f (the complete ones)
+                let frames = f + 1;
+                if frames >= min && frames <= complete {
+                    tail += post.segments.get(b, frames, s).max(0.0);
+                }
+                taus[f] = tail;
+            }
+            if taus[0] == 0.0 {
+                continue;
+            }
+            weight += taus[0];
+            for i in 0..n {
+                let tau = taus[i / d];
+                c[i] += tau;
+                zt[(i, b)] = tau * z[(i, b)];
+            }
+        }
+        let holed =
+            (holed.weight() > 0.0).then(|| (holed.weight(), holed.scatter(em.kmat(s).as_ref())));
+        if weight == 0.0 {
+            return Ok(StatePart {
+                holed,
+                window: None,
+            });
+        }
+        // M − diag(c), lower triangle (M_ij = Σ_b τ_b(f_i) z_bi z_bj for j ≤ i is exact
+        // there; the upper triangle is filled in `finish`)
+        let mut mm = Mat::<f64>::zeros(n, n);
+        faer::linalg::matmul::triangular::matmul(
+            mm.as_mut(),
+            faer::linalg::matmul::triangular::BlockStructure::TriangularLower,
+            faer::Accum::Replace,
+            zt.as_ref(),
+            faer::linalg::matmul::triangular::BlockStructure::Rectangular,
+            z.transpose(),
+            faer::linalg::matmul::triangular::BlockStructure::Rectangular,
+            1.0,
+            faer::Par::Seq,
+        );
+        for i in 0..n {
+            mm[(i, i)] -= c[i];
+        }
+        Ok(StatePart {
+            holed,
+            window: Some((mm, weight)),
+        })
     }
 
     /// The learned start's statistics of state `s` from `t`'s first frame (weight `g0`): a
@@ -1328,6 +1430,7 @@ mod tests {
         let post = m.posteriors(&t).unwrap();
         let mut st = SemiStats::new(m);
         st.add(m, &t, &post).unwrap();
+        st.finish(m);
         let n = t.n_segments(s);
         let mut gamma = RowMatrix::zeros(n, 2);
         for i in 0..n {
