@@ -7,7 +7,7 @@
 use faer::linalg::triangular_solve::{
     solve_lower_triangular_in_place, solve_upper_triangular_in_place,
 };
-use faer::{Mat, MatRef, Par, Side};
+use faer::{Mat, MatRef, Par};
 use rand::Rng;
 use rand_distr::StandardNormal;
 
@@ -88,8 +88,10 @@ impl Cholesky {
     pub fn with_fixed_jitter(k: MatRef<'_, f64>, jitter: f64) -> Result<Self, KernelError> {
         check_square(k)?;
         let n = k.nrows();
-        for i in 0..n {
-            for j in 0..=i {
+        // the lower triangle, checked, copied and factorised in place
+        let mut l = Mat::<f64>::zeros(n, n);
+        for j in 0..n {
+            for i in j..n {
                 let v = k[(i, j)];
                 if !v.is_finite() {
                     return Err(KernelError::NonFinite {
@@ -98,15 +100,28 @@ impl Cholesky {
                         value: v,
                     });
                 }
+                l[(i, j)] = v;
+            }
+            if jitter != 0.0 {
+                l[(j, j)] += jitter;
             }
         }
-        let mut a = k.to_owned();
-        if jitter != 0.0 {
-            for i in 0..n {
-                a[(i, i)] += jitter;
-            }
-        }
-        let llt = a.llt(Side::Lower).map_err(|e| match e {
+        let par = faer::get_global_parallelism();
+        let mut mem = faer::dyn_stack::MemBuffer::new(
+            faer::linalg::cholesky::llt::factor::cholesky_in_place_scratch::<f64>(
+                n,
+                par,
+                Default::default(),
+            ),
+        );
+        faer::linalg::cholesky::llt::factor::cholesky_in_place(
+            l.as_mut(),
+            Default::default(),
+            par,
+            faer::dyn_stack::MemStack::new(&mut mem),
+            Default::default(),
+        )
+        .map_err(|e| match e {
             faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => {
                 KernelError::NotPositiveDefinite {
                     size: n,
@@ -115,7 +130,11 @@ impl Cholesky {
                 }
             }
         })?;
-        let l = llt.L().to_owned();
+        for j in 1..n {
+            for i in 0..j {
+                l[(i, j)] = 0.0;
+            }
+        }
         let log_det = 2.0 * (0..n).map(|i| l[(i, i)].ln()).sum::<f64>();
         Ok(Self { l, jitter, log_det })
     }
@@ -244,12 +263,12 @@ fn symmetrize(m: &mut Mat<f64>) {
     }
 }
 
-/// From this dimension on, [`log_density_stats`] forms `W` with four triangular solves instead
-/// of `K⁻¹` and two products: 25 % faster at 480 rows (the 40-frame window of 12 outputs),
-/// about 10 % at 120, where the products are kept because fits that are sensitive to rounding
-/// (the README's walking fit, 4 outputs × 20 frames) would move to other optima; fits with
-/// 256 rows or more (e.g. 12 outputs and segments of 22 frames or more) take the solves
-/// (BENCHMARKS.md, *Accelerated EM and the M-step's solves*).
+/// From this dimension on, [`log_density_stats`] forms `W` by two blocked symmetric
+/// congruences with the Cholesky factor instead of `K⁻¹` and two products: about 3× faster at
+/// 480 rows (the 40-frame window of 12 outputs). Smaller matrices keep the products, because
+/// fits that are sensitive to rounding (the README's walking fit, 4 outputs × 20 frames) would
+/// move to other optima; fits with 256 rows or more (e.g. 12 outputs and segments of 22 frames
+/// or more) take the congruences (BENCHMARKS.md, *The M-step's solves*).
 const SOLVES_FROM: usize = 256;
 
 /// The Gaussian log-density summed over vectors given only their sufficient statistics.
@@ -294,26 +313,110 @@ pub fn log_density_stats(
         symmetrize(&mut w);
         return Ok((value, w));
     }
-    // Four triangular solves and no explicit inverse (4p³ flops against 7p³ for K⁻¹, K⁻¹Σ and
-    // K⁻¹ΣK⁻¹ as products): X = L⁻¹ Σ L⁻ᵀ gives tr(K⁻¹Σ) = tr X, and
-    // K⁻¹ Σ K⁻¹ − n K⁻¹ = L⁻ᵀ (X − n I) L⁻¹.
+    // No explicit inverse: X = L⁻¹ Σ L⁻ᵀ gives tr(K⁻¹Σ) = tr X, and
+    // K⁻¹ Σ K⁻¹ − n K⁻¹ = L⁻ᵀ (X − n I) L⁻¹; both congruences by the blocked symmetric
+    // algorithm (p³ flops each, half of the two triangular solves each took before).
     let l = chol.l.as_ref();
     let mut x = scatter.to_owned();
-    solve_lower_triangular_in_place(l, x.as_mut(), Par::Seq); // L⁻¹ Σ
-    let mut x = x.transpose().to_owned(); // Σ L⁻ᵀ (Σ symmetric)
-    solve_lower_triangular_in_place(l, x.as_mut(), Par::Seq); // L⁻¹ Σ L⁻ᵀ
+    congruence_by_inverse(l, x.as_mut());
     let tr: f64 = (0..p).map(|i| x[(i, i)]).sum();
     let value = -0.5 * tr - 0.5 * n * (chol.log_det() + p as f64 * LN_2PI);
-    for i in 0..p {
-        x[(i, i)] -= n;
+    // L⁻ᵀ Y L⁻¹ = J (L'⁻¹ (J Y J) L'⁻ᵀ) J with J the reversal of the indices and L' = J Lᵀ J
+    // lower triangular: the same algorithm on reversed views (no copies), whose lower triangle
+    // is the upper triangle of `x`.
+    for j in 0..p {
+        x[(j, j)] -= n;
+        for i in (j + 1)..p {
+            x[(j, i)] = x[(i, j)];
+        }
     }
-    symmetrize(&mut x);
-    solve_upper_triangular_in_place(l.transpose(), x.as_mut(), Par::Seq); // L⁻ᵀ (X − nI)
-    let mut w = x.transpose().to_owned(); // (X − nI) L⁻¹
-    solve_upper_triangular_in_place(l.transpose(), w.as_mut(), Par::Seq);
-    w *= faer::Scale(0.5);
-    symmetrize(&mut w);
+    congruence_by_inverse(
+        l.reverse_rows_and_cols().transpose(),
+        x.as_mut().reverse_rows_and_cols_mut(),
+    );
+    for j in 0..p {
+        x[(j, j)] *= 0.5;
+        for i in (j + 1)..p {
+            let v = 0.5 * x[(j, i)];
+            x[(j, i)] = v;
+            x[(i, j)] = v;
+        }
+    }
+    let w = x;
     Ok((value, w))
+}
+
+/// Block size of [`congruence_by_inverse`].
+const CONGRUENCE_BLOCK: usize = 64;
+
+/// `A ← L⁻¹ A L⁻ᵀ` for a symmetric `A` given by its lower triangle, with `L` lower triangular:
+/// the blocked algorithm of LAPACK's `dsygst` (itype 1, lower), `p³` flops against `2p³` for
+/// two triangular solves. Only the lower triangle of the result is meaningful; the upper one
+/// holds intermediate values.
+fn congruence_by_inverse(l: MatRef<'_, f64>, mut a: faer::MatMut<'_, f64>) {
+    use faer::linalg::matmul::matmul;
+    use faer::linalg::matmul::triangular::{BlockStructure, matmul as tri_matmul};
+    use faer::reborrow::{Reborrow, ReborrowMut};
+    let p = l.nrows();
+    let mut k = 0;
+    while k < p {
+        let kb = CONGRUENCE_BLOCK.min(p - k);
+        let (l11, _, l21, l22) = l.submatrix(k, k, p - k, p - k).split_at(kb, kb);
+        let (mut a11, _, mut a21, mut a22) = a
+            .rb_mut()
+            .submatrix_mut(k, k, p - k, p - k)
+            .split_at_mut(kb, kb);
+        // A11 ← L11⁻¹ A11 L11⁻ᵀ, on the full (symmetrised) block
+        for j in 0..kb {
+            for i in 0..j {
+                a11[(i, j)] = a11[(j, i)];
+            }
+        }
+        solve_lower_triangular_in_place(l11, a11.rb_mut(), Par::Seq);
+        solve_lower_triangular_in_place(l11, a11.rb_mut().transpose_mut(), Par::Seq);
+        for j in 0..kb {
+            for i in 0..j {
+                a11[(i, j)] = a11[(j, i)];
+            }
+        }
+        if kb == p - k {
+            break;
+        }
+        // A21 ← A21 L11⁻ᵀ
+        solve_lower_triangular_in_place(l11, a21.rb_mut().transpose_mut(), Par::Seq);
+        // A21 ← A21 − ½ L21 A11 (before and after the update of A22)
+        let sub_half_l21_a11 = |a21: faer::MatMut<'_, f64>| {
+            matmul(a21, faer::Accum::Add, l21, a11.rb(), -0.5, Par::Seq);
+        };
+        sub_half_l21_a11(a21.rb_mut());
+        // A22 ← A22 − A21 L21ᵀ − L21 A21ᵀ (lower triangle)
+        tri_matmul(
+            a22.rb_mut(),
+            BlockStructure::TriangularLower,
+            faer::Accum::Add,
+            a21.rb(),
+            BlockStructure::Rectangular,
+            l21.transpose(),
+            BlockStructure::Rectangular,
+            -1.0,
+            Par::Seq,
+        );
+        tri_matmul(
+            a22.rb_mut(),
+            BlockStructure::TriangularLower,
+            faer::Accum::Add,
+            l21,
+            BlockStructure::Rectangular,
+            a21.rb().transpose(),
+            BlockStructure::Rectangular,
+            -1.0,
+            Par::Seq,
+        );
+        sub_half_l21_a11(a21.rb_mut());
+        // A21 ← L22⁻¹ A21
+        solve_lower_triangular_in_place(l22, a21.rb_mut(), Par::Seq);
+        k += kb;
+    }
 }
 
 /// `(free indices, conditional mean, conditional covariance)`, as returned by [`condition`].
@@ -546,7 +649,7 @@ mod tests {
         assert!((direct - stats).abs() < 1e-12 * direct.abs());
     }
 
-    /// From [`SOLVES_FROM`] rows on, the triangular solves give the value and `W` of the
+    /// From [`SOLVES_FROM`] rows on, the blocked congruences give the value and `W` of the
     /// inverse-and-products form.
     #[test]
     fn stats_by_solves_match_the_inverse_form() {
@@ -571,6 +674,42 @@ mod tests {
                 let want = 0.5 * (kk[(i, j)] - 7.0 * kinv[(i, j)]);
                 assert!((w[(i, j)] - want).abs() < 1e-9 * scale, "({i}, {j})");
                 assert_eq!(w[(i, j)], w[(j, i)]);
+            }
+        }
+    }
+
+    /// The blocked congruence equals `L⁻¹ A L⁻ᵀ` formed with two triangular solves, for sizes
+    /// below, at and across the block size.
+    #[test]
+    fn blocked_congruence_matches_two_solves() {
+        for n in [
+            1,
+            5,
+            CONGRUENCE_BLOCK - 1,
+            CONGRUENCE_BLOCK,
+            CONGRUENCE_BLOCK + 1,
+            2 * CONGRUENCE_BLOCK + 37,
+        ] {
+            let c = Cholesky::new(spd(n).as_ref()).unwrap();
+            let ys = Mat::from_fn(n, 9, |i, j| ((i * 7 + j * 3) % 13) as f64 * 0.1 - 0.6);
+            let a = &ys * ys.transpose() + Mat::<f64>::identity(n, n);
+            let mut want = a.clone();
+            solve_lower_triangular_in_place(c.factor(), want.as_mut(), Par::Seq);
+            let mut want = want.transpose().to_owned();
+            solve_lower_triangular_in_place(c.factor(), want.as_mut(), Par::Seq);
+            // only the lower triangle of the input is read
+            let mut got = Mat::from_fn(n, n, |i, j| if j <= i { a[(i, j)] } else { f64::NAN });
+            congruence_by_inverse(c.factor(), got.as_mut());
+            let scale = (0..n).map(|i| want[(i, i)].abs()).fold(0.0, f64::max);
+            for j in 0..n {
+                for i in j..n {
+                    assert!(
+                        (got[(i, j)] - want[(i, j)]).abs() < 1e-12 * scale,
+                        "n {n} ({i}, {j}): {} against {}",
+                        got[(i, j)],
+                        want[(i, j)]
+                    );
+                }
             }
         }
     }
