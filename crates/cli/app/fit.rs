@@ -194,6 +194,26 @@ fn summarise(warnings: &[FitWarning]) -> Vec<String> {
 }
 
 /// Runs `fit`.
+/// Why a state can be unused on the training data after a fit with these options and
+/// `n_repairs` repairs in its report (the end of the summary's warning; a variable-length
+/// fit's report does not list its fixed-length start's repairs).
+fn unused_reason(options: &FitOptions, n_repairs: usize) -> String {
+    let s = if n_repairs == 1 { "" } else { "s" };
+    if options.get_max_segment_len().is_some() {
+        // repairs act in the fixed-length start only (docs/model.md, *Repairs of collapsed
+        // states*): EM over segmentations can still empty a state
+        "EM over segmentations emptied it after the fixed-length start (repairs act only \
+         there, not on variable-length segments)"
+            .to_string()
+    } else if options.get_repair_share() == 0.0 {
+        "repairs are off (--repair-share 0)".to_string()
+    } else if n_repairs >= options.get_max_repairs() {
+        format!("after {n_repairs} repairs (--max-repairs)")
+    } else {
+        format!("after {n_repairs} repair{s}; its expected share stayed above --repair-share")
+    }
+}
+
 pub fn run(mut cfg: Config) -> Result<(), CliError> {
     let start = Instant::now();
     let s = cfg.options.get_segment_len();
@@ -360,17 +380,7 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
             .map(|j| j.to_string())
             .collect();
         if !unused.is_empty() {
-            let why = if cfg.options.get_repair_share() == 0.0 {
-                "repairs are off (--repair-share 0)".to_string()
-            } else if report.repairs.len() >= cfg.options.get_max_repairs() {
-                format!("after {} repairs (--max-repairs)", report.repairs.len())
-            } else {
-                format!(
-                    "after {} repair{}; its expected share stayed above --repair-share",
-                    report.repairs.len(),
-                    if report.repairs.len() == 1 { "" } else { "s" }
-                )
-            };
+            let why = unused_reason(&cfg.options, report.repairs.len());
             warn(format!(
                 "state{} {} unused on the training data, {why}",
                 if unused.len() == 1 { "" } else { "s" },
@@ -396,4 +406,28 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
         start.elapsed().as_secs_f64()
     ));
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::unused_reason;
+    use lfm_kernel::FitOptions;
+
+    /// The summary's reason for an unused state names what actually happened: repairs off,
+    /// exhausted, not triggered, or (variable-length segments) not acting in that stage.
+    #[test]
+    fn unused_states_are_explained_by_the_fit_that_left_them() {
+        let fixed = FitOptions::new();
+        assert!(unused_reason(&fixed, 1).contains("after 1 repair;"));
+        assert!(unused_reason(&fixed.clone().repair_share(0.0), 0).contains("--repair-share 0"));
+        let max = fixed.get_max_repairs();
+        assert!(unused_reason(&fixed, max).contains("--max-repairs"));
+        let variable = FitOptions::new().segment_lengths(5, 40);
+        let why = unused_reason(&variable, 0);
+        assert!(why.contains("EM over segmentations"), "{why}");
+        assert!(!why.contains("  "), "{why}");
+        // one number is the fixed-length model
+        let same = FitOptions::new().segment_lengths(10, 10);
+        assert!(!unused_reason(&same, 0).contains("segmentations"));
+    }
 }
