@@ -1,6 +1,6 @@
 //! Forward–backward and Viterbi against brute-force enumeration of all 3⁶ paths.
 
-mod common;
+use crate::common;
 
 use common::{
     ArEmission, brute_force, log_joint_from_matrices, random_stochastic, random_transition,

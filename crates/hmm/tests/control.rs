@@ -1,7 +1,7 @@
 //! Stopping a fit from the observer, the model kept when the objective decreases, M-step
 //! solver failures, termination names, and per-step log-likelihoods.
 
-mod common;
+use crate::common;
 
 use std::ops::ControlFlow;
 

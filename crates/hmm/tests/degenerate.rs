@@ -1,6 +1,6 @@
 //! Degenerate inputs give typed errors naming what is wrong, never NaN.
 
-mod common;
+use crate::common;
 
 use common::DiscreteEmission;
 use hmm::{

@@ -1,6 +1,6 @@
 //! Baum–Welch: monotonicity, determinism across thread counts, restarts, dead states, reports.
 
-mod common;
+use crate::common;
 
 use common::{ArEmission, random_stochastic, random_transition};
 use hmm::{

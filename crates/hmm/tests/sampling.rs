@@ -1,6 +1,6 @@
 //! Sampling: stationary frequencies, seeding, zeros, autoregression.
 
-mod common;
+use crate::common;
 
 use common::{ArEmission, DiscreteEmission};
 use hmm::{Hmm, RowMatrix};

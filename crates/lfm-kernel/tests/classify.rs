@@ -2,7 +2,7 @@
 //! model's score, the posterior is Bayes' rule on them, and models that would score different
 //! values are refused.
 
-mod common;
+use crate::common;
 
 use common::thesis::generating_model;
 use lfm_kernel::{FirstPoint, HmmLfm, LfmError, classify};

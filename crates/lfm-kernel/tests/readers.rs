@@ -4,7 +4,7 @@
 
 #![allow(clippy::print_stderr)]
 
-mod common;
+use crate::common;
 
 use common::shared_dir;
 use lfm_kernel::io::acclaim::{Skeleton, parse_amc};

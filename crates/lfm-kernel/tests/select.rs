@@ -3,7 +3,7 @@
 //! documented rule, the result does not depend on the thread count, and on data drawn from a
 //! 3-state model the held-out criterion prefers 3 states to 1.
 
-mod common;
+use crate::common;
 
 use common::thesis::{generating_model, sample_set};
 use lfm_kernel::select::{Row, Summary, Task, TaskResult, run_task, summarise};

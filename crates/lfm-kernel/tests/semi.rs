@@ -4,7 +4,7 @@
 
 #![allow(clippy::print_stderr, clippy::needless_range_loop)]
 
-mod common;
+use crate::common;
 
 use common::thesis::{best_permutation_accuracy, generating_model};
 use lfm_kernel::semi::{Durations, FixedStart, SemiFitOptions, SemiLfm, with_emission};

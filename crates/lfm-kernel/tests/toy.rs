@@ -3,7 +3,7 @@
 
 #![allow(clippy::print_stderr, clippy::needless_range_loop)]
 
-mod common;
+use crate::common;
 
 use common::*;
 use hmm::{BaumWelchParams, Pairwise};
