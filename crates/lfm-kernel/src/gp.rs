@@ -653,33 +653,34 @@ mod tests {
     /// inverse-and-products form.
     #[test]
     fn stats_by_solves_match_the_inverse_form() {
-        let n = SOLVES_FROM + 17;
-        let k = spd(n);
-        let c = Cholesky::new(k.as_ref()).unwrap();
-        let ys = Mat::from_fn(n, 7, |i, j| ((i * 5 + j * 3) % 11) as f64 * 0.1 - 0.5);
-        let scatter = &ys * ys.transpose();
-        let (value, w) = log_density_stats(&c, 7.0, scatter.as_ref()).unwrap();
-        let kinv = c.inverse();
-        let ks = &kinv * &scatter;
-        let tr: f64 = (0..n).map(|i| ks[(i, i)]).sum();
-        let want = -0.5 * tr - 0.5 * 7.0 * (c.log_det() + n as f64 * LN_2PI);
-        assert!(
-            (value - want).abs() < 1e-10 * want.abs(),
-            "{value} against {want}"
-        );
-        let kk = &ks * &kinv;
-        let scale = (0..n).map(|i| kinv[(i, i)].abs()).fold(0.0, f64::max) * 7.0;
-        for i in 0..n {
-            for j in 0..n {
-                let want = 0.5 * (kk[(i, j)] - 7.0 * kinv[(i, j)]);
-                assert!((w[(i, j)] - want).abs() < 1e-9 * scale, "({i}, {j})");
-                assert_eq!(w[(i, j)], w[(j, i)]);
+        // at the threshold (a whole number of blocks), one row above it (a one-row last
+        // block) and a partial last block
+        for n in [SOLVES_FROM, SOLVES_FROM + 1, SOLVES_FROM + 17] {
+            let k = spd(n);
+            let c = Cholesky::new(k.as_ref()).unwrap();
+            let ys = Mat::from_fn(n, 7, |i, j| ((i * 5 + j * 3) % 11) as f64 * 0.1 - 0.5);
+            let scatter = &ys * ys.transpose();
+            let (value, w) = log_density_stats(&c, 7.0, scatter.as_ref()).unwrap();
+            let kinv = c.inverse();
+            let ks = &kinv * &scatter;
+            let tr: f64 = (0..n).map(|i| ks[(i, i)]).sum();
+            let want = -0.5 * tr - 0.5 * 7.0 * (c.log_det() + n as f64 * LN_2PI);
+            assert!(
+                (value - want).abs() < 1e-10 * want.abs(),
+                "n {n}: {value} against {want}"
+            );
+            let kk = &ks * &kinv;
+            let scale = (0..n).map(|i| kinv[(i, i)].abs()).fold(0.0, f64::max) * 7.0;
+            for i in 0..n {
+                for j in 0..n {
+                    let want = 0.5 * (kk[(i, j)] - 7.0 * kinv[(i, j)]);
+                    assert!((w[(i, j)] - want).abs() < 1e-9 * scale, "n {n} ({i}, {j})");
+                    assert_eq!(w[(i, j)], w[(j, i)]);
+                }
             }
         }
     }
 
-    /// The blocked congruence equals `L⁻¹ A L⁻ᵀ` formed with two triangular solves, for sizes
-    /// below, at and across the block size.
     #[test]
     fn blocked_congruence_matches_two_solves() {
         for n in [
