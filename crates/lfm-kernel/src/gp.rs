@@ -264,11 +264,12 @@ fn symmetrize(m: &mut Mat<f64>) {
 }
 
 /// From this dimension on, [`log_density_stats`] forms `W` by two blocked symmetric
-/// congruences with the Cholesky factor instead of `K⁻¹` and two products: about 3× faster at
-/// 480 rows (the 40-frame window of 12 outputs). Smaller matrices keep the products, because
-/// fits that are sensitive to rounding (the README's walking fit, 4 outputs × 20 frames) would
-/// move to other optima; fits with 256 rows or more (e.g. 12 outputs and segments of 22 frames
-/// or more) take the congruences (BENCHMARKS.md, *The M-step's solves*).
+/// congruences with the Cholesky factor instead of `K⁻¹` and two products: at 480 rows (the
+/// 40-frame window of 12 outputs) about 2× faster than four triangular solves and 3× than the
+/// products. Smaller matrices keep the products, because fits that are sensitive to rounding
+/// (the README's walking fit, 4 outputs × 20 frames) would move to other optima; fits with 256
+/// rows or more (e.g. 12 outputs and segments of 22 frames or more) take the congruences
+/// (BENCHMARKS.md, *The M-step's congruences*).
 const SOLVES_FROM: usize = 256;
 
 /// The Gaussian log-density summed over vectors given only their sufficient statistics.
