@@ -193,7 +193,6 @@ fn summarise(warnings: &[FitWarning]) -> Vec<String> {
         .collect()
 }
 
-/// Runs `fit`.
 /// Why a state can be unused on the training data after a fit with these options and
 /// `n_repairs` repairs in its report (the end of the summary's warning; a variable-length
 /// fit's report does not list its fixed-length start's repairs).
@@ -214,6 +213,7 @@ fn unused_reason(options: &FitOptions, n_repairs: usize) -> String {
     }
 }
 
+/// Runs `fit`.
 pub fn run(mut cfg: Config) -> Result<(), CliError> {
     let start = Instant::now();
     let s = cfg.options.get_segment_len();
