@@ -223,10 +223,12 @@ fn repairs_are_reported_and_their_flags_checked() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let model = tmp.path().join("model.json");
     let data = example("synthetic.csv");
-    // With a share of 0.99 a state needs 39.6 of the 120 segments' expected 40 to count as
-    // used, which an unbalanced fit (the example's states start from clusters of 18, 79 and 23
-    // segments) does not reach after one repair or two: the budget is spent whatever the
-    // rounding of the fit's path, and a budget of none turns repairs off.
+    // With a share of 0.9999 a state needs 39.996 of the 120 segments' expected 40 to count
+    // as used: all three would have to hold within 0.01 of 40 expected segments at once (the
+    // example's true states hold 79, 18 and 23), which a fit's continuous responsibilities do
+    // not hit. So the budget is spent whatever the rounding of the fit's path (at 0.99 a
+    // repaired fit could end at 39.8 and stop after one repair), and a budget of none turns
+    // repairs off.
     let fit = |budget: &str| {
         hmmlfm()
             .args([
@@ -239,7 +241,7 @@ fn repairs_are_reported_and_their_flags_checked() {
                 "--n-init",
                 "1",
                 "--repair-share",
-                "0.99",
+                "0.9999",
                 "--max-repairs",
                 budget,
             ])
