@@ -122,7 +122,7 @@ Examples:
   hmmlfm fit a.csv b.csv --columns knee,elbow --states 4 --seed 7 -o model.json
   hmmlfm fit 07_01.amc 07_02.amc --joints ltibia.rx,rtibia.rx,lradius.rx,rradius.rx \\
       --skip-frames 2,17 --forces 3 --scale 102.121 --threads 2 -o walking.json
-  hmmlfm fit log.csv --resample 100 --first-point joint --n-init 16 --max-iter 200 -o m.json";
+  hmmlfm fit log.csv --resample 100 --first-point joint --n-init 8 --max-iter 200 -o m.json";
 
 const SEGMENT_ABOUT: &str = "\
 Segment trajectories: the most likely state of every segment (Viterbi).
@@ -624,9 +624,7 @@ pub struct TrainArgs {
     /// Stop when the relative improvement of the log-likelihood falls below TOL, e.g. `--tol 1e-8`.
     #[arg(long, value_name = "TOL", default_value_t = defaults::TOL, value_parser = positive_f64, help_heading = "Fitting", allow_negative_numbers = true)]
     pub tol: f64,
-    /// Restarts from seeded initialisations; the best is kept, e.g. `--n-init 16` (the
-    /// default 8 makes the answer depend little on --seed on real recordings; `--n-init 2`
-    /// for a quick look).
+    /// Restarts from seeded initialisations; the best is kept, e.g. `--n-init 8`.
     #[arg(long, value_name = "N", default_value_t = defaults::N_INIT, value_parser = positive, help_heading = "Fitting", allow_negative_numbers = true)]
     pub n_init: usize,
     /// At most N restarts in all: while no other restart has reached the best objective, run

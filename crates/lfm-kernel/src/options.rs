@@ -26,9 +26,8 @@ pub mod defaults {
     pub const FIRST_POINT: FirstPoint = FirstPoint::Condition;
     /// Input scaling.
     pub const SCALE: Scale = Scale::MaxAbs;
-    /// Restarts (8: on the walking trials 4 left the seeds' segmentations agreeing on only
-    /// 0.58 of the held-out segments, 8 on 0.87; BENCHMARKS.md, *A smooth box*).
-    pub const N_INIT: usize = 8;
+    /// Restarts.
+    pub const N_INIT: usize = 4;
     /// EM iteration limit.
     pub const MAX_ITER: usize = 100;
     /// Relative-improvement tolerance of EM.
