@@ -624,7 +624,7 @@ pub struct TrainArgs {
     /// Stop when the relative improvement of the log-likelihood falls below TOL, e.g. `--tol 1e-8`.
     #[arg(long, value_name = "TOL", default_value_t = defaults::TOL, value_parser = positive_f64, help_heading = "Fitting", allow_negative_numbers = true)]
     pub tol: f64,
-    /// Restarts from seeded initialisations; the best is kept, e.g. `--n-init 8`.
+    /// Restarts from seeded initialisations; the best is kept, e.g. `--n-init 16`.
     #[arg(long, value_name = "N", default_value_t = defaults::N_INIT, value_parser = positive, help_heading = "Fitting", allow_negative_numbers = true)]
     pub n_init: usize,
     /// At most N restarts in all: while no other restart has reached the best objective, run

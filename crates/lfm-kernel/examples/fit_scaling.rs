@@ -1,7 +1,7 @@
 //! Fit time at a given problem size, on synthetic data of that shape drawn from a random model
 //! (springs 3…8, dampers 1…2.6, lengthscales 1…2, sensitivities in [−1, 1], noise 1e-3).
 //! Without arguments: the mocap-sized problem of the speed issue with the default settings
-//! (2,262 frames asked, 2,244 drawn in three trajectories of whole segments, 12 outputs, 12 states, 3 forces, 10-frame segments, 4 restarts).
+//! (2,262 frames asked, 2,244 drawn in three trajectories of whole segments, 12 outputs, 12 states, 3 forces, 10-frame segments, the default number of restarts).
 //!
 //! ```text
 //! cargo run --release -p hmmlfm-lfm-kernel --example fit_scaling -- \
@@ -32,7 +32,7 @@ fn main() -> Result<(), LfmError> {
         ("--states", 12),
         ("--forces", 3),
         ("--segment-len", 10),
-        ("--n-init", 4),
+        ("--n-init", lfm_kernel::defaults::N_INIT),
         ("--max-iter", 100),
         ("--threads", 0),
         ("--seed", 0),

@@ -851,6 +851,44 @@ impl Emission for LfmEmission {
     }
 }
 
+/// The width (in log units) of the soft edges of [`soft_box`].
+const SOFT_EDGE: f64 = 0.5;
+
+/// Maps a coordinate `x` into `(lo, hi)` smoothly: the identity at least [`SOFT_EDGE`] inside
+/// the bounds, and beyond that an exponential approach to the bound with slope 1 where it
+/// starts (continuously differentiable). Returns the value and its derivative.
+fn soft_box(x: f64, lo: f64, hi: f64) -> (f64, f64) {
+    let m = SOFT_EDGE.min(0.25 * (hi - lo));
+    if x < lo + m {
+        let e = ((x - lo - m) / m).exp();
+        (lo + m * e, e)
+    } else if x > hi - m {
+        let e = ((hi - m - x) / m).exp();
+        (hi - m * e, e)
+    } else {
+        (x, 1.0)
+    }
+}
+
+/// The slope of [`soft_box`] below which an M-step does not start: a state on (or very near)
+/// a bound starts where the map still passes on this fraction of the gradient, so it can move
+/// inwards (deeper in the tail its coordinate would be frozen).
+const START_DEPTH: f64 = 0.1;
+
+/// The inverse of [`soft_box`] for `u` in `[lo, hi]`, placed no deeper into an edge than where
+/// the map's slope is `floor` (`floor = 0` inverts exactly down to a slope of `1e-300`).
+fn soft_box_inverse(u: f64, lo: f64, hi: f64, floor: f64) -> f64 {
+    let m = SOFT_EDGE.min(0.25 * (hi - lo));
+    let floor = floor.max(1e-300);
+    if u < lo + m {
+        lo + m + m * ((u - lo) / m).max(floor).ln()
+    } else if u > hi - m {
+        hi - m - m * ((hi - u) / m).max(floor).ln()
+    } else {
+        u
+    }
+}
+
 /// A cached evaluation: the point, the objective and its gradient.
 type Evaluated = (Vec<f64>, f64, Vec<f64>);
 
@@ -872,19 +910,17 @@ struct MStepProblem<'a> {
     best: Mutex<Option<(f64, Vec<f64>)>>,
 }
 
-/// A decoded point: the parameters (coordinate order), `dθ/dx` per coordinate (0 where fixed
-/// or clamped), the penalty that pulls clamped coordinates back and its gradient in `x`.
+/// A decoded point: the parameters (coordinate order) and `dθ/dx` per coordinate (0 where
+/// fixed).
 struct Decoded {
     theta: Vec<f64>,
     chain: Vec<f64>,
-    penalty: f64,
-    pgrad: Vec<f64>,
 }
 
 impl MStepProblem<'_> {
-    /// The parameters at `z`, with springs, dampers and lengthscales clamped to
-    /// `[PARAM_MIN, PARAM_MAX]` (the range where the kernel is verified), and the quadratic
-    /// penalty `Σ (x_i − clamp(x_i))²` (in log space) that pulls the optimiser back inside.
+    /// The parameters at `z`: springs, dampers and lengthscales mapped into
+    /// `[PARAM_MIN, PARAM_MAX]` (the range where the kernel is verified, narrowed by a prior's
+    /// support) by [`soft_box`] in log space, so the objective stays smooth up to the bounds.
     fn decode(&self, z: &[f64]) -> Decoded {
         let (d, q) = (self.d, self.q);
         let np = 2 * d + d * q + q;
@@ -893,8 +929,6 @@ impl MStepProblem<'_> {
         let mut out = Decoded {
             theta: vec![0.0; n],
             chain: vec![0.0; n],
-            penalty: 0.0,
-            pgrad: vec![0.0; n],
         };
         for (i, slot) in self.map.slots.iter().enumerate() {
             let x = match *slot {
@@ -920,12 +954,9 @@ impl MStepProblem<'_> {
                     }
                     _ => (lo, hi),
                 };
-                let c = x.clamp(lo, hi);
-                out.penalty += (x - c) * (x - c);
-                out.pgrad[i] = 2.0 * (x - c);
-                out.theta[i] = c.exp();
-                // clamped coordinates do not move the state
-                out.chain[i] = if x < lo || x > hi { 0.0 } else { out.theta[i] };
+                let (u, du) = soft_box(x, lo, hi);
+                out.theta[i] = u.exp();
+                out.chain[i] = out.theta[i] * du;
             }
         }
         out
@@ -964,6 +995,18 @@ impl MStepProblem<'_> {
             return Ok((*f, g.clone()));
         }
         let dec = self.decode(z);
+        let (f, g) = self.objective_of(&dec)?;
+        *self.cache.lock().expect("cache lock") = Some((z.to_vec(), f, g.clone()));
+        let mut best = self.best.lock().expect("best lock");
+        if best.as_ref().is_none_or(|(bf, _)| f < *bf) {
+            *best = Some((f, z.to_vec()));
+        }
+        Ok((f, g))
+    }
+
+    /// The objective (negative log posterior per segment) at the decoded point and its
+    /// gradient in the free coordinates.
+    fn objective_of(&self, dec: &Decoded) -> Result<(f64, Vec<f64>), LfmError> {
         let st = of_natural(self.d, self.q, &dec.theta)?;
         let (value, grad) = stats_objective(
             &st.params,
@@ -974,7 +1017,7 @@ impl MStepProblem<'_> {
             self.leading,
             0.0,
         )?;
-        let (lp, lp_grad) = self.log_prior(&dec);
+        let (lp, lp_grad) = self.log_prior(dec);
         if !value.is_finite() || grad.iter().any(|g| !g.is_finite()) || !lp.is_finite() {
             return Err(KernelError::NonFinite {
                 name: "m-step objective",
@@ -983,18 +1026,12 @@ impl MStepProblem<'_> {
             }
             .into());
         }
-        let f_true = -(value + lp) / self.n;
+        let f = -(value + lp) / self.n;
         let mut g = vec![0.0; self.map.n_free];
         for (i, slot) in self.map.slots.iter().enumerate() {
             if let Slot::Free(j) = *slot {
-                g[j] += -(grad[i] * dec.chain[i] + lp_grad[i]) / self.n + dec.pgrad[i];
+                g[j] += -(grad[i] * dec.chain[i] + lp_grad[i]) / self.n;
             }
-        }
-        let f = f_true + dec.penalty;
-        *self.cache.lock().expect("cache lock") = Some((z.to_vec(), f, g.clone()));
-        let mut best = self.best.lock().expect("best lock");
-        if best.as_ref().is_none_or(|(bf, _)| f_true < *bf) {
-            *best = Some((f_true, z.to_vec()));
         }
         Ok((f, g))
     }
@@ -1036,7 +1073,11 @@ impl LfmEmission {
             } else if is_sensitivity(i, d, q) {
                 theta[i]
             } else {
-                theta[i].ln()
+                let (lo, hi) = match &self.coordinate_priors[k][i] {
+                    Some(p) if p.lower.is_some() || p.upper.is_some() => p.bounds(),
+                    _ => (PARAM_MIN, PARAM_MAX),
+                };
+                soft_box_inverse(theta[i].ln(), lo.ln(), hi.ln(), START_DEPTH)
             };
             sum[j] += x;
             count[j] += 1;
@@ -1136,9 +1177,27 @@ impl LfmEmission {
             return Ok(MStep::Keep);
         }
         let x0 = self.to_free(k, start);
-        // compared with the best point's objective without the penalty (0 inside the box)
-        let f0 = match problem.eval(&x0) {
-            Ok((f, _)) => f - problem.decode(&x0).penalty,
+        // The optimiser starts at x0, which `to_free` may have moved off a bound (see
+        // START_DEPTH); a result is accepted only if it improves on the exact start, so EM
+        // stays monotone.
+        let exact = natural(start);
+        let moved = problem
+            .decode(&x0)
+            .theta
+            .iter()
+            .zip(&exact)
+            .any(|(a, b)| (a - b).abs() > 1e-12 * b.abs());
+        let f0 = if moved {
+            let n = exact.len();
+            problem.objective_of(&Decoded {
+                theta: exact,
+                chain: vec![0.0; n],
+            })
+        } else {
+            problem.eval(&x0)
+        };
+        let f0 = match f0 {
+            Ok((f, _)) => f,
             // The current parameters cannot be evaluated here (e.g. a loaded model below the
             // noise floor): nothing to compare against, keep them.
             Err(_) => return Ok(MStep::Keep),
@@ -1795,20 +1854,18 @@ mod tests {
         };
         z[jl] = (0.01f64).ln();
         let dec = pr.decode(&z);
+        // beyond the soft edge the parameters approach the bounds from inside, and the
+        // objective keeps a (small) gradient there
         assert!(
-            (dec.theta[0] - nyquist).abs() < 1e-9 * nyquist,
+            dec.theta[0] < nyquist && dec.theta[0] > 0.99 * nyquist,
             "{}",
             dec.theta[0]
         );
-        assert!((dec.theta[2 * 2 + 2 * 2] - 0.5).abs() < 1e-12);
-        assert_eq!(dec.chain[0], 0.0);
-        // the two tied lengthscales each pull back
-        let want = (10f64).ln().powi(2) + 2.0 * (0.5f64 / 0.01).ln().powi(2);
-        assert!(
-            (dec.penalty - want).abs() < 1e-9,
-            "{} vs {want}",
-            dec.penalty
-        );
+        let l = dec.theta[2 * 2 + 2 * 2];
+        assert!(l > 0.5 && l < 0.5 * 1.001, "{l}");
+        assert!(dec.chain[0] > 0.0 && dec.chain[0] < 0.01 * dec.theta[0]);
+        let (_, g) = pr.eval(&z).unwrap();
+        assert!(g.iter().all(|v| v.is_finite()));
         // without priors only the kernel's range applies
         let plain =
             LfmEmission::new(em.chi.clone(), FirstPoint::Condition, em.states.clone()).unwrap();
@@ -1816,6 +1873,40 @@ mod tests {
         let mut z = plain.to_free(0, &plain.states[0]);
         z[0] = (10.0 * nyquist).ln();
         assert!((pr.decode(&z).theta[0] - 10.0 * nyquist).abs() < 1e-9 * nyquist);
+    }
+
+    #[test]
+    fn the_soft_box_is_smooth_inverts_and_stays_inside() {
+        for (lo, hi) in [(-9.2, 9.2), (0.3, 0.9)] {
+            let m = SOFT_EDGE.min(0.25 * (hi - lo));
+            let mut x = lo - 40.0;
+            while x < hi + 40.0 {
+                let (u, du) = soft_box(x, lo, hi);
+                assert!(u > lo && u < hi || (u - lo).abs() < 1e-15 || (hi - u).abs() < 1e-15);
+                assert!(du > 0.0 && du <= 1.0);
+                // the derivative against central differences, and continuity (no kink: the
+                // one-sided differences agree)
+                let h = 1e-6;
+                let (a, b) = (soft_box(x - h, lo, hi).0, soft_box(x + h, lo, hi).0);
+                assert!(((b - a) / (2.0 * h) - du).abs() < 1e-6, "{x}");
+                assert!(((b - u) / h - (u - a) / h).abs() < 1e-4, "{x}");
+                // (far into the tails the bound absorbs the small difference: rounding)
+                if (u - lo) / m > 1e-5 && (hi - u) / m > 1e-5 {
+                    let back = soft_box_inverse(u, lo, hi, 0.0);
+                    assert!((back - x).abs() < 1e-8 * x.abs().max(1.0), "{x} {back}");
+                }
+                x += 0.0137;
+            }
+            // the identity away from the edges, and a value on a bound maps to a finite point
+            assert_eq!(soft_box(0.5 * (lo + hi), lo, hi), (0.5 * (lo + hi), 1.0));
+            assert!(soft_box_inverse(lo, lo, hi, 0.0).is_finite());
+            assert!(soft_box_inverse(hi, lo, hi, 0.0).is_finite());
+            // a start on a bound is placed where the map's slope is START_DEPTH
+            for b in [lo, hi] {
+                let (_, du) = soft_box(soft_box_inverse(b, lo, hi, START_DEPTH), lo, hi);
+                assert!((du - START_DEPTH).abs() < 1e-12, "{du}");
+            }
+        }
     }
 
     #[test]

@@ -27,7 +27,7 @@ pub mod defaults {
     /// Input scaling.
     pub const SCALE: Scale = Scale::MaxAbs;
     /// Restarts.
-    pub const N_INIT: usize = 4;
+    pub const N_INIT: usize = 8;
     /// EM iteration limit.
     pub const MAX_ITER: usize = 100;
     /// Relative-improvement tolerance of EM.

@@ -660,7 +660,7 @@ fn write_atomic(path: &Path, text: &str) -> Result<()> {
 ///   ``"joint"`` (the original code's density over all samples).
 /// - ``scale``: ``"max-abs"`` (divide the data by its largest absolute value), ``"none"`` or a
 ///   positive number (model value = raw value / scale).
-/// - ``n_init``: restarts from seeded initialisations (``None``: the library default, 4).
+/// - ``n_init``: restarts from seeded initialisations (``None``: the library default, 8).
 /// - ``max_iter``, ``tol``: EM iteration limit and relative-improvement tolerance.
 /// - ``seed``: seed of every random choice (``None`` means 0: fits are reproducible).
 /// - ``outputs``: names of the D columns (default ``y0 … y{D-1}``).
