@@ -1189,10 +1189,13 @@ impl LfmEmission {
             .any(|(a, b)| (a - b).abs() > 1e-12 * b.abs());
         let f0 = if moved {
             let n = exact.len();
-            problem.objective_of(&Decoded {
-                theta: exact,
-                chain: vec![0.0; n],
-            })
+            // (a start that cannot be evaluated exactly is compared at the moved start)
+            problem
+                .objective_of(&Decoded {
+                    theta: exact,
+                    chain: vec![0.0; n],
+                })
+                .or_else(|_| problem.eval(&x0))
         } else {
             problem.eval(&x0)
         };
@@ -1952,6 +1955,47 @@ mod tests {
         let p = &em.states[0].params;
         assert_eq!(p.sensitivity(0, 1), -0.4);
         assert!((p.lengthscale()[0] - 1.0).abs() < 1e-12, "geometric mean");
+    }
+
+    #[test]
+    fn a_state_on_a_bound_moves_off_it_and_the_m_step_improves_on_its_exact_parameters() {
+        // the data come from dampers 1.5 and 3 and springs 2 and 0.7 (`setup`); the state
+        // starts with its first damper on the upper bound and its second spring on the lower
+        // one, where the smooth box is flat: the start guard must let both move inwards
+        let (mut em, n, scatter) = setup();
+        let mut st = em.states[0].clone();
+        st.params = LfmParams::from_flat(
+            vec![2.0, PARAM_MIN],
+            vec![PARAM_MAX, 3.0],
+            vec![0.7, -0.4, 1.1, 0.3],
+            vec![0.8, 0.8],
+        )
+        .unwrap();
+        em.set_state(0, st.clone()).unwrap();
+        let stats = LfmStats {
+            weights: vec![n],
+            scatter: vec![scatter.clone()],
+            start: vec![(0.0, vec![0.0; 2], vec![0.0; 2])],
+        };
+        let exact = |em: &LfmEmission, s: &LfmState| {
+            let theta = natural(s);
+            let k = theta.len();
+            problem(em, n, &scatter)
+                .objective_of(&Decoded {
+                    theta,
+                    chain: vec![0.0; k],
+                })
+                .unwrap()
+                .0
+        };
+        let before = exact(&em, &st);
+        let MStep::Update(new) = em.m_step_state(0, &stats).unwrap() else {
+            panic!("no improvement")
+        };
+        assert!(new.params.damper()[0] < 0.5 * PARAM_MAX, "{:?}", new.params);
+        assert!(new.params.spring()[1] > 2.0 * PARAM_MIN, "{:?}", new.params);
+        let after = exact(&em, &new);
+        assert!(after < before, "{after} vs {before}");
     }
 
     #[test]
