@@ -122,7 +122,7 @@ Examples:
   hmmlfm fit a.csv b.csv --columns knee,elbow --states 4 --seed 7 -o model.json
   hmmlfm fit 07_01.amc 07_02.amc --joints ltibia.rx,rtibia.rx,lradius.rx,rradius.rx \\
       --skip-frames 2,17 --forces 3 --scale 102.121 --threads 2 -o walking.json
-  hmmlfm fit log.csv --resample 100 --first-point joint --n-init 8 --max-iter 200 -o m.json";
+  hmmlfm fit log.csv --resample 100 --first-point joint --n-init 16 --max-iter 200 -o m.json";
 
 const SEGMENT_ABOUT: &str = "\
 Segment trajectories: the most likely state of every segment (Viterbi).

@@ -854,8 +854,8 @@ impl Emission for LfmEmission {
 /// The width (in log units) of the soft edges of [`soft_box`].
 const SOFT_EDGE: f64 = 0.5;
 
-/// Maps a coordinate `x` into `(lo, hi)` smoothly: the identity at least [`SOFT_EDGE`] inside
-/// the bounds, and beyond that an exponential approach to the bound with slope 1 where it
+/// Maps a coordinate `x` into `(lo, hi)` smoothly: the identity at least
+/// `m = min(SOFT_EDGE, (hi − lo)/4)` inside the bounds, and beyond that an exponential approach to the bound with slope 1 where it
 /// starts (continuously differentiable). Returns the value and its derivative.
 fn soft_box(x: f64, lo: f64, hi: f64) -> (f64, f64) {
     let m = SOFT_EDGE.min(0.25 * (hi - lo));
@@ -995,7 +995,7 @@ impl MStepProblem<'_> {
             return Ok((*f, g.clone()));
         }
         let dec = self.decode(z);
-        let (f, g) = self.objective_of(&dec)?;
+        let (f, g) = self.objective_of(&dec, true)?;
         *self.cache.lock().expect("cache lock") = Some((z.to_vec(), f, g.clone()));
         let mut best = self.best.lock().expect("best lock");
         if best.as_ref().is_none_or(|(bf, _)| f < *bf) {
@@ -1004,9 +1004,14 @@ impl MStepProblem<'_> {
         Ok((f, g))
     }
 
-    /// The objective (negative log posterior per segment) at the decoded point and its
-    /// gradient in the free coordinates.
-    fn objective_of(&self, dec: &Decoded) -> Result<(f64, Vec<f64>), LfmError> {
+    /// The objective (negative log posterior per segment) at the decoded point and, if
+    /// `with_gradient`, its gradient in the free coordinates (else an empty vector, and only
+    /// the value needs to be finite).
+    fn objective_of(
+        &self,
+        dec: &Decoded,
+        with_gradient: bool,
+    ) -> Result<(f64, Vec<f64>), LfmError> {
         let st = of_natural(self.d, self.q, &dec.theta)?;
         let (value, grad) = stats_objective(
             &st.params,
@@ -1018,7 +1023,10 @@ impl MStepProblem<'_> {
             0.0,
         )?;
         let (lp, lp_grad) = self.log_prior(dec);
-        if !value.is_finite() || grad.iter().any(|g| !g.is_finite()) || !lp.is_finite() {
+        if !value.is_finite()
+            || !lp.is_finite()
+            || (with_gradient && grad.iter().any(|g| !g.is_finite()))
+        {
             return Err(KernelError::NonFinite {
                 name: "m-step objective",
                 index: 0,
@@ -1027,6 +1035,9 @@ impl MStepProblem<'_> {
             .into());
         }
         let f = -(value + lp) / self.n;
+        if !with_gradient {
+            return Ok((f, Vec::new()));
+        }
         let mut g = vec![0.0; self.map.n_free];
         for (i, slot) in self.map.slots.iter().enumerate() {
             if let Slot::Free(j) = *slot {
@@ -1189,20 +1200,24 @@ impl LfmEmission {
             .any(|(a, b)| (a - b).abs() > 1e-12 * b.abs());
         let f0 = if moved {
             let n = exact.len();
-            // (a start that cannot be evaluated exactly is compared at the moved start)
+            // (a start whose value cannot be evaluated exactly, e.g. a K_yy that does not
+            // factor, is compared at the moved start)
             problem
-                .objective_of(&Decoded {
-                    theta: exact,
-                    chain: vec![0.0; n],
-                })
+                .objective_of(
+                    &Decoded {
+                        theta: exact,
+                        chain: vec![0.0; n],
+                    },
+                    false,
+                )
                 .or_else(|_| problem.eval(&x0))
         } else {
             problem.eval(&x0)
         };
         let f0 = match f0 {
             Ok((f, _)) => f,
-            // The current parameters cannot be evaluated here (e.g. a loaded model below the
-            // noise floor): nothing to compare against, keep them.
+            // The current parameters cannot be evaluated here, not even moved into the box:
+            // nothing to compare against, keep them.
             Err(_) => return Ok(MStep::Keep),
         };
         let warm = warm.filter(|_| self.m_step.warm_start);
@@ -1811,7 +1826,7 @@ mod tests {
         let pr = problem(&em, n, &scatter);
         let z0 = em.to_free(0, &em.states[0]);
         // the objective is −(L + ln p)/N with L from the statistics and ln p the emission's
-        let (f, g) = pr.eval(&z0).unwrap();
+        let (f, _) = pr.eval(&z0).unwrap();
         let st = &em.states[0];
         let (l, _) = stats_objective(
             &st.params,
@@ -1826,20 +1841,37 @@ mod tests {
         let want = -(l + em.log_prior()) / n;
         assert!((f - want).abs() <= 1e-12 * want.abs(), "{f} vs {want}");
         assert!(em.log_prior() < 0.0);
-        // central differences in every free coordinate
-        for j in 0..z0.len() {
-            let h = 1e-5 * z0[j].abs().max(1.0);
-            let at = |dz: f64| {
-                let mut z = z0.clone();
-                z[j] += dz;
-                pr.eval(&z).unwrap().0
-            };
-            let fd = (at(h) - at(-h)) / (2.0 * h);
-            assert!(
-                (fd - g[j]).abs() <= 1e-6 * g[j].abs().max(1e-3),
-                "coordinate {j}: {} vs {fd}",
-                g[j]
-            );
+        // central differences in every free coordinate, at the state and at a point in the
+        // soft edges of the box: the first spring 0.2 inside the prior's Nyquist bound
+        // (π/Δ)², Δ = 0.5, and the lengthscale 0.3 beyond its spacing bound 0.5 (log units)
+        let mut z_edge = z0.clone();
+        z_edge[0] = (std::f64::consts::PI / 0.5).powi(2).ln() - 0.2;
+        z_edge[7] = 0.5f64.ln() - 0.3;
+        let dec = pr.decode(&z_edge);
+        assert!(
+            dec.chain[0] < 0.99 * dec.theta[0],
+            "the spring is in its edge"
+        );
+        assert!(
+            dec.chain[8] < 0.5 * dec.theta[8],
+            "the lengthscale is in its edge"
+        );
+        for z_at in [z0.clone(), z_edge] {
+            let (_, g) = pr.eval(&z_at).unwrap();
+            for j in 0..z_at.len() {
+                let h = 1e-5 * z_at[j].abs().max(1.0);
+                let at = |dz: f64| {
+                    let mut z = z_at.clone();
+                    z[j] += dz;
+                    pr.eval(&z).unwrap().0
+                };
+                let fd = (at(h) - at(-h)) / (2.0 * h);
+                assert!(
+                    (fd - g[j]).abs() <= 1e-6 * g[j].abs().max(1e-3),
+                    "coordinate {j} at {z_at:?}: {} vs {fd}",
+                    g[j]
+                );
+            }
         }
     }
 
@@ -1981,10 +2013,13 @@ mod tests {
             let theta = natural(s);
             let k = theta.len();
             problem(em, n, &scatter)
-                .objective_of(&Decoded {
-                    theta,
-                    chain: vec![0.0; k],
-                })
+                .objective_of(
+                    &Decoded {
+                        theta,
+                        chain: vec![0.0; k],
+                    },
+                    false,
+                )
                 .unwrap()
                 .0
         };
