@@ -892,6 +892,35 @@ fn soft_box_inverse(u: f64, lo: f64, hi: f64, floor: f64) -> f64 {
 /// A cached evaluation: the point, the objective and its gradient.
 type Evaluated = (Vec<f64>, f64, Vec<f64>);
 
+/// The box (natural units) the M-step keeps each coordinate of a state in: the kernel's range
+/// `[PARAM_MIN, PARAM_MAX]`, narrowed by the coordinate's prior support, and for tied
+/// coordinates the intersection over the tie, so every member decodes to the same value (an
+/// empty intersection, priors that contradict each other, leaves each member its own box).
+/// Used for springs, dampers and lengthscales.
+fn coordinate_boxes(map: &StateMap, priors: &[Option<Prior>]) -> Vec<(f64, f64)> {
+    let own: Vec<(f64, f64)> = priors
+        .iter()
+        .map(|p| match p {
+            Some(p) if p.lower.is_some() || p.upper.is_some() => p.bounds(),
+            _ => (PARAM_MIN, PARAM_MAX),
+        })
+        .collect();
+    let mut group = vec![(0.0f64, f64::INFINITY); map.n_free];
+    for (i, slot) in map.slots.iter().enumerate() {
+        if let Slot::Free(j) = *slot {
+            group[j] = (group[j].0.max(own[i].0), group[j].1.min(own[i].1));
+        }
+    }
+    map.slots
+        .iter()
+        .enumerate()
+        .map(|(i, slot)| match *slot {
+            Slot::Free(j) if group[j].0 <= group[j].1 => group[j],
+            _ => own[i],
+        })
+        .collect()
+}
+
 /// The M-step problem of one state: minimise `−(L(θ) + ln p(θ))/N` over the state's free
 /// parameters `z` ([`StateMap`]), each the coordinate `x = (log B, log C, S, log l,
 /// log(σ² − floor))` of the parameters it stands for; fixed parameters keep their values.
@@ -906,6 +935,8 @@ struct MStepProblem<'a> {
     floor: f64,
     map: &'a StateMap,
     priors: &'a [Option<Prior>],
+    /// [`coordinate_boxes`] of the state.
+    boxes: Vec<(f64, f64)>,
     cache: Mutex<Option<Evaluated>>,
     best: Mutex<Option<(f64, Vec<f64>)>>,
 }
@@ -924,7 +955,6 @@ impl MStepProblem<'_> {
     fn decode(&self, z: &[f64]) -> Decoded {
         let (d, q) = (self.d, self.q);
         let np = 2 * d + d * q + q;
-        let (lo, hi) = (PARAM_MIN.ln(), PARAM_MAX.ln());
         let n = self.map.slots.len();
         let mut out = Decoded {
             theta: vec![0.0; n],
@@ -946,15 +976,9 @@ impl MStepProblem<'_> {
                 out.theta[i] = x;
                 out.chain[i] = 1.0;
             } else {
-                // the kernel's range, narrowed by the prior's support
-                let (lo, hi) = match &self.priors[i] {
-                    Some(p) if p.lower.is_some() || p.upper.is_some() => {
-                        let (a, b) = p.bounds();
-                        (a.ln(), b.ln())
-                    }
-                    _ => (lo, hi),
-                };
-                let (u, du) = soft_box(x, lo, hi);
+                // the kernel's range, narrowed by the prior's support (and the tie's)
+                let (lo, hi) = self.boxes[i];
+                let (u, du) = soft_box(x, lo.ln(), hi.ln());
                 out.theta[i] = u.exp();
                 out.chain[i] = out.theta[i] * du;
             }
@@ -1074,6 +1098,7 @@ impl LfmEmission {
         let np = 2 * d + d * q + q;
         let theta = natural(s);
         let map = &self.maps[k];
+        let boxes = coordinate_boxes(map, &self.coordinate_priors[k]);
         let mut sum = vec![0.0; map.n_free];
         let mut count = vec![0usize; map.n_free];
         for (i, slot) in map.slots.iter().enumerate() {
@@ -1084,10 +1109,7 @@ impl LfmEmission {
             } else if is_sensitivity(i, d, q) {
                 theta[i]
             } else {
-                let (lo, hi) = match &self.coordinate_priors[k][i] {
-                    Some(p) if p.lower.is_some() || p.upper.is_some() => p.bounds(),
-                    _ => (PARAM_MIN, PARAM_MAX),
-                };
+                let (lo, hi) = boxes[i];
                 soft_box_inverse(theta[i].ln(), lo.ln(), hi.ln(), START_DEPTH)
             };
             sum[j] += x;
@@ -1130,6 +1152,7 @@ impl LfmEmission {
         let per = np + d;
         for k in 0..self.states.len() {
             let mut theta = natural(&self.states[k]);
+            let boxes = coordinate_boxes(&self.maps[k], &self.coordinate_priors[k]);
             for (i, slot) in theta.iter_mut().enumerate() {
                 let j = k * per + i;
                 if keep[j] {
@@ -1140,12 +1163,9 @@ impl LfmEmission {
                 } else if is_sensitivity(i, d, q) {
                     x[j]
                 } else {
-                    // the M-step's box (`MStepProblem::decode`): the kernel's range, narrowed
-                    // by the prior's support
-                    let (lo, hi) = match &self.coordinate_priors[k][i] {
-                        Some(p) if p.lower.is_some() || p.upper.is_some() => p.bounds(),
-                        _ => (PARAM_MIN, PARAM_MAX),
-                    };
+                    // the M-step's box (`coordinate_boxes`): the kernel's range, narrowed by
+                    // the prior's support and the tie's
+                    let (lo, hi) = boxes[i];
                     x[j].exp().clamp(lo, hi)
                 };
             }
@@ -1181,6 +1201,7 @@ impl LfmEmission {
             floor: self.noise_floor,
             map: &self.maps[k],
             priors: &self.coordinate_priors[k],
+            boxes: coordinate_boxes(&self.maps[k], &self.coordinate_priors[k]),
             cache: Mutex::new(None),
             best: Mutex::new(None),
         };
@@ -1813,6 +1834,7 @@ mod tests {
             floor: em.noise_floor,
             map: &em.maps[0],
             priors: &em.coordinate_priors[0],
+            boxes: coordinate_boxes(&em.maps[0], &em.coordinate_priors[0]),
             cache: Mutex::new(None),
             best: Mutex::new(None),
         }
@@ -2031,6 +2053,50 @@ mod tests {
         assert!(new.params.spring()[1] > 2.0 * PARAM_MIN, "{:?}", new.params);
         let after = exact(&em, &new);
         assert!(after < before, "{after} vs {before}");
+    }
+
+    #[test]
+    fn tied_parameters_share_the_intersection_of_their_boxes() {
+        // the two lengthscales are tied (`setup`); a user prior raises the second one's
+        // lower bound to 0.9 (the first keeps the spacing, 0.5): both live in [0.9, 1e4]
+        let (em, n, scatter) = setup();
+        let mut priors = em.priors.clone();
+        priors.push(Prior {
+            parameter: "lengthscale[1]".parse().unwrap(),
+            family: PriorFamily::LogNormal,
+            location: 0.0,
+            scale: 1.0,
+            lower: Some(0.9),
+            upper: None,
+        });
+        let mut em = em.with_priors(priors).unwrap();
+        let boxes = coordinate_boxes(&em.maps[0], &em.coordinate_priors[0]);
+        let (jl0, jl1) = (2 * 2 + 2 * 2, 2 * 2 + 2 * 2 + 1);
+        assert_eq!(boxes[jl0], (0.9, PARAM_MAX));
+        assert_eq!(boxes[jl1], (0.9, PARAM_MAX));
+        // inside the edge both decode to one value, at or above 0.9
+        let pr = problem(&em, n, &scatter);
+        let mut z = em.to_free(0, &em.states[0]);
+        z[7] = 0.9f64.ln() + 0.1;
+        let dec = pr.decode(&z);
+        assert_eq!(dec.theta[jl0], dec.theta[jl1]);
+        let want = 0.9 * (0.5 * (-0.8f64).exp()).exp();
+        assert!(
+            (dec.theta[jl0] - want).abs() < 1e-12 * want,
+            "{}",
+            dec.theta[jl0]
+        );
+        // and an M-step's result is installed as it was evaluated (no projection moves it)
+        let stats = LfmStats {
+            weights: vec![n],
+            scatter: vec![scatter.clone()],
+            start: vec![(0.0, vec![0.0; 2], vec![0.0; 2])],
+        };
+        if let MStep::Update(new) = em.m_step_state(0, &stats).unwrap() {
+            em.set_state(0, new.clone()).unwrap();
+            assert_eq!(new, em.states[0]);
+            assert!(new.params.lengthscale().iter().all(|&l| l >= 0.9));
+        }
     }
 
     #[test]
