@@ -266,6 +266,11 @@ pub struct LfmEmission {
     /// The inverse-gamma prior `IG(1, β_d)` on the start variances (`β_d` per output, model
     /// units), or `None`: maximum likelihood with the variances kept above the noise floor.
     start_prior: Option<Vec<f64>>,
+    /// Per output, the unit in which the M-step moves the sensitivities (it optimises
+    /// `S / u`): [`sensitivity_units`] of the data for an initialised emission, 1 for one
+    /// built from states. Without it the optimiser's steps in the sensitivities would depend
+    /// on the data's units while every other coordinate is a logarithm.
+    sensitivity_unit: Vec<f64>,
 }
 
 /// Posterior-weighted sufficient statistics of every state: `N_k = Σ γ` and
@@ -390,6 +395,7 @@ impl LfmEmission {
             constraints: Constraints::default(),
             priors: Vec::new(),
             start_prior: None,
+            sensitivity_unit: vec![1.0; d],
         })
     }
 
@@ -549,6 +555,12 @@ impl LfmEmission {
     /// without one: for a model that replaces `other` in a fit, e.g. an extrapolated one.
     pub(crate) fn adopt_m_step_memory(&mut self, other: &mut Self) {
         std::mem::swap(&mut self.warm, &mut other.warm);
+    }
+
+    /// Moves sensitivities in `other`'s units from now on (see
+    /// [`LfmEmission::sensitivity_unit`]): for states that come from `other`'s fit.
+    pub(crate) fn adopt_sensitivity_units(&mut self, other: &Self) {
+        self.sensitivity_unit.clone_from(&other.sensitivity_unit);
     }
 
     /// The same emission with another first-point mode.
@@ -937,6 +949,9 @@ struct MStepProblem<'a> {
     priors: &'a [Option<Prior>],
     /// [`coordinate_boxes`] of the state.
     boxes: Vec<(f64, f64)>,
+    /// Per free parameter, its unit ([`LfmEmission::free_units`]): a free sensitivity is
+    /// `z · unit`.
+    units: Vec<f64>,
     cache: Mutex<Option<Evaluated>>,
     best: Mutex<Option<(f64, Vec<f64>)>>,
 }
@@ -961,20 +976,20 @@ impl MStepProblem<'_> {
             chain: vec![0.0; n],
         };
         for (i, slot) in self.map.slots.iter().enumerate() {
-            let x = match *slot {
+            let (x, unit) = match *slot {
                 Slot::Fixed(v) => {
                     out.theta[i] = v;
                     continue;
                 }
-                Slot::Free(j) => z[j],
+                Slot::Free(j) => (z[j], self.units[j]),
             };
             if i >= np {
                 let e = x.exp();
                 out.theta[i] = self.floor + e;
                 out.chain[i] = e;
             } else if is_sensitivity(i, d, q) {
-                out.theta[i] = x;
-                out.chain[i] = 1.0;
+                out.theta[i] = x * unit;
+                out.chain[i] = unit;
             } else {
                 // the kernel's range, narrowed by the prior's support (and the tie's)
                 let (lo, hi) = self.boxes[i];
@@ -1099,6 +1114,7 @@ impl LfmEmission {
         let theta = natural(s);
         let map = &self.maps[k];
         let boxes = coordinate_boxes(map, &self.coordinate_priors[k]);
+        let units = self.free_units(k);
         let mut sum = vec![0.0; map.n_free];
         let mut count = vec![0usize; map.n_free];
         for (i, slot) in map.slots.iter().enumerate() {
@@ -1107,7 +1123,7 @@ impl LfmEmission {
                 // noise above the floor; a state below it (a loaded model) starts just above it
                 (theta[i] - self.noise_floor).max(1e-300).ln()
             } else if is_sensitivity(i, d, q) {
-                theta[i]
+                theta[i] / units[j]
             } else {
                 let (lo, hi) = boxes[i];
                 soft_box_inverse(theta[i].ln(), lo.ln(), hi.ln(), START_DEPTH)
@@ -1118,14 +1134,42 @@ impl LfmEmission {
         sum.iter().zip(&count).map(|(s, &c)| s / c as f64).collect()
     }
 
+    /// Per free parameter of state `k`, the unit of its M-step coordinate: for a (tied group
+    /// of) sensitivities the geometric mean of their outputs' [`LfmEmission::sensitivity_unit`],
+    /// else 1.
+    fn free_units(&self, k: usize) -> Vec<f64> {
+        let (d, q) = (self.n_outputs(), self.n_forces());
+        let map = &self.maps[k];
+        let mut log_sum = vec![0.0; map.n_free];
+        let mut count = vec![0usize; map.n_free];
+        for (i, slot) in map.slots.iter().enumerate() {
+            if let Slot::Free(j) = *slot
+                && is_sensitivity(i, d, q)
+            {
+                log_sum[j] += self.sensitivity_unit[(i - 2 * d) / q].ln();
+                count[j] += 1;
+            }
+        }
+        log_sum
+            .iter()
+            .zip(&count)
+            .map(|(l, &c)| if c == 0 { 1.0 } else { (l / c as f64).exp() })
+            .collect()
+    }
+
     /// Every state's parameters as unconstrained coordinates, appended to `out` (for the
     /// extrapolation of accelerated EM, `crate::semi`): logarithms of springs, dampers,
-    /// lengthscales and noise variances, sensitivities as they are.
+    /// lengthscales and noise variances, sensitivities in their units (`S / u`, see
+    /// [`LfmEmission::sensitivity_unit`]).
     pub(crate) fn push_coords(&self, out: &mut Vec<f64>) {
         let (d, q) = (self.n_outputs(), self.n_forces());
         for s in &self.states {
             for (i, &v) in natural(s).iter().enumerate() {
-                out.push(if is_sensitivity(i, d, q) { v } else { v.ln() });
+                out.push(if is_sensitivity(i, d, q) {
+                    v / self.sensitivity_unit[(i - 2 * d) / q]
+                } else {
+                    v.ln()
+                });
             }
         }
     }
@@ -1161,7 +1205,7 @@ impl LfmEmission {
                 *slot = if i >= np {
                     x[j].exp().max(self.noise_floor).max(f64::MIN_POSITIVE)
                 } else if is_sensitivity(i, d, q) {
-                    x[j]
+                    x[j] * self.sensitivity_unit[(i - 2 * d) / q]
                 } else {
                     // the M-step's box (`coordinate_boxes`): the kernel's range, narrowed by
                     // the prior's support and the tie's
@@ -1202,6 +1246,7 @@ impl LfmEmission {
             map: &self.maps[k],
             priors: &self.coordinate_priors[k],
             boxes: coordinate_boxes(&self.maps[k], &self.coordinate_priors[k]),
+            units: self.free_units(k),
             cache: Mutex::new(None),
             best: Mutex::new(None),
         };
@@ -1362,6 +1407,47 @@ fn random_state<R: Rng + ?Sized>(
     Ok(LfmState::new(params, noise))
 }
 
+/// The M-step's unit of a sensitivity is this multiple of [`sensitivity_units`]' reference
+/// size. Measured on the mocap-sized stand-in and the walking trials (BENCHMARKS.md, *The
+/// sensitivities' units*): 1 reaches the stand-in's generating model but lets the walking fits
+/// drift along the over-damped ridge (dampers and sensitivities growing together; seeds agree
+/// less), 4 loses on the stand-in; 2 does well on both.
+const SENSITIVITY_UNIT_FACTOR: f64 = 2.0;
+
+/// Per output, the unit in which the M-step moves its sensitivities, for data whose residuals
+/// have per-output end variance `end_var` on sample locations `chi` spanning `T`:
+/// [`SENSITIVITY_UNIT_FACTOR`] times the sensitivity (the same for each of the `q` forces)
+/// under which an output with the default priors' central dynamics (spring `(2π/T)²`, damper
+/// just above critical, lengthscales `T/2`; see [`default_priors`]) has that variance at the
+/// last sample. It follows the data's units (twice the data, twice the unit) and their time
+/// scale.
+///
+/// # Errors
+/// Bad sample locations (validated by the emission before this is called).
+pub(crate) fn sensitivity_units(
+    chi: &[f64],
+    q: usize,
+    end_var: &[f64],
+    floor: f64,
+) -> Result<Vec<f64>, LfmError> {
+    let d = end_var.len();
+    let span = chi[chi.len() - 1] - chi[0];
+    let omega = 2.0 * std::f64::consts::PI / span;
+    // just off critical damping (C² = 4B), where the kernel takes its slower path
+    let (b0, c0, l0) = (omega * omega, 2.1 * omega, 0.5 * span);
+    let rq = 1.0 / (q as f64).sqrt();
+    let p = LfmParams::from_flat(vec![b0; d], vec![c0; d], vec![rq; d * q], vec![l0; q])?;
+    let layout = Layout::grid(d, chi)?;
+    let k = crate::kernel::KernelEval::new(&p, &layout, false)?.matrix();
+    let s = chi.len();
+    Ok((0..d)
+        .map(|o| {
+            let prior = k[((s - 1) * d + o, (s - 1) * d + o)].max(f64::MIN_POSITIVE);
+            SENSITIVITY_UNIT_FACTOR * rq * (end_var[o].max(floor) / prior).sqrt()
+        })
+        .collect())
+}
+
 /// Scale (standard deviation of `ln x`) of the default log-normal priors.
 pub const DEFAULT_PRIOR_LOG_SCALE: f64 = 2.0;
 /// The default noise prior is centred on this share of each output's variance at the segment
@@ -1508,6 +1594,7 @@ impl LearnEmission for LfmEmission {
             .with_m_step(options.m_step)
             .with_priors(priors)?;
         em.noise_floor = floor;
+        em.sensitivity_unit = sensitivity_units(&em.chi, q, &end_var, floor)?;
         if learn_start && options.priors != PriorChoice::None {
             em.start_prior = Some(frames.1.iter().map(|&v| v.max(floor)).collect());
         }
@@ -1835,6 +1922,7 @@ mod tests {
             map: &em.maps[0],
             priors: &em.coordinate_priors[0],
             boxes: coordinate_boxes(&em.maps[0], &em.coordinate_priors[0]),
+            units: em.free_units(0),
             cache: Mutex::new(None),
             best: Mutex::new(None),
         }

@@ -786,6 +786,7 @@ impl Run {
             for s in 0..k {
                 emission.set_state(s, start.states()[s].clone())?;
             }
+            emission.adopt_sensitivity_units(&start);
         }
         let model = SemiLfm {
             initial: vec![1.0 / k as f64; k],

@@ -378,6 +378,57 @@ fn log_likelihoods_are_in_the_users_units() {
 }
 
 #[test]
+fn a_fit_in_other_units_is_the_same_fit() {
+    // Without input scaling the fit sees c·Y in the data's own units. The model is equivariant
+    // (sensitivities × c, noise × c², the priors, floor and starting points alike) and so must
+    // be the search: every coordinate the M-step moves is a logarithm or a sensitivity in a
+    // unit of the data, so the fits agree up to rounding (c not a power of two). Rounding is
+    // all, but the line search amplifies it from one M-step to the next (a flipped acceptance
+    // test), so the check covers one EM iteration from random states; with the sensitivities
+    // optimised as they are, that first M-step already differs by hundreds of nats.
+    let truth = generating_model();
+    let (ys, _) = sample_set(&truth, 2, 7, 23);
+    let c = 37.3;
+    let scaled: Vec<Trajectory> = ys.iter().map(|y| y.scaled(c)).collect();
+    let opts = FitOptions::new()
+        .n_init(1)
+        .max_iter(1)
+        .seed(4)
+        .init(lfm_kernel::InitStrategy::Random)
+        .scale(Scale::None);
+    let (m0, r0) = HmmLfm::fit(&ys, &opts, |_| {}).unwrap();
+    let (m1, r1) = HmmLfm::fit(&scaled, &opts, |_| {}).unwrap();
+    let shift = -(r0.n_values as f64) * c.ln();
+    let near = |a: f64, b: f64, what: &str| {
+        assert!((a - b).abs() <= 1e-6 * b.abs(), "{what}: {a} vs {b}");
+    };
+    assert_eq!(r0.history.len(), r1.history.len());
+    for (a, b) in r1.history.iter().zip(&r0.history) {
+        near(*a, b + shift, "history");
+    }
+    for (y0, y1) in ys.iter().zip(&scaled) {
+        assert_eq!(
+            m0.segment(y0).unwrap().states,
+            m1.segment(y1).unwrap().states
+        );
+    }
+    for (s0, s1) in m0.emission().states().iter().zip(m1.emission().states()) {
+        for o in 0..s0.params.n_outputs() {
+            let (a, b) = (s1.params.spring()[o], s0.params.spring()[o]);
+            assert!((a - b).abs() <= 1e-5 * b, "spring: {a} vs {b}");
+            for f in 0..s0.params.n_forces() {
+                let (a, b) = (s1.params.sensitivity(o, f), s0.params.sensitivity(o, f));
+                assert!(
+                    (a - c * b).abs() <= 1e-5 * (c * b).abs(),
+                    "sensitivity: {a} vs {}",
+                    c * b
+                );
+            }
+        }
+    }
+}
+
+#[test]
 fn options_are_checked_once_with_their_names_and_ranges() {
     use lfm_kernel::{FitOption, LfmError};
     let cases: Vec<(FitOptions, FitOption, &str)> = vec![

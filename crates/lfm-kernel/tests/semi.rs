@@ -315,9 +315,10 @@ fn em_recovers_a_variable_duration_model_from_scratch() {
         perm
     );
     // Each restart starts from a fixed-length fit on 10-frame segments (`FixedStart`). Seeds
-    // 0-7 of this set: 97.8-98.0 % of frames, median boundary error 0, short and medium
-    // durations within 1 of the truth; the long state's mean 33.0-33.1 at seven seeds, 30.7
-    // at seed 0 (an earlier random stream: 26.9 and 27.8 at two seeds). From the clusters
+    // 1-7 of this set: 98.0-99.1 % of frames, median boundary error 0, every mean duration
+    // within 2 of the truth (the long state's 33.0-33.1); seed 0: 94.1 %, a long state of
+    // mean 25.6 (with the sensitivities optimised as they are, before 2026-12-22: 97.8-98.0 %
+    // at seeds 0-7; in the long grid's units instead of the fixed start's, 4 of 8 below 95 %). From the clusters
     // of 10-frame segments alone (`fixed_start: None`), seeds 0-3 gave 82.7-94.6 %.
     assert!(acc >= 0.95, "{acc}");
     assert!(median <= 1, "{median}");
