@@ -69,7 +69,9 @@ def test_a_variable_length_fit_segments_with_boundaries(fitted, tmp_path):
     assert np.array_equal(p["segment_states"], seg["states"])
     assert p["mean"].shape == (ends[-1] + 1, test[0].shape[1])
     f = ends[-1] + 1
-    assert np.all(np.abs(p["mean"] - test[0][:f]) <= 4 * p["sd"])
+    # (5 sd: of these ~800 values a correct model puts one beyond 4 sd one time in twenty; a
+    # prediction that ignored what it conditions on would miss by tens of sd)
+    assert np.all(np.abs(p["mean"] - test[0][:f]) <= 5 * p["sd"])
     assert np.array_equal(p["states"][starts], seg["states"])
     # missing values: NaN is missing, here as with fixed lengths
     holed = test[0].copy()
