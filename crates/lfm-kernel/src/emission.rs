@@ -236,6 +236,10 @@ pub struct LfmInit {
     pub priors: PriorChoice,
     /// Learn each state's start distribution (`docs/model.md`, *Learned start*).
     pub learn_start: bool,
+    /// Per output, the unit in which the M-step moves the sensitivities (`docs/model.md`,
+    /// *Optimiser*); `None` (the usual choice): computed from the data. Variable-length fits
+    /// give their fixed-length start the longest grid's units, so both stages work in one.
+    pub sensitivity_units: Option<Vec<f64>>,
 }
 
 /// The autoregressive LFM emission: each step is one segment of a trajectory; state `k` models
@@ -557,10 +561,10 @@ impl LfmEmission {
         std::mem::swap(&mut self.warm, &mut other.warm);
     }
 
-    /// Moves sensitivities in `other`'s units from now on (see
-    /// [`LfmEmission::sensitivity_unit`]): for states that come from `other`'s fit.
-    pub(crate) fn adopt_sensitivity_units(&mut self, other: &Self) {
-        self.sensitivity_unit.clone_from(&other.sensitivity_unit);
+    /// Per output, the unit in which the M-step moves the sensitivities (see
+    /// [`LfmInit::sensitivity_units`]).
+    pub fn sensitivity_units(&self) -> &[f64] {
+        &self.sensitivity_unit
     }
 
     /// The same emission with another first-point mode.
@@ -1594,7 +1598,18 @@ impl LearnEmission for LfmEmission {
             .with_m_step(options.m_step)
             .with_priors(priors)?;
         em.noise_floor = floor;
-        em.sensitivity_unit = sensitivity_units(&em.chi, q, &end_var, floor)?;
+        em.sensitivity_unit = match &options.sensitivity_units {
+            Some(u) if u.len() == d && u.iter().all(|v| v.is_finite() && *v > 0.0) => u.clone(),
+            Some(u) => {
+                return Err(KernelError::ShapeMismatch {
+                    name: "sensitivity_units (positive, one per output)",
+                    expected: d,
+                    found: u.len(),
+                }
+                .into());
+            }
+            None => sensitivity_units(&em.chi, q, &end_var, floor)?,
+        };
         if learn_start && options.priors != PriorChoice::None {
             em.start_prior = Some(frames.1.iter().map(|&v| v.max(floor)).collect());
         }

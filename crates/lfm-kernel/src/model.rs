@@ -392,6 +392,7 @@ impl HmmLfm {
             constraints: options.constraints.to_model_units(input_scale),
             priors: options.priors.clone(),
             learn_start: options.learn_start,
+            sensitivity_units: None,
         };
         if let Some(max) = options.get_max_segment_len() {
             return Self::fit_variable(

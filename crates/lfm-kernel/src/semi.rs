@@ -740,9 +740,11 @@ impl Run {
         // segments of different states): a fixed-length fit on them, or their clusters;
         // priors and constraints stay the longest grid's
         let mut stopped = false;
+        let mut start_warnings = Vec::new();
         if options.min < options.max {
             let mut short = options.init.clone();
             short.sample_locations.truncate(options.min);
+            short.sensitivity_units = Some(emission.sensitivity_units().to_vec());
             let start = match options.fixed_start {
                 Some(fs) => {
                     let fitter = hmm::BaumWelchParams::new()
@@ -784,9 +786,22 @@ impl Run {
                 }
             };
             for s in 0..k {
-                emission.set_state(s, start.states()[s].clone())?;
+                // A state fitted on the shortest segments may not give a covariance that
+                // factors over the longest (its variance grown by orders of magnitude over the
+                // noise floor along the window): it keeps its random start instead.
+                if let Err(e) = emission.set_state(s, start.states()[s].clone()) {
+                    start_warnings.push(hmm::FitWarning::MStepSolverFailed {
+                        iteration: 0,
+                        state: s,
+                        moved: false,
+                        reason: format!(
+                            "its fixed-length start on {}-frame segments does not give a valid \
+                             covariance over {} frames ({e}); it starts from random parameters",
+                            options.min, options.max
+                        ),
+                    });
+                }
             }
-            emission.adopt_sensitivity_units(&start);
         }
         let model = SemiLfm {
             initial: vec![1.0 / k as f64; k],
@@ -803,7 +818,7 @@ impl Run {
             stopped,
             screened: false,
             iterations: 0,
-            warnings: Vec::new(),
+            warnings: start_warnings,
             state_weights: Vec::new(),
             anchors: Vec::new(),
             bound: hmm::accel::StepBound::new(),

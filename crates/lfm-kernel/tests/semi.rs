@@ -212,6 +212,7 @@ fn fit_options(truth: &SemiLfm, n_init: usize, max_iter: usize, seed: u64) -> Se
             constraints: Default::default(),
             priors: PriorChoice::Default,
             learn_start: false,
+            sensitivity_units: None,
         },
         n_init,
         max_iter,
@@ -314,11 +315,12 @@ fn em_recovers_a_variable_duration_model_from_scratch() {
         centres,
         perm
     );
-    // Each restart starts from a fixed-length fit on 10-frame segments (`FixedStart`). Seeds
-    // 1-7 of this set: 98.0-99.1 % of frames, median boundary error 0, every mean duration
-    // within 2 of the truth (the long state's 33.0-33.1); seed 0: 94.1 %, a long state of
-    // mean 25.6 (with the sensitivities optimised as they are, before 2026-12-22: 97.8-98.0 %
-    // at seeds 0-7; in the long grid's units instead of the fixed start's, 4 of 8 below 95 %). From the clusters
+    // Each restart starts from a fixed-length fit on 10-frame segments (`FixedStart`), in the
+    // longest grid's sensitivity units. Seeds 0-7 of this set: 97.1-99.1 % of frames, median
+    // boundary error 0, the short and medium durations within 1 of the truth at six seeds
+    // (two confuse medium and long: 21.8 and 33.0); before the sensitivities' units
+    // (2026-12-22) 97.8-98.0 %. With the fixed start in its own (10-frame) units, 4 of 8 seeds
+    // fell below 95 %. From the clusters
     // of 10-frame segments alone (`fixed_start: None`), seeds 0-3 gave 82.7-94.6 %.
     assert!(acc >= 0.95, "{acc}");
     assert!(median <= 1, "{median}");
