@@ -621,3 +621,51 @@ fn hmm_lfm_fits_segments_scores_and_saves_variable_lengths() {
         lfm_kernel::io::model_json(&b)
     );
 }
+
+/// `LfmInit::sensitivity_units` (what a variable-length fit hands its fixed-length start): given
+/// units are the emission's, computed ones follow the data's units, and units that do not fit
+/// the data are an error naming the field.
+#[test]
+fn sensitivity_units_are_given_or_follow_the_data() {
+    use hmm::LearnEmission;
+    use rand::SeedableRng;
+    let truth = generating_model();
+    let (ys, _) = common::thesis::sample_set(&truth, 2, 6, 5);
+    let scaled: Vec<Trajectory> = ys.iter().map(|y| y.scaled(8.0)).collect();
+    let init = |units: Option<Vec<f64>>| LfmInit {
+        n_forces: 1,
+        sample_locations: truth.emission().sample_locations().to_vec(),
+        first_point: FirstPoint::Condition,
+        strategy: InitStrategy::Random,
+        m_step: MStepOptions::default(),
+        constraints: Default::default(),
+        priors: PriorChoice::Default,
+        learn_start: false,
+        sensitivity_units: units,
+    };
+    let build = |data: &[Trajectory], units: Option<Vec<f64>>| {
+        let refs: Vec<&Trajectory> = data.iter().collect();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        LfmEmission::initialize(&init(units), &refs, 3, &mut rng)
+    };
+    let own = build(&ys, None).unwrap();
+    let eight = build(&scaled, None).unwrap();
+    for (a, b) in own
+        .sensitivity_units()
+        .iter()
+        .zip(eight.sensitivity_units())
+    {
+        assert!(*a > 0.0 && (b - 8.0 * a).abs() <= 1e-12 * b, "{a} vs {b}");
+    }
+    let given = vec![0.5, 1.0, 2.0, 4.0];
+    let em = build(&ys, Some(given.clone())).unwrap();
+    assert_eq!(em.sensitivity_units(), given.as_slice());
+    for bad in [
+        vec![1.0; 3],
+        vec![1.0, 1.0, 0.0, 1.0],
+        vec![1.0, f64::NAN, 1.0, 1.0],
+    ] {
+        let e = build(&ys, Some(bad)).unwrap_err().to_string();
+        assert!(e.contains("sensitivity_units"), "{e}");
+    }
+}
