@@ -145,8 +145,11 @@ def test_an_exception_replaces_the_previous_model_by_the_stopped_one(thesis_mode
 
 @pytest.mark.skipif(sys.platform == "win32", reason="needs POSIX signals")
 def test_ctrl_c_interrupts_a_fit():
+    # (the child restores Python's Ctrl-C handler: started in the background by a shell
+    # without job control, it would inherit SIGINT ignored and the test could not interrupt it)
     code = r"""
-import json, sys, time, hmmlfm
+import json, signal, sys, time, hmmlfm
+signal.signal(signal.SIGINT, signal.default_int_handler)
 sys.path.insert(0, sys.argv[1])
 from conftest import thesis_model_dict, sample_set
 truth = hmmlfm.HmmLfm.from_json(json.dumps(thesis_model_dict()))
