@@ -1437,7 +1437,7 @@ pub(crate) fn sensitivity_units(
     let d = end_var.len();
     let span = chi[chi.len() - 1] - chi[0];
     let omega = 2.0 * std::f64::consts::PI / span;
-    // just off critical damping (C² = 4B), where the kernel takes its slower path
+    // 2.1ω rather than the critical 2ω (C² = 4B), where the kernel takes its slower path
     let (b0, c0, l0) = (omega * omega, 2.1 * omega, 0.5 * span);
     let rq = 1.0 / (q as f64).sqrt();
     let p = LfmParams::from_flat(vec![b0; d], vec![c0; d], vec![rq; d * q], vec![l0; q])?;
