@@ -1369,6 +1369,32 @@ fn residual_scale(seqs: &[&Trajectory], s: usize, d: usize) -> (Vec<f64>, f64) {
     )
 }
 
+/// Per output, `√(end_var / k)` with `k` the prior variance at the last sample of `chi` under
+/// the given dynamics and every sensitivity `1/√q`: the factor that scales those
+/// sensitivities to the data's variance there.
+fn end_scales(
+    chi: &[f64],
+    q: usize,
+    spring: &[f64],
+    damper: &[f64],
+    lengthscale: &[f64],
+    end_var: &[f64],
+    floor: f64,
+) -> Result<Vec<f64>, LfmError> {
+    let d = spring.len();
+    let unit = vec![1.0 / (q as f64).sqrt(); d * q];
+    let p = LfmParams::from_flat(spring.to_vec(), damper.to_vec(), unit, lengthscale.to_vec())?;
+    let layout = Layout::grid(d, chi)?;
+    let k = crate::kernel::KernelEval::new(&p, &layout, false)?.matrix();
+    let s = chi.len();
+    Ok((0..d)
+        .map(|o| {
+            let prior = k[((s - 1) * d + o, (s - 1) * d + o)].max(f64::MIN_POSITIVE);
+            (end_var[o].max(floor) / prior).sqrt()
+        })
+        .collect())
+}
+
 fn log_uniform<R: Rng + ?Sized>(rng: &mut R, lo: f64, hi: f64) -> f64 {
     (lo.ln() + rng.random::<f64>() * (hi.ln() - lo.ln())).exp()
 }
@@ -1386,16 +1412,10 @@ fn random_state<R: Rng + ?Sized>(
     let spring: Vec<f64> = (0..d).map(|_| log_uniform(rng, 0.5, 15.0)).collect();
     let damper: Vec<f64> = (0..d).map(|_| log_uniform(rng, 0.5, 10.0)).collect();
     let lengthscale: Vec<f64> = (0..q).map(|_| span * log_uniform(rng, 0.2, 1.0)).collect();
-    let unit: Vec<f64> = (0..d * q).map(|_| 1.0 / (q as f64).sqrt()).collect();
-    let p1 = LfmParams::from_flat(spring.clone(), damper.clone(), unit, lengthscale.clone())?;
     // scale the sensitivities so that the prior variance at the last sample matches the data
-    let layout = Layout::grid(d, chi)?;
-    let k = crate::kernel::KernelEval::new(&p1, &layout, false)?.matrix();
-    let s = chi.len();
+    let scales = end_scales(chi, q, &spring, &damper, &lengthscale, end_var, floor)?;
     let mut sens = Vec::with_capacity(d * q);
-    for o in 0..d {
-        let prior = k[((s - 1) * d + o, (s - 1) * d + o)].max(f64::MIN_POSITIVE);
-        let scale = (end_var[o].max(floor) / prior).sqrt();
+    for &scale in &scales {
         for _ in 0..q {
             let sign = if rng.random::<bool>() { 1.0 } else { -1.0 };
             sens.push(sign * scale * (0.5 + rng.random::<f64>()) / (q as f64).sqrt());
@@ -1440,15 +1460,18 @@ pub(crate) fn sensitivity_units(
     // 2.1ω rather than the critical 2ω (C² = 4B), where the kernel takes its slower path
     let (b0, c0, l0) = (omega * omega, 2.1 * omega, 0.5 * span);
     let rq = 1.0 / (q as f64).sqrt();
-    let p = LfmParams::from_flat(vec![b0; d], vec![c0; d], vec![rq; d * q], vec![l0; q])?;
-    let layout = Layout::grid(d, chi)?;
-    let k = crate::kernel::KernelEval::new(&p, &layout, false)?.matrix();
-    let s = chi.len();
-    Ok((0..d)
-        .map(|o| {
-            let prior = k[((s - 1) * d + o, (s - 1) * d + o)].max(f64::MIN_POSITIVE);
-            SENSITIVITY_UNIT_FACTOR * rq * (end_var[o].max(floor) / prior).sqrt()
-        })
+    let scales = end_scales(
+        chi,
+        q,
+        &vec![b0; d],
+        &vec![c0; d],
+        &vec![l0; q],
+        end_var,
+        floor,
+    )?;
+    Ok(scales
+        .iter()
+        .map(|s| SENSITIVITY_UNIT_FACTOR * rq * s)
         .collect())
 }
 
@@ -1601,12 +1624,13 @@ impl LearnEmission for LfmEmission {
         em.sensitivity_unit = match &options.sensitivity_units {
             Some(u) if u.len() == d && u.iter().all(|v| v.is_finite() && *v > 0.0) => u.clone(),
             Some(u) => {
-                return Err(KernelError::ShapeMismatch {
-                    name: "sensitivity_units (positive, one per output)",
-                    expected: d,
-                    found: u.len(),
-                }
-                .into());
+                return Err(LfmError::spec(
+                    "option",
+                    (
+                        "sensitivity_units".into(),
+                        format!("expected {d} positive finite values (one per output), got {u:?}"),
+                    ),
+                ));
             }
             None => sensitivity_units(&em.chi, q, &end_var, floor)?,
         };

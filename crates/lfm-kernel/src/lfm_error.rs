@@ -43,11 +43,12 @@ pub enum LfmError {
         /// What is wrong and what was expected.
         reason: String,
     },
-    /// A constraint or prior does not fit the model (an index out of range, a value out of
-    /// range, a tie across states, a state that does not satisfy it); `item` names it.
+    /// A constraint, prior or initialisation option does not fit the model (an index out of
+    /// range, a value out of range, a tie across states, a state that does not satisfy it);
+    /// `item` names it.
     #[error("invalid {what} {item}: {reason}")]
     InvalidSpec {
-        /// `constraint` or `prior`.
+        /// `constraint`, `prior` or `option`.
         what: &'static str,
         /// The constraint or prior (a parameter path, with `=value` for a fixed value).
         item: String,
