@@ -134,9 +134,9 @@ impl BaumWelchParams {
 
     /// Repairs of collapsed states: when EM converges with a state whose total responsibility
     /// `N_k` is below `repair_share · N / K` (`N` steps in all, `K` states; `1/K` of the steps
-    /// is an even share), that state is re-seeded and EM goes on — see [`BaumWelch`],
-    /// *Repairs*. In `[0, 1)`; `0` (the default)
-    /// turns repairs off.
+    /// is an even share), that state is re-seeded and EM goes on, the other collapsed states
+    /// re-seeded one per iteration after it — see [`BaumWelch`], *Repairs*. In `[0, 1)`;
+    /// `0` (the default) turns repairs off.
     #[must_use]
     pub fn repair_share(mut self, repair_share: f64) -> Self {
         self.repair_share = repair_share;
@@ -214,7 +214,11 @@ impl BaumWelchParams {
 /// # Repairs
 /// With [`BaumWelchParams::repair_share`] `> 0`, when EM has converged with a state that has
 /// collapsed (the one with the smallest `N_k` first), it re-seeds that state and goes on; a
-/// state that is small early in a fit is left to grow by itself:
+/// state that is small early in a fit is left to grow by itself. After a repair, the next
+/// state still collapsed (one not re-seeded in this chain) is re-seeded right after the
+/// following M-step, without waiting for EM to converge again, until none is left: a fit with
+/// many states can end its first convergence with several unused at once, and repairing them
+/// one convergence at a time cost most of its iterations. Each repair:
 ///
 /// 1. The *donor* is the largest other state (largest `N_k`; ties to the lower index).
 /// 2. The steps whose most probable state (largest `γ_n(k)`) is the donor are ranked by the
@@ -865,6 +869,9 @@ impl BaumWelch {
         let mut warnings = Vec::new();
         let mut repairs: Vec<Repair> = Vec::new();
         let mut pending_repair = None;
+        // states re-seeded in the current chain of repairs of collapsed states (see
+        // *Repairs*: after one, the next collapsed state is repaired at once)
+        let mut chain: Vec<usize> = Vec::new();
         let mut trial: Option<Snapshot<E>> = None;
         let mut rejected_splits = 0;
         let stop = observer(&Progress {
@@ -882,7 +889,11 @@ impl BaumWelch {
         let mut iteration = 0;
         while termination == Termination::MaxIterations && iteration < self.params.max_iter {
             iteration += 1;
+            let repaired_now = pending_repair.is_some();
             if let Some(state) = pending_repair.take() {
+                if trial.is_none() {
+                    chain.push(state);
+                }
                 let (repaired, repair) =
                     self.repair(model, seqs, &counts, state, iteration, objective)?;
                 model = repaired;
@@ -925,13 +936,24 @@ impl BaumWelch {
                 objective,
                 relative_improvement: Some(rel),
             });
+            let collapsed_repairs = repairs.iter().filter(|r| !r.split).count();
+            let chained = if repaired_now && !chain.is_empty() && trial.is_none() {
+                self.collapsed_except(&counts.n, &chain)
+                    .filter(|_| collapsed_repairs < self.params.max_repairs)
+            } else {
+                None
+            };
+            if chained.is_none() {
+                chain.clear();
+            }
             if stop {
                 termination = Termination::Stopped;
             } else if stuck {
                 termination = Termination::MStepFailed;
+            } else if chained.is_some() {
+                pending_repair = chained;
             } else if rel < self.params.tol || rel <= 0.0 {
                 // converged; with a collapsed state and repairs left, repair it and go on
-                let collapsed_repairs = repairs.iter().filter(|r| !r.split).count();
                 pending_repair = self
                     .collapsed(&counts.n)
                     .filter(|_| collapsed_repairs < self.params.max_repairs);
@@ -1008,13 +1030,18 @@ impl BaumWelch {
     /// The collapsed state with the smallest `N_k`, if any (see
     /// [`BaumWelchParams::repair_share`]).
     fn collapsed(&self, n: &[f64]) -> Option<usize> {
+        self.collapsed_except(n, &[])
+    }
+
+    /// [`Self::collapsed`] among the states not in `except`.
+    fn collapsed_except(&self, n: &[f64], except: &[usize]) -> Option<usize> {
         let share = self.params.repair_share;
         if share <= 0.0 || n.len() < 2 {
             return None;
         }
         let limit = share * n.iter().sum::<f64>() / n.len() as f64;
         (0..n.len())
-            .filter(|&k| n[k] < limit)
+            .filter(|&k| n[k] < limit && !except.contains(&k))
             .min_by(|&a, &b| n[a].total_cmp(&n[b]))
     }
 

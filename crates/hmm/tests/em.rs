@@ -621,6 +621,89 @@ fn a_collapsed_state_is_repaired_from_the_worst_explained_half_of_the_largest() 
     assert!(report.log_likelihood > plain.log_likelihood + 100.0);
 }
 
+/// Four clusters; the start covers the first two with one wide state, the last two with
+/// another, and puts two states far from everything: both collapse together.
+fn two_collapsed_start() -> (Hmm<GaussianEmission>, Vec<Vec<Vec<f64>>>) {
+    let one = |v: f64| RowMatrix::from_rows(&[vec![v]]).unwrap();
+    let stay = || {
+        let rows: Vec<Vec<f64>> = (0..4)
+            .map(|j| (0..4).map(|i| if i == j { 0.85 } else { 0.05 }).collect())
+            .collect();
+        RowMatrix::from_rows(&rows).unwrap()
+    };
+    let means = |m: [f64; 4]| RowMatrix::from_rows(&m.map(|v| vec![v])).unwrap();
+    let truth = Hmm::new(
+        vec![0.25; 4],
+        stay(),
+        GaussianEmission::new(
+            &means([0.0, 6.0, 12.0, 18.0]),
+            &[one(1.0), one(1.0), one(1.0), one(1.0)],
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let seqs = sample_sequences(&truth, &[500, 400], 11);
+    let start = Hmm::new(
+        vec![0.4, 0.4, 0.1, 0.1],
+        stay(),
+        GaussianEmission::new(
+            &means([3.0, 15.0, 1e6, 2e6]),
+            &[one(16.0), one(16.0), one(1.0), one(1.0)],
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    (start, seqs)
+}
+
+#[test]
+fn collapsed_states_are_repaired_one_iteration_after_another() {
+    let (start, seqs) = two_collapsed_start();
+    let fit = |share: f64, max_repairs: usize| {
+        BaumWelchParams::new()
+            .max_iter(300)
+            .repair_share(share)
+            .max_repairs(max_repairs)
+            .build()
+            .unwrap()
+            .fit(start.clone(), &seqs, |_| {})
+            .unwrap()
+    };
+    let (_, plain) = fit(0.0, 10);
+    let (model, report) = fit(0.25, 10);
+    assert_eq!(report.repairs.len(), 2, "{:?}", report.repairs);
+    let (r0, r1) = (&report.repairs[0], &report.repairs[1]);
+    // the first at convergence (the plain fit's path up to there), the second right after
+    // the next M-step, not at a second convergence
+    assert_eq!(
+        report.objective_history[..r0.iteration],
+        plain.objective_history[..r0.iteration]
+    );
+    assert_eq!(r1.iteration, r0.iteration + 1);
+    assert!(r0.moved && r1.moved && r0.state != r1.state);
+    assert!(r0.responsibility < 1e-6 && r1.responsibility < 1e-6);
+    let mut found: Vec<f64> = (0..4).map(|k| model.emission().mean(k)[0]).collect();
+    found.sort_by(f64::total_cmp);
+    for (m, want) in found.iter().zip([0.0, 6.0, 12.0, 18.0]) {
+        assert!((m - want).abs() < 0.3, "means {found:?}");
+    }
+    assert!(report.restarts[0].state_weights.iter().all(|&w| w > 100.0));
+    // with one repair allowed the chain stops there: one state stays unused
+    let (_, one_repair) = fit(0.25, 1);
+    assert_eq!(one_repair.repairs.len(), 1, "{:?}", one_repair.repairs);
+    assert_eq!(one_repair.repairs[0], *r0);
+    let unused = one_repair.restarts[0]
+        .state_weights
+        .iter()
+        .filter(|&&w| w < 1.0);
+    assert_eq!(
+        unused.count(),
+        1,
+        "{:?}",
+        one_repair.restarts[0].state_weights
+    );
+}
+
 #[test]
 fn repairs_stop_at_the_budget_and_bad_shares_are_refused() {
     let (start, seqs) = collapsed_start();
