@@ -1109,6 +1109,15 @@ impl Gradient for MStepProblem<'_> {
     }
 }
 
+/// Relative width of the uncertainty interval at which the M-step's Moré–Thuente line search
+/// stops: L-BFGS-B's value (`xtol = 0.1`). argmin's default, `1e-10`, let a line search near
+/// an optimum, where the objective is flat to rounding, take hundreds of evaluations.
+const LINE_SEARCH_WIDTH: f64 = 0.1;
+
+/// The M-step's L-BFGS stops when one iteration lowers the objective by less than this share
+/// of its starting value: L-BFGS-B's default (`factr = 1e7`, i.e. `1e7 ε`).
+const COST_TOLERANCE: f64 = 1e7 * f64::EPSILON;
+
 impl LfmEmission {
     /// The free parameters `z` of state `k` at `s` (each the mean of the coordinates it
     /// stands for; see [`MStepProblem`]).
@@ -1294,11 +1303,19 @@ impl LfmEmission {
         let remembered = warm.and_then(|w| w.lock().expect("warm-start lock").take());
         let solver = match remembered {
             Some(s) => s,
-            None => LBFGS::new(MoreThuenteLineSearch::new(), self.m_step.memory)
-                .with_tolerance_grad(1e-9)
-                .and_then(|s| s.with_tolerance_cost(1e-13))
-                .expect("valid L-BFGS tolerances"),
+            None => LBFGS::new(
+                MoreThuenteLineSearch::new()
+                    .with_width_tolerance(LINE_SEARCH_WIDTH)
+                    .expect("valid line-search width"),
+                self.m_step.memory,
+            )
+            .with_tolerance_grad(1e-9)
+            .expect("valid L-BFGS tolerances"),
         };
+        // relative to this M-step's starting value (also for a remembered solver)
+        let solver = solver
+            .with_tolerance_cost(COST_TOLERANCE * f0.abs().max(1.0))
+            .expect("valid L-BFGS tolerances");
         let max_iter = self.m_step.max_iter;
         // A failed run (e.g. a line search that leaves the valid region) is not an error of
         // the fit: the best point evaluated so far is still a valid candidate, and the failure
