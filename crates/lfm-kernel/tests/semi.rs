@@ -316,10 +316,11 @@ fn em_recovers_a_variable_duration_model_from_scratch() {
         perm
     );
     // Each restart starts from a fixed-length fit on 10-frame segments (`FixedStart`), in the
-    // longest grid's sensitivity units. Seeds 0-7 of this set: 97.1-99.1 % of frames, median
-    // boundary error 0, the short and medium durations within 1 of the truth at six seeds
-    // (two confuse medium and long: 21.8 and 33.0); before the sensitivities' units
-    // (2026-12-22) 97.8-98.0 %. With the fixed start in its own (10-frame) units, 4 of 8 seeds
+    // longest grid's sensitivity units. Seeds 0-7 of this set: 97.2-99.1 % of frames, median
+    // boundary error 0, the short and medium durations within 1 of the truth at seven seeds
+    // (15.0 and 25.6 for 14 and 25; the long ones 33.0 for 35; seed 5's medium 22.4; with
+    // the M-step's L-BFGS-B stopping rules and chained repairs, 2026-12-23); before, 97.1-99.1 %
+    // (six seeds within 1); before the sensitivities' units (2026-12-22) 97.8-98.0 %. With the fixed start in its own (10-frame) units, 4 of 8 seeds
     // fell below 95 %. From the clusters
     // of 10-frame segments alone (`fixed_start: None`), seeds 0-3 gave 82.7-94.6 %.
     assert!(acc >= 0.95, "{acc}");
