@@ -2,8 +2,6 @@
 
 use std::borrow::Borrow;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Mutex, PoisonError, mpsc};
-use std::time::Duration;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -506,9 +504,6 @@ pub struct FitReport {
 type StateUpdate<E> =
     Option<Result<MStep<<E as LearnEmission>::StateParams>, <E as crate::Emission>::Error>>;
 
-/// Where a parallel restart leaves its result (`None`: not started after a stop).
-type Slot<E> = Mutex<Option<Result<Run<E>, HmmError>>>;
-
 /// Expected counts of one E-step.
 struct Counts<S> {
     log_likelihood: f64,
@@ -658,7 +653,7 @@ impl BaumWelch {
             let batch = next..(next + n_init).min(max_init);
             next = batch.end;
             for slot in self.run_batch(options, n_states, &seqs, batch, &stop, &mut observer) {
-                match slot.into_inner().unwrap_or_else(PoisonError::into_inner) {
+                match slot {
                     Some(Ok(run)) => runs.push(run),
                     Some(Err(e)) => return Err(e),
                     // not started after a stop: the restarts before it are the fit
@@ -692,9 +687,9 @@ impl BaumWelch {
 
     /// Runs the restarts `batch` in parallel on the current thread pool, started in order,
     /// each deterministic given its stream; their progress comes to this thread, which alone
-    /// calls the observer (so a callback that must run on the caller's thread can). A stop
-    /// (`stop`) ends every restart at its next evaluation and keeps the ones not yet started
-    /// from starting.
+    /// calls the observer ([`crate::relay::run`]). A stop (`stop`, also set by a restart that
+    /// fails) ends every restart at its next evaluation and keeps the ones not yet started
+    /// from starting (`None`).
     fn run_batch<E, F, C>(
         &self,
         options: &E::InitOptions,
@@ -703,76 +698,25 @@ impl BaumWelch {
         batch: std::ops::Range<usize>,
         stop: &AtomicBool,
         observer: &mut F,
-    ) -> Vec<Slot<E>>
+    ) -> Vec<Option<Result<Run<E>, HmmError>>>
     where
         E: LearnEmission,
         F: FnMut(&Progress) -> C,
         C: FitControl,
     {
-        let results: Vec<Slot<E>> = batch.clone().map(|_| Mutex::new(None)).collect();
         let first = batch.start;
-        // From a thread outside the pool (the usual case) the caller only relays progress and
-        // every restart waits for the observer's answer, so a stop is immediate. From inside
-        // the pool (a worker that must also run restarts, which cannot wait for itself) the
-        // progress is relayed without waiting and a stop reaches the restarts a little later.
-        let wait_for_answer = rayon::current_thread_index().is_none();
-        let (tx, rx) = mpsc::channel::<(Progress, Option<mpsc::Sender<bool>>)>();
-        rayon::in_place_scope_fifo(|scope| {
-            for r in batch.clone() {
-                let (tx, results) = (tx.clone(), &results);
-                scope.spawn_fifo(move |_| {
-                    if stop.load(Ordering::Relaxed) {
-                        return;
-                    }
-                    let result = self.restart(options, n_states, seqs, r, &mut |p: &Progress| {
-                        if stop.load(Ordering::Relaxed) {
-                            return true;
-                        }
-                        if wait_for_answer {
-                            let (answer, get) = mpsc::channel();
-                            // a closed channel means the fit is over: stop
-                            tx.send((*p, Some(answer))).is_err() || get.recv().unwrap_or(true)
-                        } else {
-                            tx.send((*p, None)).is_err() || stop.load(Ordering::Relaxed)
-                        }
-                    });
-                    if result.is_err() {
-                        stop.store(true, Ordering::Relaxed);
-                    }
-                    *results[r - first]
-                        .lock()
-                        .unwrap_or_else(PoisonError::into_inner) = Some(result);
-                });
-            }
-            drop(tx);
-            // nothing reaches the observer after it asked to stop
-            let mut deliver = |(p, answer): (Progress, Option<mpsc::Sender<bool>>)| {
-                if !stop.load(Ordering::Relaxed) && observer(&p).stop() {
+        crate::relay::run(
+            batch.len(),
+            stop,
+            &mut |p: &Progress| observer(p).stop(),
+            |i, report| {
+                let result = self.restart(options, n_states, seqs, first + i, report);
+                if result.is_err() {
                     stop.store(true, Ordering::Relaxed);
                 }
-                if let Some(a) = answer {
-                    // the restart may have ended meanwhile; nothing to tell it then
-                    let _ = a.send(stop.load(Ordering::Relaxed));
-                }
-            };
-            loop {
-                match rx.try_recv() {
-                    Ok(m) => deliver(m),
-                    Err(mpsc::TryRecvError::Disconnected) => break,
-                    Err(mpsc::TryRecvError::Empty) => {
-                        // a worker of the pool helps with the restarts; another thread waits
-                        if !matches!(rayon::yield_now(), Some(rayon::Yield::Executed)) {
-                            match rx.recv_timeout(Duration::from_millis(20)) {
-                                Ok(m) => deliver(m),
-                                Err(mpsc::RecvTimeoutError::Disconnected) => break,
-                                Err(mpsc::RecvTimeoutError::Timeout) => {}
-                            }
-                        }
-                    }
-                }
-            }
-        });
-        results
+                result
+            },
+        )
     }
 
     /// Restart `r`: its initialisation (see [`BaumWelch::fit_from_data`]) and its run.

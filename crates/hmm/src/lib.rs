@@ -82,6 +82,7 @@ mod gaussian;
 pub mod inference;
 mod matrix;
 mod model;
+pub mod relay;
 pub mod semi;
 
 pub use compare::agreement;
