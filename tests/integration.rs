@@ -2442,8 +2442,9 @@ fn variable_length_segments_from_the_command_line() {
     }
 }
 
-/// Variable-length fits screen their restarts: after `--screen-iter` EM iterations only the
-/// best goes on, and the restart lines and the summary say which were screened out; with
+/// Variable-length fits screen their restarts: the best two at their first evaluation run
+/// `--screen-iter` EM iterations, then only the best goes on, and the restart lines and the
+/// summary say which were screened out; with
 /// `--screen-iter` at `--max-iter` every restart runs to the end.
 #[test]
 fn variable_length_restarts_are_screened() {
@@ -2478,11 +2479,18 @@ fn variable_length_restarts_are_screened() {
         .filter(|l| l.contains("hmmlfm: restart "))
         .collect();
     assert_eq!(lines.len(), 3, "{err}");
-    let screened = lines
-        .iter()
-        .filter(|l| l.contains(", 2 iterations, screened out (another restart went on)"))
-        .count();
-    assert_eq!(screened, 2, "{err}");
+    // the best two at their first evaluation ran the screening iterations, the third none
+    for n in [0, 2] {
+        let screened = lines
+            .iter()
+            .filter(|l| {
+                l.contains(&format!(
+                    ", {n} iterations, screened out (another restart went on)"
+                ))
+            })
+            .count();
+        assert_eq!(screened, 1, "{err}");
+    }
     let kept: Vec<&&str> = lines.iter().filter(|l| l.ends_with(", kept")).collect();
     assert_eq!(kept.len(), 1, "{err}");
     assert!(
@@ -2490,7 +2498,10 @@ fn variable_length_restarts_are_screened() {
         "{err}"
     );
     assert!(
-        err.contains("2 of the 3 restarts screened out after 2 iterations (--screen-iter)"),
+        err.contains(
+            "2 of the 3 restarts screened out, at their first evaluation or after 2 iterations \
+             (--screen-iter)"
+        ),
         "{err}"
     );
     let err = fit("6");

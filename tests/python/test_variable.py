@@ -13,7 +13,8 @@ from test_io import _cli_or_skip
 
 
 def test_variable_length_restarts_are_screened(fitted):
-    """With several restarts, each runs ``screen_iter`` EM iterations; only the best goes on."""
+    """With several restarts, the best two at their first evaluation run ``screen_iter`` EM
+    iterations; only the better of them goes on."""
     _, test = fitted
     kw = dict(segment_len=(6, 12), times=(0.1, 3.0), n_init=3, max_iter=4, tol=1e-12, seed=0)
     calls = []
@@ -26,6 +27,8 @@ def test_variable_length_restarts_are_screened(fitted):
     after_one = {c["restart"]: c["objective"] for c in calls
                  if c["stage"] == "em" and c["iteration"] == 1}
     assert max(after_one, key=after_one.get) == kept
+    assert len(after_one) == 2
+    assert sorted(x["iterations"] for x in r["restarts"]) == [0, 1, 4]
     full = hmmlfm.HmmLfm(3, screen_iter=4, **kw).fit(test).fit_report_
     assert [x["termination"] for x in full["restarts"]] == ["max-iter"] * 3
     assert full["restarts"][kept]["objective"] == r["restarts"][kept]["objective"]

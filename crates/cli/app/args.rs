@@ -635,10 +635,10 @@ pub struct TrainArgs {
     #[arg(long, value_name = "N", value_parser = whole, help_heading = "Fitting", allow_negative_numbers = true)]
     pub max_init: Option<usize>,
     /// Variable-length fits (--segment-len MIN:MAX) with several restarts: every restart runs
-    /// N EM iterations over segmentations after its fixed-length start, then only the one
-    /// with the highest objective goes on to convergence (the others end as `screened`);
-    /// N >= --max-iter runs every restart to the end (docs/model.md, *Screening of
-    /// restarts*), e.g. `--screen-iter 20`.
+    /// its fixed-length start and one evaluation over segmentations, the two with the highest
+    /// objectives there run N EM iterations, then only the better of them goes on to
+    /// convergence (the others end as `screened`); N >= --max-iter runs every restart to the
+    /// end (docs/model.md, *Screening of restarts*), e.g. `--screen-iter 20`.
     #[arg(long, value_name = "N", default_value_t = defaults::SCREEN_ITER, value_parser = whole, help_heading = "Fitting", allow_negative_numbers = true)]
     pub screen_iter: usize,
     /// Seed of every random choice, e.g. `--seed 7`.

@@ -346,7 +346,7 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
     let confirmation = match (report.best_reached, report.restarts.len()) {
         (_, 1) => String::new(),
         (_, n) if screened > 0 => format!(
-            "; {screened} of the {n} restarts screened out after {} (--screen-iter)",
+            "; {screened} of the {n} restarts screened out, at their first evaluation or after {} (--screen-iter)",
             plural(cfg.options.get_screen_iter(), "iteration")
         ),
         (1, n) => format!("; no other of the {n} restarts reached its objective"),

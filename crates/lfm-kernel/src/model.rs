@@ -541,6 +541,7 @@ impl HmmLfm {
             n_init: options.n_init,
             max_iter: options.max_iter,
             screen_iter: options.screen_iter,
+            screen_keep: crate::semi::SCREEN_KEEP,
             tol: options.tol,
             seed: options.seed,
             duration_pseudo_count: crate::semi::DURATION_PSEUDO_COUNT,

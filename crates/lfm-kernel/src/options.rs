@@ -55,8 +55,8 @@ pub mod defaults {
     pub const LEARN_START: bool = true;
     /// Variable-length fits extrapolate every second EM iteration (SQUAREM).
     pub const ACCELERATE: bool = true;
-    /// Variable-length fits run every restart this many EM iterations over segmentations,
-    /// then only the best goes on.
+    /// Variable-length fits run the best [`crate::semi::SCREEN_KEEP`] restarts at their first
+    /// evaluation this many EM iterations over segmentations, then only the best goes on.
     pub const SCREEN_ITER: usize = 3;
 }
 
@@ -383,7 +383,8 @@ impl FitOptions {
         /// [`defaults::ACCELERATE`]). Fixed-length fits do not use it.
         accelerate: bool;
         /// Screening of the restarts of variable-length fits: with more than one restart,
-        /// each runs this many EM iterations over segmentations after its fixed-length start,
+        /// each runs its fixed-length start and one evaluation over segmentations, the
+        /// [`SCREEN_KEEP`](crate::semi::SCREEN_KEEP) best there run this many EM iterations,
         /// and only the one with the highest objective then goes on to `max_iter`; the others
         /// end as [`Termination::Screened`](crate::Termination::Screened) (`docs/model.md`,
         /// *Screening of restarts*; default [`defaults::SCREEN_ITER`]). `max_iter` or more

@@ -32,11 +32,16 @@
 //! higher ([`SemiFitOptions::accelerate`]).
 //!
 //! **Screening.** EM over segmentations costs far more per iteration than the fixed-length
-//! start, so with several restarts each one runs only [`SemiFitOptions::screen_iter`] EM
-//! iterations after its start; the restart with the highest objective then goes on to
-//! convergence, resumed exactly where it paused (the same result as if it had not), and the
-//! others are reported as screened (the short-runs strategy of Biernacki, Celeux & Govaert
-//! 2003, *Choosing starting values for the EM algorithm*).
+//! start, so with several restarts the fit narrows them down in three rounds: every restart
+//! runs its start and one evaluation over segmentations (in parallel); the
+//! [`SemiFitOptions::screen_keep`] with the highest objectives there run
+//! [`SemiFitOptions::screen_iter`] EM iterations (in parallel); the one with the highest
+//! objective then goes on to convergence, resumed exactly where it paused (the same result as
+//! if it had not), and the others are reported as screened (the short-runs strategy of
+//! Biernacki, Celeux & Govaert 2003, *Choosing starting values for the EM algorithm*).
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Mutex, PoisonError};
 
 use faer::Mat;
 use faer::linalg::triangular_solve::solve_lower_triangular_in_place;
@@ -57,6 +62,10 @@ use crate::gp::LN_2PI;
 /// The pseudo-count added to every duration's expected count in the M-step: a weak
 /// Dirichlet prior that keeps durations never seen in a fit possible.
 pub const DURATION_PSEUDO_COUNT: f64 = 0.1;
+
+/// How many restarts of a screened variable-length fit run the screening iterations
+/// ([`SemiFitOptions::screen_keep`]; `docs/model.md`, *Screening of restarts*).
+pub const SCREEN_KEEP: usize = 2;
 
 /// Per-state segment durations: a categorical distribution on `min … max` frames.
 #[derive(Debug, Clone, PartialEq)]
@@ -192,6 +201,11 @@ pub struct SemiFitOptions {
     /// before only the one with the highest objective goes on to `max_iter` (module
     /// documentation, *Screening*); `max_iter` or more runs every restart to the end.
     pub screen_iter: usize,
+    /// With screening, how many restarts — those with the highest objectives at their first
+    /// evaluation over segmentations — run the [`Self::screen_iter`] iterations; the others
+    /// stop there (module documentation, *Screening*; [`SCREEN_KEEP`] in
+    /// [`crate::HmmLfm::fit`]).
+    pub screen_keep: usize,
     /// Relative tolerance on the log-likelihood.
     pub tol: f64,
     /// Seed.
@@ -533,47 +547,92 @@ impl SemiLfm {
         observer: &mut dyn FnMut(&SemiProgress) -> bool,
     ) -> Result<(Self, SemiFitReport), LfmError> {
         let n = options.n_init.max(1);
-        let screen = if n > 1 {
-            options.screen_iter.min(options.max_iter)
-        } else {
-            options.max_iter
-        };
-        let mut runs: Vec<Run> = Vec::with_capacity(n);
-        for restart in 0..n {
-            let mut run = Run::begin(trajectories, options, restart, observer)?;
-            run.advance(trajectories, options, screen, observer)?;
-            let stopped = run.stopped;
-            runs.push(run);
-            if stopped {
-                break;
+        let screening = n > 1 && options.screen_iter < options.max_iter;
+        // round one, every restart in parallel: its start and, when screening, its first
+        // evaluation over segmentations only; without screening, the whole fit
+        let first_limit = if screening { 0 } else { options.max_iter };
+        let halt = AtomicBool::new(false);
+        let slots = hmm::relay::run(n, &halt, observer, |restart, report| {
+            let run = Run::begin(trajectories, options, restart, report).and_then(|mut run| {
+                run.advance(trajectories, options, first_limit, report)?;
+                Ok(run)
+            });
+            if run.is_err() {
+                halt.store(true, Ordering::Relaxed);
             }
+            run
+        });
+        let mut runs: Vec<Run> = Vec::with_capacity(n);
+        // in restart order, up to the first that did not start because of a stop (as the
+        // engine's restarts)
+        for run in slots.into_iter().map_while(|s| s) {
+            runs.push(run?);
+        }
+        if runs.is_empty() {
+            // every restart was kept from starting by a stop: the first one's first
+            // evaluation is the result
+            let mut run = Run::begin(trajectories, options, 0, &mut |_| true)?;
+            run.advance(trajectories, options, 0, &mut |_| true)?;
+            runs.push(run);
         }
         let mut stopped = runs.iter().any(|r| r.stopped);
-        let best_of = |runs: &[Run]| {
-            let mut best = 0;
-            for (i, r) in runs.iter().enumerate() {
-                if r.last_objective() > runs[best].last_objective() {
-                    best = i;
+        // the restarts from the highest objective down, ties to the earliest
+        let ranked = |runs: &[Run]| {
+            let mut order: Vec<usize> = (0..runs.len()).collect();
+            order.sort_by(|&i, &j| {
+                runs[j]
+                    .last_objective()
+                    .total_cmp(&runs[i].last_objective())
+                    .then(i.cmp(&j))
+            });
+            order
+        };
+        let mut b = ranked(&runs)[0];
+        if screening && !stopped {
+            // round two, in parallel: the best `screen_keep` by their first evaluation run
+            // the screening iterations; the others are left where they are
+            let mut kept = ranked(&runs);
+            kept.truncate(options.screen_keep.max(1));
+            if kept.len() > 1 {
+                let screen = options.screen_iter.min(options.max_iter);
+                let cells: Vec<Mutex<&mut Run>> = runs
+                    .iter_mut()
+                    .enumerate()
+                    .filter(|(i, _)| kept.contains(i))
+                    .map(|(_, r)| Mutex::new(r))
+                    .collect();
+                let done = hmm::relay::run(cells.len(), &halt, observer, |i, report| {
+                    let mut run = cells[i].lock().unwrap_or_else(PoisonError::into_inner);
+                    let done = run.advance(trajectories, options, screen, report);
+                    if done.is_err() {
+                        halt.store(true, Ordering::Relaxed);
+                    }
+                    done
+                });
+                drop(cells);
+                for d in done.into_iter().flatten() {
+                    d?;
+                }
+                stopped = runs.iter().any(|r| r.stopped);
+                for &i in &kept {
+                    if runs[i].last_objective() > runs[b].last_objective() {
+                        b = i;
+                    }
                 }
             }
-            best
-        };
-        let b = if !stopped && screen < options.max_iter {
-            // the screening's best goes on and is kept (EM is monotone, so it stays the
-            // best); the others are left where they are
-            let b = best_of(&runs);
-            runs[b].advance(trajectories, options, options.max_iter, observer)?;
-            stopped = runs[b].stopped;
-            for (i, r) in runs.iter_mut().enumerate() {
-                if i != b {
-                    r.screened = !r.converged;
-                    r.pending = None;
+            if !stopped {
+                // round three: the screening's best goes on and is kept (EM is monotone, so
+                // it stays the best)
+                runs[b].advance(trajectories, options, options.max_iter, observer)?;
+                stopped = runs[b].stopped;
+                for (i, r) in runs.iter_mut().enumerate() {
+                    if i != b {
+                        r.screened = !r.converged;
+                        r.pending = None;
+                    }
                 }
             }
-            b
-        } else {
-            best_of(&runs)
-        };
+        }
         let restarts = runs
             .iter()
             .map(|r| SemiRestart {

@@ -227,6 +227,7 @@ fn fit_options(truth: &SemiLfm, n_init: usize, max_iter: usize, seed: u64) -> Se
         }),
         accelerate: true,
         screen_iter: lfm_kernel::defaults::SCREEN_ITER,
+        screen_keep: lfm_kernel::semi::SCREEN_KEEP,
     }
 }
 
@@ -370,10 +371,11 @@ fn accelerated_em_is_monotone_and_gets_further() {
     assert!(a > b, "{a} against {b}");
 }
 
-/// Screening: every restart runs `screen_iter` EM iterations, the one with the highest
-/// objective then goes on, the others are reported as screened; the one that goes on ends
-/// exactly where it ends when every restart runs to the end (resuming repeats nothing), and
-/// `screen_iter >= max_iter` is today's fit of every restart.
+/// Screening: every restart runs its start and one evaluation over segmentations; the
+/// `screen_keep` best there run `screen_iter` EM iterations; the best of those then goes on,
+/// the others are reported as screened; the one that goes on ends exactly where it ends when
+/// every restart runs to the end (resuming repeats nothing), and `screen_iter >= max_iter` is
+/// the fit of every restart.
 #[test]
 fn screening_continues_the_best_restart_exactly() {
     use std::collections::BTreeMap;
@@ -384,13 +386,20 @@ fn screening_continues_the_best_restart_exactly() {
     let options = SemiFitOptions {
         tol: 0.0,
         screen_iter: 3,
-        ..fit_options(&truth, 3, 10, 2)
+        screen_keep: 2,
+        ..fit_options(&truth, 4, 10, 2)
     };
-    // each restart's objective after its screening iterations, as the observer saw it
+    // each restart's objective at its first evaluation and after its screening iterations,
+    // as the observer saw them
+    let mut at_first: BTreeMap<usize, f64> = BTreeMap::new();
     let mut at_screen: BTreeMap<usize, f64> = BTreeMap::new();
     let (_, screened) = SemiLfm::fit(&train, &options, &mut |p| {
-        if p.stage == lfm_kernel::semi::SemiStage::Em && p.iteration == 3 {
-            at_screen.insert(p.restart, p.objective);
+        if p.stage == lfm_kernel::semi::SemiStage::Em {
+            match p.iteration {
+                0 => at_first.insert(p.restart, p.objective),
+                3 => at_screen.insert(p.restart, p.objective),
+                _ => None,
+            };
         }
         false
     })
@@ -400,8 +409,16 @@ fn screening_continues_the_best_restart_exactly() {
         ..options.clone()
     };
     let (_, full) = SemiLfm::fit(&train, &full_options, &mut |_| false).unwrap();
+    assert_eq!(at_first.len(), 4);
+    // the two best first evaluations went on to the screening iterations
+    let mut by_first: Vec<usize> = at_first.keys().copied().collect();
+    by_first.sort_by(|a, b| at_first[b].total_cmp(&at_first[a]));
+    let mut went_on: Vec<usize> = at_screen.keys().copied().collect();
+    let mut best_two = by_first[..2].to_vec();
+    best_two.sort_unstable();
+    went_on.sort_unstable();
+    assert_eq!(went_on, best_two, "{at_first:?}");
     let kept = screened.restart;
-    assert_eq!(at_screen.len(), 3);
     let best_at_screen = at_screen
         .iter()
         .max_by(|a, b| a.1.total_cmp(b.1))
@@ -412,12 +429,16 @@ fn screening_continues_the_best_restart_exactly() {
         if i == kept {
             assert!(!r.screened);
             assert_eq!(r.iterations, 10);
-        } else {
+        } else if at_screen.contains_key(&i) {
             assert!(r.screened, "restart {i}");
             assert_eq!(r.iterations, 3);
             assert_eq!(r.objective, at_screen[&i]);
-            assert!(r.objective <= screened.restarts[kept].objective);
+        } else {
+            assert!(r.screened, "restart {i}");
+            assert_eq!(r.iterations, 0);
+            assert_eq!(r.objective, at_first[&i]);
         }
+        assert!(r.objective <= screened.restarts[kept].objective);
     }
     assert_monotone(&screened.objective);
     assert_eq!(screened.objective.len(), 11);
@@ -435,19 +456,40 @@ fn screening_continues_the_best_restart_exactly() {
             .iter()
             .all(|r| !r.screened && r.iterations == 10)
     );
-    // a stop during the screening ends the fit: the restart paused by it and the one that
-    // stopped are both reported as stopped, none as screened, and the later ones never ran
+    // and so is a fit that keeps one restart after the first evaluations: the best of them
+    let one = SemiFitOptions {
+        screen_keep: 1,
+        ..options.clone()
+    };
+    let (_, single) = SemiLfm::fit(&train, &one, &mut |_| false).unwrap();
+    assert_eq!(single.restart, by_first[0]);
+    assert_eq!(
+        single.restarts[by_first[0]].objective,
+        full.restarts[by_first[0]].objective
+    );
+    assert!(
+        single
+            .restarts
+            .iter()
+            .enumerate()
+            .all(|(i, r)| i == by_first[0] || (r.screened && r.iterations == 0))
+    );
+    // a stop during the screening ends the fit: the restarts it paused and the one that
+    // stopped are reported as stopped, none as screened
+    let second = if kept == went_on[0] {
+        went_on[1]
+    } else {
+        went_on[0]
+    };
     let (_, cut) = SemiLfm::fit(&train, &options, &mut |p| {
-        p.stage == lfm_kernel::semi::SemiStage::Em && p.restart == 1 && p.iteration == 2
+        p.stage == lfm_kernel::semi::SemiStage::Em && p.restart == second && p.iteration == 2
     })
     .unwrap();
     assert!(cut.stopped);
-    assert_eq!(cut.restarts.len(), 2);
+    assert_eq!(cut.restarts.len(), 4);
     assert!(cut.restarts.iter().all(|r| r.stopped && !r.screened));
-    assert_eq!(
-        (cut.restarts[0].iterations, cut.restarts[1].iterations),
-        (3, 2)
-    );
+    assert_eq!(cut.restarts[second].iterations, 2);
+    assert!(cut.restarts.iter().all(|r| r.iterations <= 3));
     // and a stop after the screening leaves the others screened
     let (_, late) = SemiLfm::fit(&train, &options, &mut |p| {
         p.stage == lfm_kernel::semi::SemiStage::Em && p.iteration == 6
@@ -509,18 +551,26 @@ fn restarts_begin_with_a_fixed_length_fit_or_clusters() {
         }
         assert_monotone(&report.objective);
     }
-    // stopped during the first restart's start: one evaluation, no EM report
+    // stopped during the first restart's start (the restarts run in parallel, so the other
+    // may be further): its one evaluation, nothing reported after the stop
     options.fixed_start = fit_options(&truth, 2, 6, 1).fixed_start;
-    let mut calls = 0;
+    let (mut calls, mut asked) = (0, false);
     let (_, report) = SemiLfm::fit(&train, &options, &mut |p| {
-        calls += 1;
-        assert_eq!(p.stage, SemiStage::FixedStart);
-        p.iteration == 2
+        assert!(!asked, "reported after the stop: {p:?}");
+        if p.restart == 0 {
+            assert_eq!(p.stage, SemiStage::FixedStart);
+            calls += 1;
+        }
+        asked = p.restart == 0 && p.iteration == 2;
+        asked
     })
     .unwrap();
     assert!(report.stopped);
     assert_eq!(calls, 3);
-    assert_eq!((report.history.len(), report.restarts.len()), (1, 1));
+    assert_eq!(report.history.len(), 1);
+    assert!((1..=2).contains(&report.restarts.len()));
+    assert!(report.restarts.iter().all(|r| r.stopped));
+    assert_eq!(report.restarts[0].iterations, 0);
 }
 
 /// The model type users call: `FitOptions::segment_lengths` fits variable-length segments;

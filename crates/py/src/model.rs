@@ -679,9 +679,10 @@ fn write_atomic(path: &Path, text: &str) -> Result<()> {
 /// - ``max_init``: at most this many restarts in all: while no other restart has reached the
 ///   best objective, ``n_init`` more run (``None``: exactly ``n_init`` restarts;
 ///   ``fit_report_["best_reached"]`` says how many reached the kept objective).
-/// - ``screen_iter``: variable-length fits with several restarts run each restart this many
-///   EM iterations over segmentations, then only the one with the highest objective goes on
-///   (the others end as ``"screened"``); ``max_iter`` or more runs every restart to the end.
+/// - ``screen_iter``: variable-length fits with several restarts evaluate every restart's
+///   start once, run the two best there this many EM iterations over segmentations, then
+///   only the better of them goes on (the others end as ``"screened"``); ``max_iter`` or more
+///   runs every restart to the end.
 ///
 /// Every invalid input raises ``HmmLfmError`` (a ValueError) naming the argument. Fitting,
 /// decoding and sampling release the GIL. Parameters are in model units (data divided by
