@@ -197,9 +197,10 @@ pub struct SemiFitOptions {
     pub n_init: usize,
     /// EM iterations per restart.
     pub max_iter: usize,
-    /// With more than one restart, the EM iterations over segmentations every restart runs
-    /// before only the one with the highest objective goes on to `max_iter` (module
-    /// documentation, *Screening*); `max_iter` or more runs every restart to the end.
+    /// With more than one restart, the EM iterations over segmentations the
+    /// [`Self::screen_keep`] best restarts run before only the one with the highest objective
+    /// goes on to `max_iter` (module documentation, *Screening*); `max_iter` or more runs
+    /// every restart to the end.
     pub screen_iter: usize,
     /// With screening, how many restarts — those with the highest objectives at their first
     /// evaluation over segmentations — run the [`Self::screen_iter`] iterations; the others
@@ -532,9 +533,11 @@ impl SemiLfm {
     }
 
     /// Fits by EM (module documentation) from `options.n_init` restarts, keeping the best.
-    /// With more than one restart, every restart first runs [`SemiFitOptions::screen_iter`]
-    /// EM iterations over segmentations, and only the one with the highest objective then goes
-    /// on to convergence (module documentation, *Screening*).
+    /// With more than one restart, every restart first runs its start and one evaluation over
+    /// segmentations, the [`SemiFitOptions::screen_keep`] best there run
+    /// [`SemiFitOptions::screen_iter`] EM iterations, and only the one with the highest
+    /// objective then goes on to convergence (module documentation, *Screening*); the first
+    /// two rounds run their restarts in parallel ([`hmm::relay::run`]).
     /// `observer` sees every evaluation, of the fixed-length start too
     /// ([`SemiFitOptions::fixed_start`]), and returns `true` to stop (the best model so far
     /// is returned).
