@@ -8,13 +8,15 @@
 //!     [--frames N] [--outputs D] [--states K] [--forces Q] [--segment-len S] \
 //!     [--n-init R] [--max-iter I] [--threads T] [--seed SEED] [--trace 1] [--cold 1] \
 //!     [--m-step-iter N] [--split-trials N] [--repair-share-pct P] [--prior 0|1] \
-//!     [--max-len MAX] [--accel 0|1] [--screen-iter N]
+//!     [--max-len MAX] [--accel 0|1] [--screen-iter N] [--class-ratio-pct P]
 //! ```
 //! Prints one line: the shape, the wall time, the iterations and how the fit ended, and the
 //! time per EM iteration. `--trace 1` also prints every restart's log-likelihood and objective
 //! at every iteration with the seconds since the start (stderr); `--cold 1` turns off the
 //! warm-started M-steps, `--accel 0` the SQUAREM extrapolation of variable-length fits,
-//! `--screen-iter N` sets their restarts' screening iterations (`--max-iter` or more: none).
+//! `--screen-iter N` sets their restarts' screening iterations (`--max-iter` or more: none),
+//! `--class-ratio-pct P` their M-step's length classes (`FitOptions::class_ratio` `P / 100`;
+//! 0: one class, every segment padded to the longest).
 
 #![allow(clippy::print_stdout, clippy::print_stderr)]
 
@@ -48,6 +50,12 @@ fn main() -> Result<(), LfmError> {
         ("--max-len", 0),
         ("--accel", 1),
         ("--screen-iter", lfm_kernel::defaults::SCREEN_ITER),
+        // the length classes' ratio in percent (0: one class, every segment padded to the
+        // longest)
+        (
+            "--class-ratio-pct",
+            (lfm_kernel::defaults::CLASS_RATIO * 100.0).round() as usize,
+        ),
     ];
     let args: Vec<String> = std::env::args().skip(1).collect();
     for pair in args.chunks(2) {
@@ -119,6 +127,10 @@ fn main() -> Result<(), LfmError> {
         .split_trials(get("--split-trials"))
         .accelerate(get("--accel") > 0)
         .screen_iter(get("--screen-iter"))
+        .class_ratio(match get("--class-ratio-pct") {
+            0 => f64::INFINITY,
+            pct => pct as f64 / 100.0,
+        })
         .repair_share(get("--repair-share-pct") as f64 / 100.0)
         .priors(if get("--prior") == 0 {
             lfm_kernel::PriorChoice::None

@@ -19,7 +19,7 @@ use crate::constraints::{
     path_of, resolve_priors,
 };
 use crate::error::KernelError;
-use crate::gp::{Cholesky, LN_2PI, stats_objective};
+use crate::gp::{BlockStats, Cholesky, LN_2PI, stats_objective_nested};
 use crate::kernel::{Layout, kyy};
 use crate::lfm_error::LfmError;
 use crate::missing::{Expected, Projected, SegmentObs, step_variances};
@@ -278,16 +278,47 @@ pub struct LfmEmission {
 }
 
 /// Posterior-weighted sufficient statistics of every state: `N_k = Σ γ` and
-/// `Σ_k = Σ γ r rᵀ` (`SD × SD`).
+/// `Σ_k = Σ γ r rᵀ` (`SD × SD`), and, for segments that cover only the first frames of the
+/// sample locations (variable-length fits, [`crate::semi`]), their statistics on those
+/// frames.
 #[derive(Debug, Clone)]
 pub struct LfmStats {
-    /// `N_k` per state.
+    /// `N_k` per state: every segment, of the full length or in [`LfmStats::blocks`].
     pub weights: Vec<f64>,
-    /// `Σ_k` per state.
+    /// `Σ_k` per state: the segments of the full length.
     pub scatter: Vec<Mat<f64>>,
+    /// Per state, the segments that cover only the leading `rows` entries (time-major: the
+    /// first `rows / D` frames), one entry per length; empty in fixed-length fits. Their
+    /// weights are part of [`LfmStats::weights`].
+    pub blocks: Vec<Vec<BlockStats>>,
     /// Per state: `Σ_s γ^s_0(k)`, and per output `Σ_s γ^s_0(k) y^s_0` and
     /// `Σ_s γ^s_0(k) (y^s_0)²` (first frames; zero without a learned start).
     pub start: Vec<(f64, Vec<f64>, Vec<f64>)>,
+}
+
+/// Averages the two triangles of a square matrix (symmetric to the bit).
+fn symmetric_to_the_bit(m: &mut Mat<f64>) {
+    for i in 0..m.nrows() {
+        for j in 0..i {
+            let v = 0.5 * (m[(i, j)] + m[(j, i)]);
+            m[(i, j)] = v;
+            m[(j, i)] = v;
+        }
+    }
+}
+
+/// Adds `part`'s blocks to `total`'s, block by block of the same `rows` (appended when
+/// `total` has none of that size).
+fn merge_blocks(total: &mut Vec<BlockStats>, part: &[BlockStats]) {
+    for b in part {
+        match total.iter_mut().find(|t| t.rows == b.rows) {
+            Some(t) => {
+                t.weight += b.weight;
+                t.scatter += &b.scatter;
+            }
+            None => total.push(b.clone()),
+        }
+    }
 }
 
 impl LfmEmission {
@@ -943,8 +974,12 @@ fn coordinate_boxes(map: &StateMap, priors: &[Option<Prior>]) -> Vec<(f64, f64)>
 /// Remembers the best point evaluated.
 struct MStepProblem<'a> {
     layout: &'a Layout,
+    /// Every segment's weight (of the full length and of the blocks).
     n: f64,
+    /// The full-length segments' scatter.
     scatter: &'a Mat<f64>,
+    /// The shorter segments' statistics ([`LfmStats::blocks`]).
+    blocks: &'a [BlockStats],
     leading: usize,
     d: usize,
     q: usize,
@@ -1056,12 +1091,16 @@ impl MStepProblem<'_> {
         with_gradient: bool,
     ) -> Result<(f64, Vec<f64>), LfmError> {
         let st = of_natural(self.d, self.q, &dec.theta)?;
-        let (value, grad) = stats_objective(
+        // the full-length segments' weight: the rest of `n` is in the blocks (exactly `n`
+        // without blocks)
+        let n_full = self.blocks.iter().fold(self.n, |acc, b| acc - b.weight);
+        let (value, grad) = stats_objective_nested(
             &st.params,
             &st.noise,
             self.layout,
-            self.n,
+            n_full.max(0.0),
             self.scatter.as_ref(),
+            self.blocks,
             self.leading,
             0.0,
         )?;
@@ -1242,6 +1281,7 @@ impl LfmEmission {
         start: &LfmState,
         n: f64,
         scatter: &Mat<f64>,
+        blocks: &[BlockStats],
         warm: Option<&Mutex<Option<MStepSolver>>>,
     ) -> Result<MStep<LfmState>, LfmError> {
         let leading = match self.first_point {
@@ -1252,6 +1292,7 @@ impl LfmEmission {
             layout: &self.layout,
             n,
             scatter,
+            blocks,
             leading,
             d: self.n_outputs(),
             q: self.n_forces(),
@@ -1702,6 +1743,7 @@ impl LearnEmission for LfmEmission {
                                 &em.states[k],
                                 members.len() as f64,
                                 &scatter,
+                                &[],
                                 None,
                             ))
                         })
@@ -1729,6 +1771,7 @@ impl LearnEmission for LfmEmission {
         LfmStats {
             weights: vec![0.0; self.n_states()],
             scatter: vec![Mat::zeros(p, p); self.n_states()],
+            blocks: vec![Vec::new(); self.n_states()],
             start: vec![(0.0, vec![0.0; d], vec![0.0; d]); self.n_states()],
         }
     }
@@ -1770,6 +1813,7 @@ impl LearnEmission for LfmEmission {
         for k in 0..total.weights.len() {
             total.weights[k] += part.weights[k];
             total.scatter[k] += &part.scatter[k];
+            merge_blocks(&mut total.blocks[k], &part.blocks[k]);
             let (w, s1, s2) = &mut total.start[k];
             let (pw, p1, p2) = &part.start[k];
             *w += pw;
@@ -1782,19 +1826,22 @@ impl LearnEmission for LfmEmission {
 
     fn m_step_state(&self, state: usize, stats: &LfmStats) -> Result<MStep<LfmState>, LfmError> {
         let mut scatter = stats.scatter[state].clone();
-        // symmetric to the bit
-        for i in 0..scatter.nrows() {
-            for j in 0..i {
-                let v = 0.5 * (scatter[(i, j)] + scatter[(j, i)]);
-                scatter[(i, j)] = v;
-                scatter[(j, i)] = v;
-            }
-        }
+        symmetric_to_the_bit(&mut scatter);
+        let blocks: Vec<BlockStats> = stats.blocks[state]
+            .iter()
+            .filter(|b| b.weight > 0.0)
+            .map(|b| {
+                let mut b = b.clone();
+                symmetric_to_the_bit(&mut b.scatter);
+                b
+            })
+            .collect();
         let step = self.optimise(
             state,
             &self.states[state],
             stats.weights[state],
             &scatter,
+            &blocks,
             self.warm.0.get(state),
         )?;
         // the start's closed-form update maximises its own term of the objective
@@ -1971,6 +2018,7 @@ mod tests {
             layout: &em.layout,
             n,
             scatter,
+            blocks: &[],
             leading: em.n_outputs(),
             d: em.n_outputs(),
             q: em.n_forces(),
@@ -1994,7 +2042,7 @@ mod tests {
         // the objective is −(L + ln p)/N with L from the statistics and ln p the emission's
         let (f, _) = pr.eval(&z0).unwrap();
         let st = &em.states[0];
-        let (l, _) = stats_objective(
+        let (l, _) = crate::gp::stats_objective(
             &st.params,
             &st.noise,
             &em.layout,
@@ -2116,6 +2164,7 @@ mod tests {
         let stats = LfmStats {
             weights: vec![n],
             scatter: vec![scatter.clone()],
+            blocks: vec![Vec::new()],
             start: vec![(0.0, vec![0.0; 2], vec![0.0; 2])],
         };
         let before = problem(&em, n, &scatter)
@@ -2173,6 +2222,7 @@ mod tests {
         let stats = LfmStats {
             weights: vec![n],
             scatter: vec![scatter.clone()],
+            blocks: vec![Vec::new()],
             start: vec![(0.0, vec![0.0; 2], vec![0.0; 2])],
         };
         let exact = |em: &LfmEmission, s: &LfmState| {
@@ -2234,6 +2284,7 @@ mod tests {
         let stats = LfmStats {
             weights: vec![n],
             scatter: vec![scatter.clone()],
+            blocks: vec![Vec::new()],
             start: vec![(0.0, vec![0.0; 2], vec![0.0; 2])],
         };
         if let MStep::Update(new) = em.m_step_state(0, &stats).unwrap() {

@@ -317,16 +317,32 @@ pub fn log_density_stats(
     // No explicit inverse: X = L⁻¹ Σ L⁻ᵀ gives tr(K⁻¹Σ) = tr X, and
     // K⁻¹ Σ K⁻¹ − n K⁻¹ = L⁻ᵀ (X − n I) L⁻¹; both congruences by the blocked symmetric
     // algorithm (p³ flops each, half of the two triangular solves each took before).
-    let l = chol.l.as_ref();
+    let (value, x) = whitened(chol, n, scatter);
+    Ok((value, half_back_congruence(chol.l.as_ref(), x)))
+}
+
+/// The log-density of [`log_density_stats`] and `X − n I` (lower triangle), `X = L⁻¹ Σ L⁻ᵀ`,
+/// for a `scatter` of the factor's size.
+fn whitened(chol: &Cholesky, n: f64, scatter: MatRef<'_, f64>) -> (f64, Mat<f64>) {
+    let p = chol.dim();
     let mut x = scatter.to_owned();
-    congruence_by_inverse(l, x.as_mut());
+    congruence_by_inverse(chol.l.as_ref(), x.as_mut());
     let tr: f64 = (0..p).map(|i| x[(i, i)]).sum();
     let value = -0.5 * tr - 0.5 * n * (chol.log_det() + p as f64 * LN_2PI);
+    for j in 0..p {
+        x[(j, j)] -= n;
+    }
+    (value, x)
+}
+
+/// `½ L⁻ᵀ Y L⁻¹` for a symmetric `Y` given by its lower triangle (overwritten): the second
+/// congruence of [`log_density_stats`], symmetric to the last bit.
+fn half_back_congruence(l: MatRef<'_, f64>, mut x: Mat<f64>) -> Mat<f64> {
+    let p = l.nrows();
     // L⁻ᵀ Y L⁻¹ = J (L'⁻¹ (J Y J) L'⁻ᵀ) J with J the reversal of the indices and L' = J Lᵀ J
     // lower triangular: the same algorithm on reversed views (no copies), whose lower triangle
     // is the upper triangle of `x`.
     for j in 0..p {
-        x[(j, j)] -= n;
         for i in (j + 1)..p {
             x[(j, i)] = x[(i, j)];
         }
@@ -343,8 +359,75 @@ pub fn log_density_stats(
             x[(i, j)] = v;
         }
     }
-    let w = x;
-    Ok((value, w))
+    x
+}
+
+/// Sufficient statistics of vectors that cover only the leading `rows` entries of a Gaussian
+/// vector (e.g. segments shorter than the window, in time-major order): their weight and
+/// scatter (`rows × rows`). See [`log_density_stats_nested`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct BlockStats {
+    /// How many leading entries the vectors cover.
+    pub rows: usize,
+    /// `n`: the (possibly fractional) number of vectors.
+    pub weight: f64,
+    /// `Σ = Σ_k r_k r_kᵀ`, `rows × rows`.
+    pub scatter: Mat<f64>,
+}
+
+/// [`log_density_stats`] of vectors under `N(0, K)` plus, for each block, of vectors under
+/// the marginal of their leading entries, `N(0, K_mm)` (`m` = [`BlockStats::rows`]).
+///
+/// # Formula
+/// The factor of `K_mm` is the leading block `L_m` of `L`, and its inverse the leading block
+/// of `L⁻¹`; so with `X = L⁻¹ Σ L⁻ᵀ` and `X_b = L_m⁻¹ Σ_b L_m⁻ᵀ`,
+///
+/// ```text
+/// L = −½ tr X − ½ n (log|K| + p log 2π) + Σ_b [−½ tr X_b − ½ n_b (log|K_mm| + m log 2π)]
+/// W = ∂L/∂K = ½ L⁻ᵀ (X − n I + Σ_b embed(X_b − n_b I)) L⁻¹
+/// ```
+///
+/// (`embed` puts an `m × m` matrix in the leading block of a `p × p` zero matrix): one
+/// congruence per block and one back congruence for all of them. Without blocks this is
+/// [`log_density_stats`] exactly.
+///
+/// # Errors
+/// [`KernelError::ShapeMismatch`] if `scatter` is not `dim × dim` or a block's scatter not
+/// `rows × rows` with `rows ≤ dim`.
+pub fn log_density_stats_nested(
+    chol: &Cholesky,
+    n: f64,
+    scatter: MatRef<'_, f64>,
+    blocks: &[BlockStats],
+) -> Result<(f64, Mat<f64>), KernelError> {
+    let p = chol.dim();
+    if blocks.is_empty() || scatter.nrows() != p || scatter.ncols() != p {
+        // (and its shape error)
+        return log_density_stats(chol, n, scatter);
+    }
+    let l = chol.l.as_ref();
+    let (mut value, mut x) = whitened(chol, n, scatter);
+    for b in blocks {
+        let m = b.rows;
+        if m > p || b.scatter.nrows() != m || b.scatter.ncols() != m {
+            return Err(KernelError::ShapeMismatch {
+                name: "block scatter",
+                expected: m.min(p),
+                found: b.scatter.nrows(),
+            });
+        }
+        let mut xb = b.scatter.clone();
+        congruence_by_inverse(l.submatrix(0, 0, m, m), xb.as_mut());
+        let tr: f64 = (0..m).map(|i| xb[(i, i)]).sum();
+        value += -0.5 * tr - 0.5 * b.weight * (chol.log_det_leading(m) + m as f64 * LN_2PI);
+        for j in 0..m {
+            x[(j, j)] -= b.weight;
+            for i in j..m {
+                x[(i, j)] += xb[(i, j)];
+            }
+        }
+    }
+    Ok((value, half_back_congruence(l, x)))
 }
 
 /// Block size of [`congruence_by_inverse`].
@@ -585,6 +668,28 @@ pub fn stats_objective(
     leading: usize,
     jitter: f64,
 ) -> Result<(f64, Vec<f64>), KernelError> {
+    stats_objective_nested(params, noise, layout, n, scatter, &[], leading, jitter)
+}
+
+/// [`stats_objective`] with statistics of vectors that cover only leading blocks of the
+/// layout as well ([`log_density_stats_nested`]): the M-step of variable-length segments,
+/// whose shorter segments are the leading blocks of the longest. The `leading` correction
+/// applies to every vector, `n + Σ n_b` in all. Without blocks this is [`stats_objective`]
+/// exactly.
+///
+/// # Errors
+/// As [`stats_objective`], and a block's shape ([`log_density_stats_nested`]).
+#[allow(clippy::too_many_arguments)]
+pub fn stats_objective_nested(
+    params: &LfmParams,
+    noise: &NoiseVar,
+    layout: &Layout,
+    n: f64,
+    scatter: MatRef<'_, f64>,
+    blocks: &[BlockStats],
+    leading: usize,
+    jitter: f64,
+) -> Result<(f64, Vec<f64>), KernelError> {
     let ev = KernelEval::new(params, layout, true)?;
     let mut k = ev.matrix();
     if !layout.is_symmetric() || noise.len() != params.n_outputs() {
@@ -596,8 +701,10 @@ pub fn stats_objective(
     }
     add_noise(&mut k, noise, layout);
     let chol = Cholesky::with_fixed_jitter(k.as_ref(), jitter)?;
-    let (mut value, mut w) = log_density_stats(&chol, n, scatter)?;
+    let (mut value, mut w) = log_density_stats_nested(&chol, n, scatter, blocks)?;
     if leading > 0 {
+        // every vector, of the full layout or of a block, is conditioned on its first entries
+        let n = blocks.iter().fold(n, |acc, b| acc + b.weight);
         let m = leading.min(chol.dim());
         value += 0.5 * n * (chol.log_det_leading(m) + m as f64 * LN_2PI);
         let l00 = chol.factor().submatrix(0, 0, m, m).to_owned();
@@ -648,6 +755,75 @@ mod tests {
         let scatter = &ys * ys.transpose();
         let (stats, _) = log_density_stats(&c, 3.0, scatter.as_ref()).unwrap();
         assert!((direct - stats).abs() < 1e-12 * direct.abs());
+    }
+
+    /// The nested statistics add the full vectors' log-densities and each block's under its
+    /// leading marginal (computed directly), `W` is their derivative in `K` (central
+    /// differences along a symmetric direction), and without blocks they are
+    /// [`log_density_stats`] to the bit.
+    #[test]
+    fn nested_stats_add_the_leading_marginals() {
+        let p = 9;
+        let k = spd(p);
+        let data = |rows: usize, cols: usize, seed: usize| {
+            Mat::from_fn(rows, cols, |i, j| {
+                (((i + seed) * 5 + j * 3) % 11) as f64 * 0.15 - 0.7
+            })
+        };
+        let full = data(p, 3, 0);
+        let ys = [(3, data(3, 2, 1)), (6, data(6, 4, 2))];
+        let blocks: Vec<BlockStats> = ys
+            .iter()
+            .map(|(m, y)| BlockStats {
+                rows: *m,
+                weight: y.ncols() as f64,
+                scatter: y * y.transpose(),
+            })
+            .collect();
+        let direct = |k: &Mat<f64>| -> f64 {
+            let c = Cholesky::new(k.as_ref()).unwrap();
+            let mut v: f64 = c.log_density_many(full.as_ref()).unwrap().iter().sum();
+            for (m, y) in &ys {
+                let km = k.submatrix(0, 0, *m, *m).to_owned();
+                let cm = Cholesky::new(km.as_ref()).unwrap();
+                v += cm.log_density_many(y.as_ref()).unwrap().iter().sum::<f64>();
+            }
+            v
+        };
+        let scatter = &full * full.transpose();
+        let c = Cholesky::new(k.as_ref()).unwrap();
+        let (value, w) = log_density_stats_nested(&c, 3.0, scatter.as_ref(), &blocks).unwrap();
+        assert!((value - direct(&k)).abs() < 1e-12 * value.abs(), "{value}");
+        let e = Mat::from_fn(p, p, |i, j| (((i + j) * 7 % 5) as f64 - 2.0) * 0.1);
+        let h = 1e-5;
+        let at = |s: f64| direct(&Mat::from_fn(p, p, |i, j| k[(i, j)] + s * h * e[(i, j)]));
+        let fd = (at(1.0) - at(-1.0)) / (2.0 * h);
+        let mut tr = 0.0;
+        for i in 0..p {
+            for j in 0..p {
+                assert_eq!(w[(i, j)], w[(j, i)]);
+                tr += w[(i, j)] * e[(i, j)];
+            }
+        }
+        assert!((fd - tr).abs() < 1e-6 * tr.abs().max(1.0), "{fd} vs {tr}");
+        // without blocks, both paths of the plain statistics, bit for bit
+        for n in [p, SOLVES_FROM + 3] {
+            let k = spd(n);
+            let c = Cholesky::new(k.as_ref()).unwrap();
+            let y = data(n, 4, 3);
+            let s = &y * y.transpose();
+            let (a, wa) = log_density_stats(&c, 4.0, s.as_ref()).unwrap();
+            let (b, wb) = log_density_stats_nested(&c, 4.0, s.as_ref(), &[]).unwrap();
+            assert_eq!(a.to_bits(), b.to_bits());
+            assert!(wa == wb);
+        }
+        // a block larger than the matrix is an error
+        let big = BlockStats {
+            rows: p + 1,
+            weight: 1.0,
+            scatter: Mat::zeros(p + 1, p + 1),
+        };
+        assert!(log_density_stats_nested(&c, 3.0, scatter.as_ref(), &[big]).is_err());
     }
 
     /// From [`SOLVES_FROM`] rows on, the blocked congruences give the value and `W` of the

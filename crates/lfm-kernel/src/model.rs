@@ -552,6 +552,7 @@ impl HmmLfm {
                 split_trials: options.split_trials,
             }),
             accelerate: options.accelerate,
+            class_ratio: options.class_ratio,
         };
         let learns_start = options.learn_start;
         let ln_c = input_scale.ln();

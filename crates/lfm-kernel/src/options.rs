@@ -58,6 +58,9 @@ pub mod defaults {
     /// Variable-length fits run the best [`crate::semi::SCREEN_KEEP`] restarts at their first
     /// evaluation this many EM iterations over segmentations, then only the best goes on.
     pub const SCREEN_ITER: usize = 3;
+    /// The ratio of the length classes of variable-length fits' M-step
+    /// ([`crate::semi::CLASS_RATIO`]).
+    pub const CLASS_RATIO: f64 = crate::semi::CLASS_RATIO;
 }
 
 /// An option of a fit or of a model call, for messages.
@@ -122,6 +125,8 @@ pub enum FitOption {
     Criterion,
     /// `task` (one fit of a model selection).
     Task,
+    /// `class_ratio` (library only: the length classes of variable-length fits).
+    ClassRatio,
 }
 
 impl FitOption {
@@ -156,6 +161,7 @@ impl FitOption {
             Self::Folds => "folds",
             Self::Criterion => "criterion",
             Self::Task => "task",
+            Self::ClassRatio => "class_ratio",
         }
     }
 
@@ -274,6 +280,7 @@ pub struct FitOptions {
     pub(crate) learn_start: bool,
     pub(crate) accelerate: bool,
     pub(crate) screen_iter: usize,
+    pub(crate) class_ratio: f64,
     pub(crate) constraints: Constraints,
     pub(crate) priors: PriorChoice,
     pub(crate) outputs: Option<Vec<String>>,
@@ -303,6 +310,7 @@ impl Default for FitOptions {
             learn_start: defaults::LEARN_START,
             accelerate: defaults::ACCELERATE,
             screen_iter: defaults::SCREEN_ITER,
+            class_ratio: defaults::CLASS_RATIO,
             constraints: Constraints::default(),
             priors: PriorChoice::Default,
             outputs: None,
@@ -390,6 +398,15 @@ impl FitOptions {
         /// *Screening of restarts*; default [`defaults::SCREEN_ITER`]). `max_iter` or more
         /// runs every restart to the end. Fixed-length fits do not use it.
         screen_iter: usize;
+        /// Length classes of variable-length fits (≥ 1, infinite allowed; default
+        /// [`defaults::CLASS_RATIO`]): EM's M-step treats a segment as observed up to the
+        /// longest length of its class and unobserved after it, the classes' longest
+        /// lengths falling from the longest segment by this ratio
+        /// ([`length_classes`](crate::semi::length_classes); `docs/model.md`, *Length
+        /// classes*). 1 gives every length its own class (nothing padded, the most work per
+        /// iteration); infinite pads every segment to the longest (the least work per
+        /// iteration, the slowest climb). Fixed-length fits do not use it.
+        class_ratio: f64;
         /// Fixed and tied parameters, values in the user's units (a sensitivity as for
         /// `input_scale` 1, a noise variance in squared data units; `docs/model.md`,
         /// "Constraints"; default none). The model stores them in model units.
@@ -522,6 +539,10 @@ impl FitOptions {
     pub fn get_screen_iter(&self) -> usize {
         self.screen_iter
     }
+    /// The ratio of the length classes of variable-length fits.
+    pub fn get_class_ratio(&self) -> f64 {
+        self.class_ratio
+    }
     /// Rejected split trials per restart, at most.
     pub fn get_split_trials(&self) -> usize {
         self.split_trials
@@ -612,6 +633,14 @@ impl FitOptions {
         at_least(FitOption::NInit, self.n_init, 1)?;
         non_negative(FitOption::Tol, self.tol)?;
         non_negative(FitOption::PseudoCount, self.pseudo_count)?;
+        if self.class_ratio.is_nan() || self.class_ratio < 1.0 {
+            return Err(OptionError::new(
+                FitOption::ClassRatio,
+                self.class_ratio,
+                "a number >= 1 (infinite allowed)",
+            )
+            .into());
+        }
         if !(self.repair_share >= 0.0 && self.repair_share < 1.0) {
             return Err(OptionError::new(
                 FitOption::RepairShare,

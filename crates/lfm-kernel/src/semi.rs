@@ -26,8 +26,16 @@
 //! parameters is the fixed-length one on `(N_k, Σ_k)`, so EM is monotone. A complete window
 //! (`d = max`) gives `r rᵀ` exactly.
 //!
-//! **Acceleration.** The augmentation leaves most of each window unobserved and EM creeps, so
-//! after every two iterations the fit tries a SQUAREM extrapolation along them
+//! **Length classes.** Padding every segment to `max` frames leaves most of a window
+//! unobserved when segments are short, and EM then creeps. So the lengths are grouped into
+//! classes ([`length_classes`], ratio [`SemiFitOptions::class_ratio`]), and a segment is padded
+//! only to the longest length of its class: each class accumulates the statistics above on its
+//! leading rows (the same `z`: `L` is lower triangular), and the M-step maximises the sum of
+//! the classes' objectives, each on the leading block of `K` ([`LfmStats::blocks`],
+//! [`crate::gp::stats_objective_nested`]: one factorisation for all). Every class is an exact
+//! augmentation, so EM stays monotone with the same fixed points; ratio 1 pads nothing.
+//!
+//! **Acceleration.** After every two iterations the fit tries a SQUAREM extrapolation along them
 //! ([`hmm::accel`]; `docs/model.md`, *Accelerated EM*) and keeps it only when its objective is
 //! higher ([`SemiFitOptions::accelerate`]).
 //!
@@ -57,7 +65,7 @@ use crate::lfm_error::LfmError;
 use crate::missing::{Expected, Prefixes, SegmentObs};
 use crate::trajectory::Trajectory;
 
-use crate::gp::LN_2PI;
+use crate::gp::{BlockStats, LN_2PI};
 
 /// The pseudo-count added to every duration's expected count in the M-step: a weak
 /// Dirichlet prior that keeps durations never seen in a fit possible.
@@ -66,6 +74,37 @@ pub const DURATION_PSEUDO_COUNT: f64 = 0.1;
 /// How many restarts of a screened variable-length fit run the screening iterations
 /// ([`SemiFitOptions::screen_keep`]; `docs/model.md`, *Screening of restarts*).
 pub const SCREEN_KEEP: usize = 2;
+
+/// The default ratio of the longest lengths of consecutive length classes of a
+/// variable-length fit's M-step ([`SemiFitOptions::class_ratio`], [`length_classes`]; module
+/// documentation, *Learning*): 5–40 frames fall into five classes. Against one class (every
+/// segment padded to `max` frames, `f64::INFINITY`) EM climbs faster per iteration and ends
+/// higher (`docs/model.md`, *Length classes*).
+pub const CLASS_RATIO: f64 = 1.5;
+
+/// The length classes of EM over segmentations: the longest segment length (frames) of each
+/// class, ascending, the last `max`. From `max` down, each class's longest length is the
+/// previous one's divided by `ratio` (rounded down) while that is at least `min`; a class
+/// holds the lengths above the next shorter class's longest. `ratio` 1 gives every length its
+/// own class, `ratio` at least `max / min` (or infinite) one class.
+pub fn length_classes(min: usize, max: usize, ratio: f64) -> Vec<usize> {
+    let mut tops = vec![max];
+    let mut top = max;
+    loop {
+        let next = if ratio <= 1.0 {
+            top.saturating_sub(1)
+        } else {
+            (top as f64 / ratio).floor() as usize
+        };
+        if next < min || next >= top {
+            break;
+        }
+        tops.push(next);
+        top = next;
+    }
+    tops.reverse();
+    tops
+}
 
 /// Per-state segment durations: a categorical distribution on `min … max` frames.
 #[derive(Debug, Clone, PartialEq)]
@@ -221,6 +260,9 @@ pub struct SemiFitOptions {
     pub fixed_start: Option<FixedStart>,
     /// SQUAREM acceleration (module documentation, *Acceleration*).
     pub accelerate: bool,
+    /// The ratio of the length classes of the M-step ([`length_classes`], [`CLASS_RATIO`];
+    /// module documentation, *Learning*): infinite pads every segment to `max` frames.
+    pub class_ratio: f64,
 }
 
 /// The fixed-length fit each restart of a variable-length fit begins from
@@ -658,18 +700,22 @@ impl SemiLfm {
 
     /// One E-step over every trajectory (in parallel, reduced in order): the log-likelihood
     /// and the expected statistics.
-    fn e_step(&self, trajectories: &[Trajectory]) -> Result<(f64, SemiStats), LfmError> {
+    fn e_step(
+        &self,
+        trajectories: &[Trajectory],
+        classes: &[usize],
+    ) -> Result<(f64, SemiStats), LfmError> {
         let parts: Vec<Result<(f64, SemiStats), LfmError>> = trajectories
             .par_iter()
             .map(|t| {
                 let post = self.posteriors(t)?;
-                let mut st = SemiStats::new(self);
+                let mut st = SemiStats::new(self, classes);
                 st.add(self, t, &post)?;
                 Ok((post.log_likelihood, st))
             })
             .collect();
         let mut total = 0.0;
-        let mut stats = SemiStats::new(self);
+        let mut stats = SemiStats::new(self, classes);
         for p in parts {
             let (ll, st) = p?;
             total += ll;
@@ -904,7 +950,8 @@ impl Run {
         let restart = self.restart;
         loop {
             if self.pending.is_none() {
-                let (mut ll, mut stats) = self.model.e_step(trajectories)?;
+                let classes = length_classes(options.min, options.max, options.class_ratio);
+                let (mut ll, mut stats) = self.model.e_step(trajectories, &classes)?;
                 let mut obj = self.model.objective(ll, options);
                 if options.accelerate && self.anchors.len() == 2 && obj.is_finite() {
                     // SQUAREM (module documentation, *Acceleration*): θ₀, θ₁ = M(θ₀),
@@ -920,7 +967,7 @@ impl Run {
                             // an extrapolated model that is not valid or cannot be evaluated
                             // is rejected
                             let taken = cand.and_then(|cand| {
-                                let (l, st) = cand.e_step(trajectories).ok()?;
+                                let (l, st) = cand.e_step(trajectories, &classes).ok()?;
                                 let o = cand.objective(l, options);
                                 (o.is_finite() && o > obj).then_some((cand, l, st, o))
                             });
@@ -1057,7 +1104,8 @@ const HOLED_WEIGHT_FLOOR: f64 = 1e-10;
 /// One state's share of the statistics of one sequence ([`SemiStats::add`]).
 struct StatePart {
     holed: Option<(f64, Mat<f64>)>,
-    window: Option<(Mat<f64>, f64)>,
+    /// Per length class, its windows' `M − diag(c)` (lower triangle) and weight.
+    windows: Vec<Option<(Mat<f64>, f64)>>,
 }
 
 /// Expected statistics of an explicit-duration E-step.
@@ -1066,14 +1114,17 @@ struct SemiStats {
     transitions: Vec<Vec<f64>>,
     durations: Vec<Vec<f64>>,
     lfm: LfmStats,
-    /// Per state, the complete windows' `M − diag(c)` summed over sequences (lower triangle;
-    /// empty until a window adds to it) and their weight: [`SemiStats::finish`] turns them
-    /// into `L (M − diag(c)) Lᵀ + N K`, once per state however many sequences there are.
-    windows: Vec<(Mat<f64>, f64)>,
+    /// The longest length of each length class, ascending ([`length_classes`]).
+    classes: Vec<usize>,
+    /// Per state and length class, the class's windows' `M − diag(c)` summed over sequences
+    /// (lower triangle, `classes[c]·D` rows; empty until a window adds to it) and their
+    /// weight: [`SemiStats::finish`] turns them into `L (M − diag(c)) Lᵀ + N K` on the class's
+    /// leading block, once per state however many sequences there are.
+    windows: Vec<Vec<(Mat<f64>, f64)>>,
 }
 
 impl SemiStats {
-    fn new(m: &SemiLfm) -> Self {
+    fn new(m: &SemiLfm, classes: &[usize]) -> Self {
         let k = m.initial.len();
         let w = m.durations.max - m.durations.min + 1;
         Self {
@@ -1081,7 +1132,8 @@ impl SemiStats {
             transitions: vec![vec![0.0; k]; k],
             durations: vec![vec![0.0; w]; k],
             lfm: m.emission.new_stats(),
-            windows: vec![(Mat::zeros(0, 0), 0.0); k],
+            classes: classes.to_vec(),
+            windows: vec![vec![(Mat::zeros(0, 0), 0.0); classes.len()]; k],
         }
     }
 
@@ -1089,23 +1141,41 @@ impl SemiStats {
     /// `Σ_k = L (M − diag(c)) Lᵀ + N_k K`); call once, after the last [`SemiStats::merge`].
     fn finish(&mut self, m: &SemiLfm) {
         let em = &m.emission;
-        let windows = std::mem::take(&mut self.windows);
-        let scatters: Vec<Option<Mat<f64>>> = windows
-            .into_par_iter()
+        let n_classes = self.classes.len();
+        let windows: Vec<(usize, usize, Mat<f64>, f64)> = std::mem::take(&mut self.windows)
+            .into_iter()
             .enumerate()
-            .map(|(s, (mut mm, weight))| {
-                (weight > 0.0).then(|| Self::window_scatter(em, s, &mut mm, weight))
+            .flat_map(|(s, per)| {
+                per.into_iter()
+                    .enumerate()
+                    .map(move |(c, (mm, w))| (s, c, mm, w))
             })
             .collect();
-        for (s, scatter) in scatters.into_iter().enumerate() {
-            if let Some(scatter) = scatter {
+        // (state, class, weight, scatter), in order
+        let scatters: Vec<(usize, usize, f64, Mat<f64>)> = windows
+            .into_par_iter()
+            .filter(|w| w.3 > 0.0)
+            .map(|(s, c, mut mm, weight)| {
+                let scatter = Self::window_scatter(em, s, &mut mm, weight);
+                (s, c, weight, scatter)
+            })
+            .collect();
+        for (s, c, weight, scatter) in scatters {
+            if c + 1 == n_classes {
                 self.lfm.scatter[s] += &scatter;
+            } else {
+                self.lfm.blocks[s].push(BlockStats {
+                    rows: scatter.nrows(),
+                    weight,
+                    scatter,
+                });
             }
         }
-        self.windows = vec![(Mat::zeros(0, 0), 0.0); em.n_states()];
+        self.windows = vec![vec![(Mat::zeros(0, 0), 0.0); n_classes]; em.n_states()];
     }
 
-    /// `L (M − diag(c)) Lᵀ + N K` of state `s` from the lower triangle of `mm`.
+    /// `L (M − diag(c)) Lᵀ + N K` of state `s` from the lower triangle of `mm`, on the leading
+    /// block of `mm`'s size.
     fn window_scatter(em: &LfmEmission, s: usize, mm: &mut Mat<f64>, weight: f64) -> Mat<f64> {
         let n = mm.nrows();
         for i in 0..n {
@@ -1113,9 +1183,9 @@ impl SemiStats {
                 mm[(j, i)] = mm[(i, j)];
             }
         }
-        let l = em.factor(s).factor();
+        let l = em.factor(s).factor().submatrix(0, 0, n, n);
         let mut scatter = l * &*mm * l.transpose();
-        let kyy = em.kmat(s);
+        let kyy = em.kmat(s).submatrix(0, 0, n, n);
         for i in 0..n {
             for j in 0..n {
                 scatter[(i, j)] += weight * kyy[(i, j)];
@@ -1150,15 +1220,17 @@ impl SemiStats {
                 s1[o] += p1[o];
                 s2[o] += p2[o];
             }
-            let (mm, weight) = &mut self.windows[s];
-            let (om, ow) = &other.windows[s];
-            if *ow > 0.0 {
-                if *weight == 0.0 {
-                    *mm = om.clone();
-                } else {
-                    *mm += om;
+            for (acc, part) in self.windows[s].iter_mut().zip(&other.windows[s]) {
+                let (mm, weight) = acc;
+                let (om, ow) = part;
+                if *ow > 0.0 {
+                    if *weight == 0.0 {
+                        *mm = om.clone();
+                    } else {
+                        *mm += om;
+                    }
+                    *weight += ow;
                 }
-                *weight += ow;
             }
         }
     }
@@ -1181,7 +1253,7 @@ impl SemiStats {
         // the states in parallel (each its own solve and product), added in order
         let parts: Vec<Result<StatePart, LfmError>> = (0..k)
             .into_par_iter()
-            .map(|s| Self::state_part(m, t, post, s, &z_all, &holes))
+            .map(|s| Self::state_part(m, t, post, s, &z_all, &holes, &self.classes))
             .collect();
         for (s, part) in parts.into_iter().enumerate() {
             let part = part?;
@@ -1190,23 +1262,25 @@ impl SemiStats {
                 self.lfm.scatter[s] += &scatter;
             }
             self.add_start(em, s, t, post.initial[s]);
-            if let Some((mm, weight)) = part.window {
-                let (acc, total) = &mut self.windows[s];
-                if *total == 0.0 {
-                    *acc = mm;
-                } else {
-                    *acc += &mm;
+            for (c, window) in part.windows.into_iter().enumerate() {
+                if let Some((mm, weight)) = window {
+                    let (acc, total) = &mut self.windows[s][c];
+                    if *total == 0.0 {
+                        *acc = mm;
+                    } else {
+                        *acc += &mm;
+                    }
+                    *total += weight;
+                    self.lfm.weights[s] += weight;
                 }
-                *total += weight;
-                self.lfm.weights[s] += weight;
             }
         }
         Ok(())
     }
 
     /// State `s`'s share of [`SemiStats::add`]: the expected scatter of its segments with
-    /// missing values (weight, scatter) and its complete windows' `M − diag(c)` (lower
-    /// triangle) with their weight.
+    /// missing values (weight, scatter) and, per length class, its complete windows'
+    /// `M − diag(c)` (lower triangle) with their weight.
     fn state_part(
         m: &SemiLfm,
         t: &Trajectory,
@@ -1214,6 +1288,7 @@ impl SemiStats {
         s: usize,
         z_all: &Mat<f64>,
         holes: &Holes,
+        classes: &[usize],
     ) -> Result<StatePart, LfmError> {
         let em = &m.emission;
         let (d, smax, min) = (em.n_outputs(), em.segment_len(), m.durations.min);
@@ -1235,10 +1310,16 @@ impl SemiStats {
                 }
             }
         }
-        // τ_b(f) per entry, the columns of Z scaled by it
-        let mut zt = Mat::<f64>::zeros(n, n_frames);
-        let mut c = vec![0.0; n];
-        let mut weight = 0.0;
+        // per length class, τ_b(f) per entry (the class's segments only) and the columns of
+        // Z scaled by it, on the class's leading rows
+        let n_classes = classes.len();
+        let mut zt: Vec<Mat<f64>> = classes
+            .iter()
+            .map(|&top| Mat::<f64>::zeros(top * d, n_frames))
+            .collect();
+        let mut c = vec![vec![0.0; n]; n_classes];
+        let mut weight = vec![0.0; n_classes];
+        let mut taus = vec![vec![0.0; smax]; n_classes];
         for b in 0..n_frames {
             let avail = smax.min(n_frames - b);
             let complete = holes.complete_frames(b, avail);
@@ -1253,55 +1334,60 @@ impl SemiStats {
                     holed.add_prefixes(&p, &weights);
                 }
             }
-            let mut tail = 0.0;
-            let mut taus = vec![0.0; smax];
-            for f in (0..smax).rev() {
-                // segments of f + 1 frames or more cover frame f (the complete ones)
-                let frames = f + 1;
-                if frames >= min && frames <= complete {
-                    tail += post.segments.get(b, frames, s).max(0.0);
+            for (ci, &top) in classes.iter().enumerate() {
+                let lo = if ci == 0 { 0 } else { classes[ci - 1] };
+                let taus = &mut taus[ci];
+                let mut tail = 0.0;
+                for f in (0..top).rev() {
+                    // the class's segments of f + 1 frames or more cover frame f (the
+                    // complete ones)
+                    let frames = f + 1;
+                    if frames > lo && frames >= min && frames <= complete {
+                        tail += post.segments.get(b, frames, s).max(0.0);
+                    }
+                    taus[f] = tail;
                 }
-                taus[f] = tail;
-            }
-            if taus[0] == 0.0 {
-                continue;
-            }
-            weight += taus[0];
-            for i in 0..n {
-                let tau = taus[i / d];
-                c[i] += tau;
-                zt[(i, b)] = tau * z[(i, b)];
+                if taus[0] == 0.0 {
+                    continue;
+                }
+                weight[ci] += taus[0];
+                let (zt, c) = (&mut zt[ci], &mut c[ci]);
+                for i in 0..top * d {
+                    let tau = taus[i / d];
+                    c[i] += tau;
+                    zt[(i, b)] = tau * z[(i, b)];
+                }
             }
         }
         let holed =
             (holed.weight() > 0.0).then(|| (holed.weight(), holed.scatter(em.kmat(s).as_ref())));
-        if weight == 0.0 {
-            return Ok(StatePart {
-                holed,
-                window: None,
-            });
-        }
-        // M − diag(c), lower triangle (M_ij = Σ_b τ_b(f_i) z_bi z_bj for j ≤ i is exact
-        // there; the upper triangle is filled in `finish`)
-        let mut mm = Mat::<f64>::zeros(n, n);
-        faer::linalg::matmul::triangular::matmul(
-            mm.as_mut(),
-            faer::linalg::matmul::triangular::BlockStructure::TriangularLower,
-            faer::Accum::Replace,
-            zt.as_ref(),
-            faer::linalg::matmul::triangular::BlockStructure::Rectangular,
-            z.transpose(),
-            faer::linalg::matmul::triangular::BlockStructure::Rectangular,
-            1.0,
-            faer::Par::Seq,
-        );
-        for i in 0..n {
-            mm[(i, i)] -= c[i];
-        }
-        Ok(StatePart {
-            holed,
-            window: Some((mm, weight)),
-        })
+        let windows = (0..n_classes)
+            .map(|ci| {
+                if weight[ci] == 0.0 {
+                    return None;
+                }
+                let rows = classes[ci] * d;
+                // M − diag(c), lower triangle (M_ij = Σ_b τ_b(f_i) z_bi z_bj for j ≤ i is
+                // exact there; the upper triangle is filled in `finish`)
+                let mut mm = Mat::<f64>::zeros(rows, rows);
+                faer::linalg::matmul::triangular::matmul(
+                    mm.as_mut(),
+                    faer::linalg::matmul::triangular::BlockStructure::TriangularLower,
+                    faer::Accum::Replace,
+                    zt[ci].as_ref(),
+                    faer::linalg::matmul::triangular::BlockStructure::Rectangular,
+                    z.as_ref().subrows(0, rows).transpose(),
+                    faer::linalg::matmul::triangular::BlockStructure::Rectangular,
+                    1.0,
+                    faer::Par::Seq,
+                );
+                for i in 0..rows {
+                    mm[(i, i)] -= c[ci][i];
+                }
+                Some((mm, weight[ci]))
+            })
+            .collect();
+        Ok(StatePart { holed, windows })
     }
 
     /// The learned start's statistics of state `s` from `t`'s first frame (weight `g0`): a
@@ -1503,10 +1589,105 @@ mod tests {
         }
     }
 
+    /// The length classes: every length its own (ratio 1), two, one.
+    #[test]
+    fn length_classes_fall_by_the_ratio() {
+        assert_eq!(length_classes(2, 5, 1.0), vec![2, 3, 4, 5]);
+        assert_eq!(length_classes(2, 5, 2.0), vec![2, 5]);
+        assert_eq!(length_classes(2, 5, f64::INFINITY), vec![5]);
+        assert_eq!(length_classes(5, 40, 1.5), vec![7, 11, 17, 26, 40]);
+        assert_eq!(length_classes(7, 7, 1.0), vec![7]);
+    }
+
+    /// A length class's statistics are the expected scatter of its segments' windows of the
+    /// class's longest length given the segments (Gaussian conditioning, computed here with
+    /// explicit inverses): with every length its own class, the segments' own scatter.
+    #[test]
+    fn length_classes_give_the_conditional_expectations_of_their_windows() {
+        let smax = 5;
+        let m = with_emission(emission(smax), Durations::uniform(2, 2, smax).unwrap());
+        let (t, _) = m.sample(6, 3).unwrap();
+        let post = m.posteriors(&t).unwrap();
+        let (d, n_frames) = (t.n_outputs(), t.n_frames());
+        let r = windows(&t, smax);
+        for ratio in [1.0, 2.0] {
+            let classes = length_classes(2, smax, ratio);
+            let mut st = SemiStats::new(&m, &classes);
+            st.add(&m, &t, &post).unwrap();
+            st.finish(&m);
+            for k in 0..2 {
+                let mut total = 0.0;
+                for (ci, &top) in classes.iter().enumerate() {
+                    let shortest = if ci == 0 { 2 } else { classes[ci - 1] + 1 };
+                    let rows = top * d;
+                    let kk = m.emission.kmat(k).submatrix(0, 0, rows, rows).to_owned();
+                    let mut want = Mat::<f64>::zeros(rows, rows);
+                    let mut weight = 0.0;
+                    for frames in shortest..=top {
+                        let o = frames * d;
+                        let koo = kk.submatrix(0, 0, o, o).to_owned();
+                        let koo_inv = crate::gp::Cholesky::new(koo.as_ref()).unwrap().inverse();
+                        let kmo = kk.submatrix(o, 0, rows - o, o).to_owned();
+                        let gain = &kmo * &koo_inv;
+                        let kmm = kk.submatrix(o, o, rows - o, rows - o).to_owned();
+                        let cond = &kmm - &gain * kmo.transpose();
+                        for b in 0..n_frames {
+                            if b + frames > n_frames {
+                                continue;
+                            }
+                            let w = post.segments.get(b, frames, k).max(0.0);
+                            weight += w;
+                            let y = Mat::<f64>::from_fn(o, 1, |i, _| r[(i, b)]);
+                            let mu = &gain * &y;
+                            let x = Mat::<f64>::from_fn(rows, 1, |i, _| {
+                                if i < o { y[(i, 0)] } else { mu[(i - o, 0)] }
+                            });
+                            for i in 0..rows {
+                                for j in 0..rows {
+                                    let mut e = x[(i, 0)] * x[(j, 0)];
+                                    if i >= o && j >= o {
+                                        e += cond[(i - o, j - o)];
+                                    }
+                                    want[(i, j)] += w * e;
+                                }
+                            }
+                        }
+                    }
+                    total += weight;
+                    let (got_w, got) = if ci + 1 == classes.len() {
+                        (None, &st.lfm.scatter[k])
+                    } else {
+                        let b = st.lfm.blocks[k]
+                            .iter()
+                            .find(|b| b.rows == rows)
+                            .expect("a block per class");
+                        (Some(b.weight), &b.scatter)
+                    };
+                    if let Some(w) = got_w {
+                        assert!((w - weight).abs() < 1e-12 * weight.max(1.0), "{w} {weight}");
+                    }
+                    assert_eq!(got.nrows(), rows);
+                    let scale = (0..rows).map(|i| want[(i, i)].abs()).fold(0.0, f64::max);
+                    for i in 0..rows {
+                        for j in 0..rows {
+                            assert!(
+                                (got[(i, j)] - want[(i, j)]).abs() < 1e-10 * scale,
+                                "ratio {ratio}, state {k}, class {top}, ({i}, {j}): {} vs {}",
+                                got[(i, j)],
+                                want[(i, j)]
+                            );
+                        }
+                    }
+                }
+                assert!((st.lfm.weights[k] - total).abs() < 1e-12 * total.max(1.0));
+            }
+        }
+    }
+
     fn statistics_match_the_fixed_length_ones(m: &SemiLfm, t: &Trajectory, s: usize) {
         let t = t.clone();
         let post = m.posteriors(&t).unwrap();
-        let mut st = SemiStats::new(m);
+        let mut st = SemiStats::new(m, &[m.durations.max]);
         st.add(m, &t, &post).unwrap();
         st.finish(m);
         let n = t.n_segments(s);

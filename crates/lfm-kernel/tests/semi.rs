@@ -228,6 +228,7 @@ fn fit_options(truth: &SemiLfm, n_init: usize, max_iter: usize, seed: u64) -> Se
         accelerate: true,
         screen_iter: lfm_kernel::defaults::SCREEN_ITER,
         screen_keep: lfm_kernel::semi::SCREEN_KEEP,
+        class_ratio: lfm_kernel::semi::CLASS_RATIO,
     }
 }
 
@@ -317,10 +318,12 @@ fn em_recovers_a_variable_duration_model_from_scratch() {
         perm
     );
     // Each restart starts from a fixed-length fit on 10-frame segments (`FixedStart`), in the
-    // longest grid's sensitivity units. Seeds 0-7 of this set: 97.2-99.1 % of frames, median
-    // boundary error 0, the short and medium durations within 1 of the truth at seven seeds
-    // (15.0 and 25.6 for 14 and 25; the long ones 33.0 for 35; seed 5's medium 22.4; with
-    // the M-step's L-BFGS-B stopping rules and chained repairs, 2026-12-23); before, 97.1-99.1 %
+    // longest grid's sensitivity units. Seeds 0-7 of this set with the length classes
+    // (2026-12-24): 97.2-99.1 % of frames, median boundary error 0, the short and medium
+    // durations within 1 of the truth at all eight seeds (15.0 and 25.5-25.6 for 14 and 25;
+    // the long ones 33.0-33.1 for 35), 4.0-10.4 s. With one class: the same frames right but
+    // seed 5's medium 22.4 (with the M-step's L-BFGS-B stopping rules and chained repairs,
+    // 2026-12-23); before, 97.1-99.1 %
     // (six seeds within 1); before the sensitivities' units (2026-12-22) 97.8-98.0 %. With the fixed start in its own (10-frame) units, 4 of 8 seeds
     // fell below 95 %. From the clusters
     // of 10-frame segments alone (`fixed_start: None`), seeds 0-3 gave 82.7-94.6 %.
@@ -369,6 +372,50 @@ fn accelerated_em_is_monotone_and_gets_further() {
     assert_eq!(plain.extrapolations, 0);
     assert!(fast.extrapolations > 0);
     assert!(a > b, "{a} against {b}");
+}
+
+/// Length classes: EM with every length its own class (an exact M-step of the segments), with
+/// two classes and with one (every segment padded to the longest) is monotone; the classes
+/// change the path, not the objective EM climbs (the first evaluation, before any M-step, is
+/// the same).
+#[test]
+fn length_classes_keep_em_monotone() {
+    let truth = model(4, 9, false);
+    let train: Vec<Trajectory> = (0..3)
+        .map(|i| truth.sample(10, 500 + i).unwrap().0)
+        .collect();
+    let base = SemiFitOptions {
+        tol: 0.0,
+        accelerate: false,
+        ..fit_options(&truth, 1, 12, 4)
+    };
+    let mut firsts = Vec::new();
+    for ratio in [1.0, 2.0] {
+        let options = SemiFitOptions {
+            class_ratio: ratio,
+            ..base.clone()
+        };
+        let (_, rep) = SemiLfm::fit(&train, &options, &mut |_| false).unwrap();
+        assert_monotone(&rep.objective);
+        assert_eq!(rep.iterations, 12);
+        firsts.push(rep.objective[0]);
+        assert!(rep.objective[12] > rep.objective[0]);
+    }
+    let one_class = SemiFitOptions {
+        class_ratio: f64::INFINITY,
+        ..base.clone()
+    };
+    let (_, padded) = SemiLfm::fit(&train, &one_class, &mut |_| false).unwrap();
+    assert_monotone(&padded.objective);
+    firsts.push(padded.objective[0]);
+    assert!(firsts.iter().all(|f| f.to_bits() == firsts[0].to_bits()));
+    // a different path: the first M-step moves the model elsewhere
+    let exact = SemiFitOptions {
+        class_ratio: 1.0,
+        ..base.clone()
+    };
+    let (_, rep) = SemiLfm::fit(&train, &exact, &mut |_| false).unwrap();
+    assert_ne!(rep.objective[1].to_bits(), padded.objective[1].to_bits());
 }
 
 /// Screening: every restart runs its start and one evaluation over segmentations; the
