@@ -283,13 +283,16 @@ pub struct LfmEmission {
 /// frames.
 #[derive(Debug, Clone)]
 pub struct LfmStats {
-    /// `N_k` per state: every segment, of the full length or in [`LfmStats::blocks`].
+    /// `N_k` per state: every segment, on the whole sample locations or in
+    /// [`LfmStats::blocks`].
     pub weights: Vec<f64>,
-    /// `Σ_k` per state: the segments of the full length.
+    /// `Σ_k` per state: the segments on the whole sample locations (in variable-length fits
+    /// the longest length class, padded to the longest segment, and every segment with missing
+    /// values).
     pub scatter: Vec<Mat<f64>>,
     /// Per state, the segments that cover only the leading `rows` entries (time-major: the
-    /// first `rows / D` frames), one entry per length; empty in fixed-length fits. Their
-    /// weights are part of [`LfmStats::weights`].
+    /// first `rows / D` frames), one entry per shorter length class; empty in fixed-length
+    /// fits. Their weights are part of [`LfmStats::weights`].
     pub blocks: Vec<Vec<BlockStats>>,
     /// Per state: `Σ_s γ^s_0(k)`, and per output `Σ_s γ^s_0(k) y^s_0` and
     /// `Σ_s γ^s_0(k) (y^s_0)²` (first frames; zero without a learned start).
@@ -2030,6 +2033,57 @@ mod tests {
             cache: Mutex::new(None),
             best: Mutex::new(None),
         }
+    }
+
+    /// With blocks (segments shorter than the window, variable-length fits) the M-step's
+    /// objective is −(L_full + Σ L_block + ln p)/N with `N` every segment's weight, the full
+    /// part's weight `N − Σ n_block`, and each block's `L` the plain statistics on its own,
+    /// shorter layout.
+    #[test]
+    fn the_m_step_objective_with_blocks_sums_the_segments_layouts() {
+        let (em, n, scatter) = setup();
+        let d = em.n_outputs();
+        let frames = 3;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+        let cols: Vec<Vec<f64>> = (0..5).map(|_| em.sample_residual(0, &mut rng)).collect();
+        let rows = frames * d;
+        let x = Mat::<f64>::from_fn(rows, cols.len(), |i, j| cols[j][i]);
+        let blocks = vec![BlockStats {
+            rows,
+            weight: cols.len() as f64,
+            scatter: &x * x.transpose(),
+        }];
+        let total = n + blocks[0].weight;
+        let pr = MStepProblem {
+            n: total,
+            blocks: &blocks,
+            ..problem(&em, total, &scatter)
+        };
+        let (f, _) = pr.eval(&em.to_free(0, &em.states[0])).unwrap();
+        let st = &em.states[0];
+        let (l_full, _) = crate::gp::stats_objective(
+            &st.params,
+            &st.noise,
+            &em.layout,
+            n,
+            scatter.as_ref(),
+            d,
+            0.0,
+        )
+        .unwrap();
+        let short = Layout::grid(d, &em.chi[..frames]).unwrap();
+        let (l_block, _) = crate::gp::stats_objective(
+            &st.params,
+            &st.noise,
+            &short,
+            blocks[0].weight,
+            blocks[0].scatter.as_ref(),
+            d,
+            0.0,
+        )
+        .unwrap();
+        let want = -(l_full + l_block + em.log_prior()) / total;
+        assert!((f - want).abs() <= 1e-12 * want.abs(), "{f} vs {want}");
     }
 
     #[test]

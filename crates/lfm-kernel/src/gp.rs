@@ -413,7 +413,11 @@ pub fn log_density_stats_nested(
             return Err(KernelError::ShapeMismatch {
                 name: "block scatter",
                 expected: m.min(p),
-                found: b.scatter.nrows(),
+                found: if b.scatter.nrows() == m {
+                    b.scatter.ncols()
+                } else {
+                    b.scatter.nrows()
+                },
             });
         }
         let mut xb = b.scatter.clone();
@@ -758,72 +762,92 @@ mod tests {
     }
 
     /// The nested statistics add the full vectors' log-densities and each block's under its
-    /// leading marginal (computed directly), `W` is their derivative in `K` (central
-    /// differences along a symmetric direction), and without blocks they are
-    /// [`log_density_stats`] to the bit.
+    /// leading marginal (computed directly), and `W` is their derivative in `K` (central
+    /// differences along a symmetric direction): small sizes and sizes past the congruence's
+    /// block of 64 rows and [`SOLVES_FROM`], blocks straddling multiples of 64. A block of
+    /// weight and scatter zero changes nothing, to the bit.
     #[test]
     fn nested_stats_add_the_leading_marginals() {
-        let p = 9;
-        let k = spd(p);
         let data = |rows: usize, cols: usize, seed: usize| {
             Mat::from_fn(rows, cols, |i, j| {
                 (((i + seed) * 5 + j * 3) % 11) as f64 * 0.15 - 0.7
             })
         };
-        let full = data(p, 3, 0);
-        let ys = [(3, data(3, 2, 1)), (6, data(6, 4, 2))];
-        let blocks: Vec<BlockStats> = ys
-            .iter()
-            .map(|(m, y)| BlockStats {
-                rows: *m,
-                weight: y.ncols() as f64,
-                scatter: y * y.transpose(),
-            })
-            .collect();
-        let direct = |k: &Mat<f64>| -> f64 {
+        for (p, sizes) in [(9, vec![3, 6]), (300, vec![40, 100, 190])] {
+            let k = spd(p);
+            let full = data(p, 3, 0);
+            let ys: Vec<(usize, Mat<f64>)> = sizes
+                .iter()
+                .enumerate()
+                .map(|(i, &m)| (m, data(m, 2 + 2 * i, i + 1)))
+                .collect();
+            let blocks: Vec<BlockStats> = ys
+                .iter()
+                .map(|(m, y)| BlockStats {
+                    rows: *m,
+                    weight: y.ncols() as f64,
+                    scatter: y * y.transpose(),
+                })
+                .collect();
+            let direct = |k: &Mat<f64>| -> f64 {
+                let c = Cholesky::new(k.as_ref()).unwrap();
+                let mut v: f64 = c.log_density_many(full.as_ref()).unwrap().iter().sum();
+                for (m, y) in &ys {
+                    let km = k.submatrix(0, 0, *m, *m).to_owned();
+                    let cm = Cholesky::new(km.as_ref()).unwrap();
+                    v += cm.log_density_many(y.as_ref()).unwrap().iter().sum::<f64>();
+                }
+                v
+            };
+            let scatter = &full * full.transpose();
             let c = Cholesky::new(k.as_ref()).unwrap();
-            let mut v: f64 = c.log_density_many(full.as_ref()).unwrap().iter().sum();
-            for (m, y) in &ys {
-                let km = k.submatrix(0, 0, *m, *m).to_owned();
-                let cm = Cholesky::new(km.as_ref()).unwrap();
-                v += cm.log_density_many(y.as_ref()).unwrap().iter().sum::<f64>();
+            let (value, w) = log_density_stats_nested(&c, 3.0, scatter.as_ref(), &blocks).unwrap();
+            assert!(
+                (value - direct(&k)).abs() < 1e-11 * value.abs(),
+                "{p}: {value} {}",
+                direct(&k)
+            );
+            // a direction of Frobenius norm 1, so that the step is small at every size
+            let e = Mat::from_fn(p, p, |i, j| (((i + j) * 7 % 5) as f64 - 2.0) * 0.1);
+            let norm = e.norm_l2();
+            let e = Mat::from_fn(p, p, |i, j| e[(i, j)] / norm);
+            let h = 1e-5;
+            let at = |s: f64| direct(&Mat::from_fn(p, p, |i, j| k[(i, j)] + s * h * e[(i, j)]));
+            let fd = (at(1.0) - at(-1.0)) / (2.0 * h);
+            let mut tr = 0.0;
+            for i in 0..p {
+                for j in 0..p {
+                    assert_eq!(w[(i, j)], w[(j, i)]);
+                    tr += w[(i, j)] * e[(i, j)];
+                }
             }
-            v
-        };
-        let scatter = &full * full.transpose();
-        let c = Cholesky::new(k.as_ref()).unwrap();
-        let (value, w) = log_density_stats_nested(&c, 3.0, scatter.as_ref(), &blocks).unwrap();
-        assert!((value - direct(&k)).abs() < 1e-12 * value.abs(), "{value}");
-        let e = Mat::from_fn(p, p, |i, j| (((i + j) * 7 % 5) as f64 - 2.0) * 0.1);
-        let h = 1e-5;
-        let at = |s: f64| direct(&Mat::from_fn(p, p, |i, j| k[(i, j)] + s * h * e[(i, j)]));
-        let fd = (at(1.0) - at(-1.0)) / (2.0 * h);
-        let mut tr = 0.0;
-        for i in 0..p {
-            for j in 0..p {
-                assert_eq!(w[(i, j)], w[(j, i)]);
-                tr += w[(i, j)] * e[(i, j)];
+            assert!(
+                (fd - tr).abs() < 1e-6 * tr.abs().max(1.0),
+                "{p}: {fd} vs {tr}"
+            );
+            // the nested path with an empty block is the plain one
+            let zero = BlockStats {
+                rows: sizes[0],
+                weight: 0.0,
+                scatter: Mat::zeros(sizes[0], sizes[0]),
+            };
+            let (a, wa) = log_density_stats(&c, 3.0, scatter.as_ref()).unwrap();
+            let (b, wb) = log_density_stats_nested(&c, 3.0, scatter.as_ref(), &[zero]).unwrap();
+            if p >= SOLVES_FROM {
+                assert_eq!(a.to_bits(), b.to_bits());
+                assert!(wa == wb);
+            } else {
+                // (below SOLVES_FROM the plain statistics take the inverse and products)
+                assert!((a - b).abs() < 1e-12 * a.abs());
             }
+            // a block larger than the matrix is an error
+            let big = BlockStats {
+                rows: p + 1,
+                weight: 1.0,
+                scatter: Mat::zeros(p + 1, p + 1),
+            };
+            assert!(log_density_stats_nested(&c, 3.0, scatter.as_ref(), &[big]).is_err());
         }
-        assert!((fd - tr).abs() < 1e-6 * tr.abs().max(1.0), "{fd} vs {tr}");
-        // without blocks, both paths of the plain statistics, bit for bit
-        for n in [p, SOLVES_FROM + 3] {
-            let k = spd(n);
-            let c = Cholesky::new(k.as_ref()).unwrap();
-            let y = data(n, 4, 3);
-            let s = &y * y.transpose();
-            let (a, wa) = log_density_stats(&c, 4.0, s.as_ref()).unwrap();
-            let (b, wb) = log_density_stats_nested(&c, 4.0, s.as_ref(), &[]).unwrap();
-            assert_eq!(a.to_bits(), b.to_bits());
-            assert!(wa == wb);
-        }
-        // a block larger than the matrix is an error
-        let big = BlockStats {
-            rows: p + 1,
-            weight: 1.0,
-            scatter: Mat::zeros(p + 1, p + 1),
-        };
-        assert!(log_density_stats_nested(&c, 3.0, scatter.as_ref(), &[big]).is_err());
     }
 
     /// From [`SOLVES_FROM`] rows on, the blocked congruences give the value and `W` of the

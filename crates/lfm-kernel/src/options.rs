@@ -403,9 +403,10 @@ impl FitOptions {
         /// longest length of its class and unobserved after it, the classes' longest
         /// lengths falling from the longest segment by this ratio
         /// ([`length_classes`](crate::semi::length_classes); `docs/model.md`, *Length
-        /// classes*). 1 gives every length its own class (nothing padded, the most work per
-        /// iteration); infinite pads every segment to the longest (the least work per
-        /// iteration, the slowest climb). Fixed-length fits do not use it.
+        /// classes*). 1 gives every length its own class (no complete segment padded, the most
+        /// work per iteration); infinite pads every segment to the longest (the least work per
+        /// iteration, the slowest climb). Segments with missing values are always padded to
+        /// the longest. Fixed-length fits do not use it.
         class_ratio: f64;
         /// Fixed and tied parameters, values in the user's units (a sensitivity as for
         /// `input_scale` 1, a noise variance in squared data units; `docs/model.md`,

@@ -22,18 +22,20 @@
 //!
 //! (`f_i` the frame of entry `i`): per state and sequence one product for the lower triangle
 //! of `M`, and `L (Σ_sequences M − diag(c)) Lᵀ` once per state and E-step (the states of a
-//! sequence in parallel); the M-step of the LFM
+//! sequence in parallel); with one length class (below) the M-step of the LFM
 //! parameters is the fixed-length one on `(N_k, Σ_k)`, so EM is monotone. A complete window
 //! (`d = max`) gives `r rᵀ` exactly.
 //!
 //! **Length classes.** Padding every segment to `max` frames leaves most of a window
 //! unobserved when segments are short, and EM then creeps. So the lengths are grouped into
-//! classes ([`length_classes`], ratio [`SemiFitOptions::class_ratio`]), and a segment is padded
-//! only to the longest length of its class: each class accumulates the statistics above on its
-//! leading rows (the same `z`: `L` is lower triangular), and the M-step maximises the sum of
-//! the classes' objectives, each on the leading block of `K` ([`LfmStats::blocks`],
+//! classes ([`length_classes`], ratio [`SemiFitOptions::class_ratio`]), and a complete segment
+//! is padded only to the longest length of its class: each class accumulates the statistics
+//! above on its leading rows (the same `z`: `L` is lower triangular), and the M-step maximises
+//! the sum of the classes' objectives, each on the leading block of `K` ([`LfmStats::blocks`],
 //! [`crate::gp::stats_objective_nested`]: one factorisation for all). Every class is an exact
-//! augmentation, so EM stays monotone with the same fixed points; ratio 1 pads nothing.
+//! augmentation, so EM stays monotone with the same fixed points; ratio 1 pads no complete
+//! segment. Segments with missing values keep their expected statistics on the whole window
+//! (padded to `max`, with the longest class).
 //!
 //! **Acceleration.** After every two iterations the fit tries a SQUAREM extrapolation along them
 //! ([`hmm::accel`]; `docs/model.md`, *Accelerated EM*) and keeps it only when its objective is
@@ -77,7 +79,7 @@ pub const SCREEN_KEEP: usize = 2;
 
 /// The default ratio of the longest lengths of consecutive length classes of a
 /// variable-length fit's M-step ([`SemiFitOptions::class_ratio`], [`length_classes`]; module
-/// documentation, *Learning*): 5–40 frames fall into five classes. Against one class (every
+/// documentation, *Length classes*): 5–40 frames fall into five classes. Against one class (every
 /// segment padded to `max` frames, `f64::INFINITY`) EM climbs faster per iteration and ends
 /// higher (`docs/model.md`, *Length classes*).
 pub const CLASS_RATIO: f64 = 1.5;
@@ -85,8 +87,8 @@ pub const CLASS_RATIO: f64 = 1.5;
 /// The length classes of EM over segmentations: the longest segment length (frames) of each
 /// class, ascending, the last `max`. From `max` down, each class's longest length is the
 /// previous one's divided by `ratio` (rounded down) while that is at least `min`; a class
-/// holds the lengths above the next shorter class's longest. `ratio` 1 gives every length its
-/// own class, `ratio` at least `max / min` (or infinite) one class.
+/// holds the lengths above the next shorter class's longest. `ratio` 1 (or below) gives every
+/// length its own class, `ratio` above `max / min` (or infinite, or NaN) one class.
 pub fn length_classes(min: usize, max: usize, ratio: f64) -> Vec<usize> {
     let mut tops = vec![max];
     let mut top = max;
@@ -261,7 +263,7 @@ pub struct SemiFitOptions {
     /// SQUAREM acceleration (module documentation, *Acceleration*).
     pub accelerate: bool,
     /// The ratio of the length classes of the M-step ([`length_classes`], [`CLASS_RATIO`];
-    /// module documentation, *Learning*): infinite pads every segment to `max` frames.
+    /// module documentation, *Length classes*): infinite pads every segment to `max` frames.
     pub class_ratio: f64,
 }
 
@@ -950,7 +952,8 @@ impl Run {
         let restart = self.restart;
         loop {
             if self.pending.is_none() {
-                let classes = length_classes(options.min, options.max, options.class_ratio);
+                let durations = &self.model.durations;
+                let classes = length_classes(durations.min, durations.max, options.class_ratio);
                 let (mut ll, mut stats) = self.model.e_step(trajectories, &classes)?;
                 let mut obj = self.model.objective(ll, options);
                 if options.accelerate && self.anchors.len() == 2 && obj.is_finite() {
@@ -1213,6 +1216,8 @@ impl SemiStats {
             }
             self.lfm.weights[s] += other.lfm.weights[s];
             self.lfm.scatter[s] += &other.lfm.scatter[s];
+            // (the blocks are made by `finish`, after the last merge)
+            debug_assert!(self.lfm.blocks[s].is_empty() && other.lfm.blocks[s].is_empty());
             let (w, s1, s2) = &mut self.lfm.start[s];
             let (pw, p1, p2) = &other.lfm.start[s];
             *w += pw;
@@ -1599,87 +1604,117 @@ mod tests {
         assert_eq!(length_classes(7, 7, 1.0), vec![7]);
     }
 
-    /// A length class's statistics are the expected scatter of its segments' windows of the
-    /// class's longest length given the segments (Gaussian conditioning, computed here with
-    /// explicit inverses): with every length its own class, the segments' own scatter.
+    /// A length class's statistics are the expected scatter of its complete segments' windows
+    /// of the class's longest length given the segments (Gaussian conditioning, computed here
+    /// with explicit inverses): with every length its own class, the segments' own scatter.
+    /// Segments with missing values are in the longest class (whose scatter is checked on the
+    /// complete trajectory only); the weights count every segment.
     #[test]
     fn length_classes_give_the_conditional_expectations_of_their_windows() {
         let smax = 5;
         let m = with_emission(emission(smax), Durations::uniform(2, 2, smax).unwrap());
-        let (t, _) = m.sample(6, 3).unwrap();
-        let post = m.posteriors(&t).unwrap();
-        let (d, n_frames) = (t.n_outputs(), t.n_frames());
-        let r = windows(&t, smax);
-        for ratio in [1.0, 2.0] {
-            let classes = length_classes(2, smax, ratio);
-            let mut st = SemiStats::new(&m, &classes);
-            st.add(&m, &t, &post).unwrap();
-            st.finish(&m);
-            for k in 0..2 {
-                let mut total = 0.0;
-                for (ci, &top) in classes.iter().enumerate() {
-                    let shortest = if ci == 0 { 2 } else { classes[ci - 1] + 1 };
-                    let rows = top * d;
-                    let kk = m.emission.kmat(k).submatrix(0, 0, rows, rows).to_owned();
-                    let mut want = Mat::<f64>::zeros(rows, rows);
-                    let mut weight = 0.0;
-                    for frames in shortest..=top {
-                        let o = frames * d;
-                        let koo = kk.submatrix(0, 0, o, o).to_owned();
-                        let koo_inv = crate::gp::Cholesky::new(koo.as_ref()).unwrap().inverse();
-                        let kmo = kk.submatrix(o, 0, rows - o, o).to_owned();
-                        let gain = &kmo * &koo_inv;
-                        let kmm = kk.submatrix(o, o, rows - o, rows - o).to_owned();
-                        let cond = &kmm - &gain * kmo.transpose();
-                        for b in 0..n_frames {
-                            if b + frames > n_frames {
-                                continue;
-                            }
-                            let w = post.segments.get(b, frames, k).max(0.0);
-                            weight += w;
-                            let y = Mat::<f64>::from_fn(o, 1, |i, _| r[(i, b)]);
-                            let mu = &gain * &y;
-                            let x = Mat::<f64>::from_fn(rows, 1, |i, _| {
-                                if i < o { y[(i, 0)] } else { mu[(i - o, 0)] }
-                            });
-                            for i in 0..rows {
-                                for j in 0..rows {
-                                    let mut e = x[(i, 0)] * x[(j, 0)];
-                                    if i >= o && j >= o {
-                                        e += cond[(i - o, j - o)];
+        let (complete, _) = m.sample(6, 3).unwrap();
+        let width = complete.n_outputs();
+        let mut v = complete.as_slice().to_vec();
+        for (f, o) in [(4, 0), (9, 1), (13, 1), (16, 0)] {
+            v[f * width + o] = f64::NAN;
+        }
+        let holed = Trajectory::new(width, v).unwrap();
+        for t in [complete, holed] {
+            let post = m.posteriors(&t).unwrap();
+            let (d, n_frames) = (t.n_outputs(), t.n_frames());
+            let r = windows(&t, smax);
+            let observed = |b: usize, frames: usize| {
+                (b..b + frames).all(|f| t.frame(f).iter().all(|y| !y.is_nan()))
+            };
+            for ratio in [1.0, 2.0] {
+                let classes = length_classes(2, smax, ratio);
+                let mut st = SemiStats::new(&m, &classes);
+                st.add(&m, &t, &post).unwrap();
+                st.finish(&m);
+                for k in 0..2 {
+                    assert_eq!(st.lfm.blocks[k].len(), classes.len() - 1);
+                    let mut total = 0.0;
+                    for (ci, &top) in classes.iter().enumerate() {
+                        let shortest = if ci == 0 { 2 } else { classes[ci - 1] + 1 };
+                        let rows = top * d;
+                        let kk = m.emission.kmat(k).submatrix(0, 0, rows, rows).to_owned();
+                        let mut want = Mat::<f64>::zeros(rows, rows);
+                        let mut weight = 0.0;
+                        for frames in shortest..=top {
+                            let o = frames * d;
+                            let koo = kk.submatrix(0, 0, o, o).to_owned();
+                            let koo_inv = crate::gp::Cholesky::new(koo.as_ref()).unwrap().inverse();
+                            let kmo = kk.submatrix(o, 0, rows - o, o).to_owned();
+                            let gain = &kmo * &koo_inv;
+                            let kmm = kk.submatrix(o, o, rows - o, rows - o).to_owned();
+                            let cond = &kmm - &gain * kmo.transpose();
+                            for b in 0..n_frames {
+                                if b + frames > n_frames {
+                                    continue;
+                                }
+                                let w = post.segments.get(b, frames, k).max(0.0);
+                                if !observed(b, frames) {
+                                    // (left out of the statistics at or below the floor)
+                                    if w > HOLED_WEIGHT_FLOOR {
+                                        total += w;
                                     }
-                                    want[(i, j)] += w * e;
+                                    continue;
+                                }
+                                total += w;
+                                weight += w;
+                                let y = Mat::<f64>::from_fn(o, 1, |i, _| r[(i, b)]);
+                                let mu = &gain * &y;
+                                let x = Mat::<f64>::from_fn(rows, 1, |i, _| {
+                                    if i < o { y[(i, 0)] } else { mu[(i - o, 0)] }
+                                });
+                                for i in 0..rows {
+                                    for j in 0..rows {
+                                        let mut e = x[(i, 0)] * x[(j, 0)];
+                                        if i >= o && j >= o {
+                                            e += cond[(i - o, j - o)];
+                                        }
+                                        want[(i, j)] += w * e;
+                                    }
                                 }
                             }
                         }
-                    }
-                    total += weight;
-                    let (got_w, got) = if ci + 1 == classes.len() {
-                        (None, &st.lfm.scatter[k])
-                    } else {
-                        let b = st.lfm.blocks[k]
-                            .iter()
-                            .find(|b| b.rows == rows)
-                            .expect("a block per class");
-                        (Some(b.weight), &b.scatter)
-                    };
-                    if let Some(w) = got_w {
-                        assert!((w - weight).abs() < 1e-12 * weight.max(1.0), "{w} {weight}");
-                    }
-                    assert_eq!(got.nrows(), rows);
-                    let scale = (0..rows).map(|i| want[(i, i)].abs()).fold(0.0, f64::max);
-                    for i in 0..rows {
-                        for j in 0..rows {
+                        let got = if ci + 1 == classes.len() {
+                            if t.n_missing() > 0 {
+                                continue;
+                            }
+                            &st.lfm.scatter[k]
+                        } else {
+                            let b = st.lfm.blocks[k]
+                                .iter()
+                                .find(|b| b.rows == rows)
+                                .expect("a block per class");
                             assert!(
-                                (got[(i, j)] - want[(i, j)]).abs() < 1e-10 * scale,
-                                "ratio {ratio}, state {k}, class {top}, ({i}, {j}): {} vs {}",
-                                got[(i, j)],
-                                want[(i, j)]
+                                (b.weight - weight).abs() < 1e-12 * weight.max(1.0),
+                                "{} {weight}",
+                                b.weight
                             );
+                            &b.scatter
+                        };
+                        assert_eq!(got.nrows(), rows);
+                        let scale = (0..rows).map(|i| want[(i, i)].abs()).fold(0.0, f64::max);
+                        for i in 0..rows {
+                            for j in 0..rows {
+                                assert!(
+                                    (got[(i, j)] - want[(i, j)]).abs() < 1e-10 * scale,
+                                    "ratio {ratio}, state {k}, class {top}, ({i}, {j}): {} vs {}",
+                                    got[(i, j)],
+                                    want[(i, j)]
+                                );
+                            }
                         }
                     }
+                    assert!(
+                        (st.lfm.weights[k] - total).abs() < 1e-12 * total.max(1.0),
+                        "{} {total}",
+                        st.lfm.weights[k]
+                    );
                 }
-                assert!((st.lfm.weights[k] - total).abs() < 1e-12 * total.max(1.0));
             }
         }
     }

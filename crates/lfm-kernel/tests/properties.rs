@@ -327,6 +327,79 @@ fn stats_objective_gradient_matches_central_differences() {
     }
 }
 
+/// The nested objective of a window and of shorter segments (leading blocks of it) is the sum
+/// of the plain objectives on the window's layout and on each segment's own, shorter layout,
+/// value and gradient, in both first-point modes.
+#[test]
+fn nested_stats_objective_is_the_sum_over_the_segments_layouts() {
+    use lfm_kernel::gp::{BlockStats, stats_objective, stats_objective_nested};
+    let d = 2;
+    let times: Vec<f64> = (0..7).map(|i| 0.1 + 0.8 * i as f64).collect();
+    let residuals = |frames: usize, cols: usize, seed: usize| {
+        Mat::<f64>::from_fn(frames * d, cols, |i, j| {
+            if i < d {
+                0.0
+            } else {
+                (((i + seed) * 7 + j * 3) % 5) as f64 * 0.1 - 0.2
+            }
+        })
+    };
+    let full = residuals(times.len(), 3, 0);
+    let short = [(2, residuals(2, 2, 1)), (5, residuals(5, 4, 2))];
+    let blocks: Vec<BlockStats> = short
+        .iter()
+        .map(|(frames, r)| BlockStats {
+            rows: frames * d,
+            weight: r.ncols() as f64,
+            scatter: r * r.transpose(),
+        })
+        .collect();
+    let p = LfmParams::new(
+        vec![3.0, 1.0],
+        vec![1.0, 2.0],
+        vec![vec![1.0], vec![0.5]],
+        vec![1.3],
+    )
+    .unwrap();
+    let nz = NoiseVar::new(vec![0.01, 0.02]).unwrap();
+    let layout = Layout::grid(d, &times).unwrap();
+    let scatter = &full * full.transpose();
+    for leading in [0, d] {
+        let (value, grad) = stats_objective_nested(
+            &p,
+            &nz,
+            &layout,
+            3.0,
+            scatter.as_ref(),
+            &blocks,
+            leading,
+            0.0,
+        )
+        .unwrap();
+        let (mut want, mut want_grad) =
+            stats_objective(&p, &nz, &layout, 3.0, scatter.as_ref(), leading, 0.0).unwrap();
+        for ((frames, _), b) in short.iter().zip(&blocks) {
+            let lo = Layout::grid(d, &times[..*frames]).unwrap();
+            let (v, g) =
+                stats_objective(&p, &nz, &lo, b.weight, b.scatter.as_ref(), leading, 0.0).unwrap();
+            want += v;
+            for (a, x) in want_grad.iter_mut().zip(&g) {
+                *a += x;
+            }
+        }
+        assert!(
+            (value - want).abs() < 1e-12 * want.abs(),
+            "{leading}: {value} {want}"
+        );
+        for (k, (a, b)) in grad.iter().zip(&want_grad).enumerate() {
+            assert!(
+                (a - b).abs() < 1e-10 * b.abs().max(1e-3),
+                "leading {leading} param {k}: {a} {b}"
+            );
+        }
+    }
+}
+
 #[test]
 fn gradient_is_accurate_at_tiny_times_next_to_ordinary_ones() {
     // Found by proptest with times {0.05} alone (|K| ~ 1e-6, where only absolute accuracy holds);

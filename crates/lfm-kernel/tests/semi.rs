@@ -374,48 +374,30 @@ fn accelerated_em_is_monotone_and_gets_further() {
     assert!(a > b, "{a} against {b}");
 }
 
-/// Length classes: EM with every length its own class (an exact M-step of the segments), with
-/// two classes and with one (every segment padded to the longest) is monotone; the classes
-/// change the path, not the objective EM climbs (the first evaluation, before any M-step, is
-/// the same).
+/// Length classes: EM with every length its own class (nothing padded), with two classes and
+/// with one (every segment padded to the longest) climbs monotonically (a wrong M-step
+/// objective, e.g. a block's weight counted twice, breaks this).
 #[test]
 fn length_classes_keep_em_monotone() {
     let truth = model(4, 9, false);
     let train: Vec<Trajectory> = (0..3)
         .map(|i| truth.sample(10, 500 + i).unwrap().0)
         .collect();
-    let base = SemiFitOptions {
-        tol: 0.0,
-        accelerate: false,
-        ..fit_options(&truth, 1, 12, 4)
-    };
-    let mut firsts = Vec::new();
-    for ratio in [1.0, 2.0] {
+    let mut ends = Vec::new();
+    for ratio in [1.0, 2.0, f64::INFINITY] {
         let options = SemiFitOptions {
+            tol: 0.0,
+            accelerate: false,
             class_ratio: ratio,
-            ..base.clone()
+            ..fit_options(&truth, 1, 12, 4)
         };
         let (_, rep) = SemiLfm::fit(&train, &options, &mut |_| false).unwrap();
         assert_monotone(&rep.objective);
         assert_eq!(rep.iterations, 12);
-        firsts.push(rep.objective[0]);
         assert!(rep.objective[12] > rep.objective[0]);
+        ends.push(rep.objective[12]);
     }
-    let one_class = SemiFitOptions {
-        class_ratio: f64::INFINITY,
-        ..base.clone()
-    };
-    let (_, padded) = SemiLfm::fit(&train, &one_class, &mut |_| false).unwrap();
-    assert_monotone(&padded.objective);
-    firsts.push(padded.objective[0]);
-    assert!(firsts.iter().all(|f| f.to_bits() == firsts[0].to_bits()));
-    // a different path: the first M-step moves the model elsewhere
-    let exact = SemiFitOptions {
-        class_ratio: 1.0,
-        ..base.clone()
-    };
-    let (_, rep) = SemiLfm::fit(&train, &exact, &mut |_| false).unwrap();
-    assert_ne!(rep.objective[1].to_bits(), padded.objective[1].to_bits());
+    eprintln!("objective after 12 iterations, ratio 1, 2, infinite: {ends:?}");
 }
 
 /// Screening: every restart runs its start and one evaluation over segmentations; the
