@@ -2061,27 +2061,15 @@ mod tests {
         };
         let (f, _) = pr.eval(&em.to_free(0, &em.states[0])).unwrap();
         let st = &em.states[0];
-        let (l_full, _) = crate::gp::stats_objective(
-            &st.params,
-            &st.noise,
-            &em.layout,
-            n,
-            scatter.as_ref(),
-            d,
-            0.0,
-        )
-        .unwrap();
+        // the plain objective of state 0 on a layout
+        let plain = |layout: &Layout, n: f64, scatter: &Mat<f64>| {
+            crate::gp::stats_objective(&st.params, &st.noise, layout, n, scatter.as_ref(), d, 0.0)
+                .unwrap()
+                .0
+        };
+        let l_full = plain(&em.layout, n, &scatter);
         let short = Layout::grid(d, &em.chi[..frames]).unwrap();
-        let (l_block, _) = crate::gp::stats_objective(
-            &st.params,
-            &st.noise,
-            &short,
-            blocks[0].weight,
-            blocks[0].scatter.as_ref(),
-            d,
-            0.0,
-        )
-        .unwrap();
+        let l_block = plain(&short, blocks[0].weight, &blocks[0].scatter);
         let want = -(l_full + l_block + em.log_prior()) / total;
         assert!((f - want).abs() <= 1e-12 * want.abs(), "{f} vs {want}");
     }
