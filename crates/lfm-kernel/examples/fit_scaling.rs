@@ -7,8 +7,8 @@
 //! cargo run --release -p hmmlfm-lfm-kernel --example fit_scaling -- \
 //!     [--frames N] [--outputs D] [--states K] [--forces Q] [--segment-len S] \
 //!     [--n-init R] [--max-iter I] [--threads T] [--seed SEED] [--trace 1] [--cold 1] \
-//!     [--m-step-iter N] [--split-trials N] [--repair-share-pct P] [--prior 0|1] \
-//!     [--max-len MAX] [--accel 0|1] [--screen-iter N] [--class-ratio-pct P]
+//!     [--m-step-iter N] [--m-step-memory M] [--split-trials N] [--repair-share-pct P] \
+//!     [--prior 0|1] [--max-len MAX] [--accel 0|1] [--screen-iter N] [--class-ratio-pct P]
 //! ```
 //! Prints one line: the shape, the wall time, the iterations and how the fit ended, and the
 //! time per EM iteration. `--trace 1` also prints every restart's log-likelihood and objective
@@ -16,7 +16,8 @@
 //! warm-started M-steps, `--accel 0` the SQUAREM extrapolation of variable-length fits,
 //! `--screen-iter N` sets their restarts' screening iterations (`--max-iter` or more: none),
 //! `--class-ratio-pct P` their M-step's length classes (`FitOptions::class_ratio` `P / 100`;
-//! 0: one class, every segment padded to the longest).
+//! 0: one class, every segment padded to the longest); `--m-step-iter N` and
+//! `--m-step-memory M` set the M-step's L-BFGS iterations and memory (`MStepOptions`).
 
 #![allow(clippy::print_stdout, clippy::print_stderr)]
 
@@ -41,6 +42,7 @@ fn main() -> Result<(), LfmError> {
         ("--trace", 0),
         ("--cold", 0),
         ("--m-step-iter", 25),
+        ("--m-step-memory", lfm_kernel::defaults::M_STEP_MEMORY),
         ("--split-trials", lfm_kernel::defaults::SPLIT_TRIALS),
         (
             "--repair-share-pct",
@@ -148,7 +150,7 @@ fn main() -> Result<(), LfmError> {
     let options = options.m_step(lfm_kernel::MStepOptions {
         warm_start: get("--cold") == 0,
         max_iter: get("--m-step-iter") as u64,
-        ..lfm_kernel::MStepOptions::default()
+        memory: get("--m-step-memory"),
     });
     let trace = get("--trace") > 0;
     let fit = || {
