@@ -41,7 +41,10 @@ fn main() -> Result<(), LfmError> {
         ("--seed", 0),
         ("--trace", 0),
         ("--cold", 0),
-        ("--m-step-iter", 25),
+        (
+            "--m-step-iter",
+            lfm_kernel::defaults::M_STEP_MAX_ITER as usize,
+        ),
         ("--m-step-memory", lfm_kernel::defaults::M_STEP_MEMORY),
         ("--split-trials", lfm_kernel::defaults::SPLIT_TRIALS),
         (
