@@ -6,7 +6,10 @@ use std::sync::Mutex;
 use argmin::core::{CostFunction, Executor, Gradient};
 use argmin::solver::linesearch::MoreThuenteLineSearch;
 use argmin::solver::quasinewton::LBFGS;
-use faer::Mat;
+use faer::linalg::triangular_solve::{
+    solve_lower_triangular_in_place, solve_upper_triangular_in_place,
+};
+use faer::{Mat, Par};
 use hmm::{Emission, LearnEmission, MStep, RowMatrix};
 use nalgebra::DVector;
 use rand::Rng;
@@ -20,7 +23,7 @@ use crate::constraints::{
 };
 use crate::error::KernelError;
 use crate::gp::{BlockStats, Cholesky, LN_2PI, stats_objective_nested};
-use crate::kernel::{Layout, kyy};
+use crate::kernel::{KernelEval, Layout, add_noise, kyy};
 use crate::lfm_error::LfmError;
 use crate::missing::{Expected, Projected, SegmentObs, step_variances};
 use crate::params::{LfmParams, NoiseVar};
@@ -163,7 +166,32 @@ pub struct MStepOptions {
     /// EM stays monotone. The memory lives in the [`LfmEmission`] being fitted: see
     /// [`LfmEmission::without_m_step_memory`].
     pub warm_start: bool,
+    /// Fisher-preconditioned M-steps: each M-step first computes the expected (Fisher)
+    /// information of its objective at the state's current parameters, on the segments'
+    /// first [`FISHER_FRAMES`] frames, and runs L-BFGS in coordinates in which that
+    /// information is the identity (`z = z₀ + L⁻ᵀu` with `F = LLᵀ`). The objective is
+    /// badly conditioned in the natural coordinates (springs, dampers, sensitivities,
+    /// lengthscales and noise variances pull on one covariance in very different measure),
+    /// and L-BFGS from the identity creeps along its valleys; preconditioned, the same 25
+    /// iterations get several times closer to the M-step's maximum, and EM converges in a
+    /// fraction of the iterations. Off by default for now: at the variable-length speed
+    /// target the fit takes about half the time but has ended lower at two seeds of four
+    /// (higher at the others), and with short fixed-length segments it is slower
+    /// (BENCHMARKS.md, *Fisher-preconditioned M-steps*). The information costs about one evaluation of the objective on 40-frame
+    /// segments, about ten on 10-frame ones. The initialisation's M-steps (one per cluster,
+    /// from random parameters far from the cluster's data, where the information at the
+    /// start models the objective poorly) stay plain. These M-steps start afresh each time,
+    /// so [`MStepOptions::warm_start`] applies only without preconditioning (and to an M-step
+    /// whose information cannot be factorised, which falls back to plain L-BFGS). Every
+    /// M-step still only accepts a point that improves its objective.
+    pub precondition: bool,
 }
+
+/// How many leading frames of the segments the information of a preconditioned M-step
+/// ([`MStepOptions::precondition`]) covers: its cost grows as the cube of the rows (`D` per
+/// frame), and as a preconditioner it needs the parameters' scales and correlations, not
+/// every frame's share of them.
+pub const FISHER_FRAMES: usize = 10;
 
 impl Default for MStepOptions {
     fn default() -> Self {
@@ -171,6 +199,7 @@ impl Default for MStepOptions {
             max_iter: crate::options::defaults::M_STEP_MAX_ITER,
             memory: crate::options::defaults::M_STEP_MEMORY,
             warm_start: crate::options::defaults::M_STEP_WARM_START,
+            precondition: crate::options::defaults::M_STEP_PRECONDITION,
         }
     }
 }
@@ -1133,6 +1162,164 @@ impl MStepProblem<'_> {
     }
 }
 
+impl MStepProblem<'_> {
+    /// The expected (Fisher) information of the objective in the free coordinates at `z`,
+    /// per segment (divided by `N`, like the objective), on `layout`: the leading frames of
+    /// the problem's layout ([`FISHER_FRAMES`]; every segment and block is cut to them, and
+    /// is exact when `layout` is the whole one). For vectors `N(0, K)`,
+    /// `F_ij = (n/2) tr(K⁻¹ ∂_iK K⁻¹ ∂_jK)` in the parameters `θ`, and the free coordinates
+    /// get `F_z = Jᵀ F_θ J` (`J = dθ/dz`, ties summed). Without conditioning, at statistics
+    /// the model expects (`Σ = nK`), it is the objective's Hessian exactly. Conditioned on
+    /// the first sample, the first sample's own information is subtracted (the chain rule of
+    /// information): the segment's information given its start, averaged over starts drawn
+    /// from the model, an approximation of the objective's curvature (whose segments all
+    /// start at zero residual). The priors' curvature is not included.
+    fn information(&self, z: &[f64], layout: &Layout) -> Result<Mat<f64>, LfmError> {
+        let dec = self.decode(z);
+        let st = of_natural(self.d, self.q, &dec.theta)?;
+        let ev = KernelEval::new(&st.params, layout, true)?;
+        let mut k = ev.matrix();
+        add_noise(&mut k, &st.noise, layout);
+        let chol = Cholesky::with_fixed_jitter(k.as_ref(), 0.0)?;
+        let jac = ev.jacobian();
+        let np = jac.len();
+        let nth = np + self.d;
+        let mcap = layout.n_rows();
+        let outs = layout.row_outputs();
+        // (rows, weight): the full-length segments and each block, cut to the layout
+        let n_full = self
+            .blocks
+            .iter()
+            .fold(self.n, |acc, b| acc - b.weight)
+            .max(0.0);
+        let mut sizes: Vec<(usize, f64)> = vec![(self.layout.n_rows().min(mcap), n_full)];
+        for b in self.blocks {
+            let m = b.rows.min(mcap);
+            match sizes.iter_mut().find(|e| e.0 == m) {
+                Some(e) => e.1 += b.weight,
+                None => sizes.push((m, b.weight)),
+            }
+        }
+        if self.leading > 0 {
+            // every vector is conditioned on its first sample
+            sizes.push((self.leading.min(mcap), -self.n));
+        }
+        let mut f = Mat::<f64>::zeros(nth, nth);
+        for &(m, w) in &sizes {
+            if w == 0.0 || m == 0 {
+                continue;
+            }
+            let mut x = Mat::<f64>::identity(m, m);
+            solve_lower_triangular_in_place(
+                chol.factor().submatrix(0, 0, m, m),
+                x.as_mut(),
+                Par::Seq,
+            );
+            let kinv = x.transpose() * &x;
+            // columns vec(K⁻¹ ∂_iK) and vec((K⁻¹ ∂_iK)ᵀ): F_ij = (w/2) Σ_ab B_i[a,b] B_j[b,a]
+            let mut b = Mat::<f64>::zeros(m * m, nth);
+            let mut bt = Mat::<f64>::zeros(m * m, nth);
+            for i in 0..nth {
+                let bi = if i < np {
+                    &kinv * jac[i].submatrix(0, 0, m, m)
+                } else {
+                    let o = i - np;
+                    Mat::from_fn(m, m, |r, c| if outs[c] == o { kinv[(r, c)] } else { 0.0 })
+                };
+                for c in 0..m {
+                    for r in 0..m {
+                        b[(c * m + r, i)] = bi[(r, c)];
+                        bt[(r * m + c, i)] = bi[(r, c)];
+                    }
+                }
+            }
+            let g = b.transpose() * &bt;
+            for i in 0..nth {
+                for j in 0..nth {
+                    f[(i, j)] += 0.25 * w * (g[(i, j)] + g[(j, i)]);
+                }
+            }
+        }
+        let nf = self.map.n_free;
+        let mut fz = Mat::<f64>::zeros(nf, nf);
+        for (i, si) in self.map.slots.iter().enumerate() {
+            let Slot::Free(a) = *si else { continue };
+            for (j, sj) in self.map.slots.iter().enumerate() {
+                let Slot::Free(b) = *sj else { continue };
+                fz[(a, b)] += dec.chain[i] * dec.chain[j] * f[(i, j)] / self.n;
+            }
+        }
+        Ok(fz)
+    }
+
+    /// The lower Cholesky factor of [`MStepProblem::information`] at `z`, with `1e-8` of its
+    /// mean diagonal added to the diagonal (a direction the data do not inform stays finite);
+    /// `None` when the information cannot be computed or is not positive definite.
+    fn information_factor(&self, z: &[f64], layout: &Layout) -> Option<Mat<f64>> {
+        let mut f = self.information(z, layout).ok()?;
+        let n = f.nrows();
+        let mean = (0..n).map(|i| f[(i, i)]).sum::<f64>() / n as f64;
+        if !(mean.is_finite() && mean > 0.0) {
+            return None;
+        }
+        for i in 0..n {
+            f[(i, i)] += INFORMATION_RIDGE * mean;
+        }
+        let l = f.as_ref().llt(faer::Side::Lower).ok()?.L().to_owned();
+        (0..n).all(|i| l[(i, i)].is_finite()).then_some(l)
+    }
+}
+
+/// Share of the information's mean diagonal added to its diagonal before it is factorised.
+const INFORMATION_RIDGE: f64 = 1e-8;
+
+/// An M-step problem in preconditioned coordinates `u`, `z = z₀ + L⁻ᵀu`
+/// ([`MStepOptions::precondition`]): the objective is the problem's, its gradient
+/// `L⁻¹ ∇_z`.
+struct Preconditioned<'a, 'b> {
+    problem: &'a MStepProblem<'b>,
+    z0: Vec<f64>,
+    /// `L`, lower triangular.
+    l: Mat<f64>,
+}
+
+impl Preconditioned<'_, '_> {
+    fn z_of(&self, u: &[f64]) -> Vec<f64> {
+        let mut v = Mat::<f64>::from_fn(u.len(), 1, |i, _| u[i]);
+        solve_upper_triangular_in_place(self.l.transpose(), v.as_mut(), Par::Seq);
+        self.z0
+            .iter()
+            .enumerate()
+            .map(|(i, z)| z + v[(i, 0)])
+            .collect()
+    }
+
+    fn eval(&self, u: &[f64]) -> Result<(f64, Vec<f64>), LfmError> {
+        let (f, g) = self.problem.eval(&self.z_of(u))?;
+        let mut v = Mat::<f64>::from_fn(g.len(), 1, |i, _| g[i]);
+        solve_lower_triangular_in_place(self.l.as_ref(), v.as_mut(), Par::Seq);
+        Ok((f, (0..g.len()).map(|i| v[(i, 0)]).collect()))
+    }
+}
+
+impl CostFunction for &Preconditioned<'_, '_> {
+    type Param = DVector<f64>;
+    type Output = f64;
+    fn cost(&self, x: &DVector<f64>) -> Result<f64, argmin::core::Error> {
+        Ok(self.eval(x.as_slice()).map_err(argmin::core::Error::new)?.0)
+    }
+}
+
+impl Gradient for &Preconditioned<'_, '_> {
+    type Param = DVector<f64>;
+    type Gradient = DVector<f64>;
+    fn gradient(&self, x: &DVector<f64>) -> Result<DVector<f64>, argmin::core::Error> {
+        Ok(DVector::from_vec(
+            self.eval(x.as_slice()).map_err(argmin::core::Error::new)?.1,
+        ))
+    }
+}
+
 impl CostFunction for MStepProblem<'_> {
     type Param = DVector<f64>;
     type Output = f64;
@@ -1277,7 +1464,10 @@ impl LfmEmission {
     /// Optimises one state's parameters on the statistics `(n, scatter)` from `start`:
     /// [`MStep::Update`] with the best state evaluated if it improves on `start`,
     /// [`MStep::Keep`] if none does, [`MStep::SolverFailed`] (with the best improving state,
-    /// if any) when L-BFGS stopped with an error.
+    /// if any) when L-BFGS stopped with an error. With `precondition`, L-BFGS runs in the
+    /// coordinates of [`MStepOptions::precondition`] (plain when the information cannot be
+    /// factorised).
+    #[allow(clippy::too_many_arguments)]
     fn optimise(
         &self,
         k: usize,
@@ -1286,6 +1476,7 @@ impl LfmEmission {
         scatter: &Mat<f64>,
         blocks: &[BlockStats],
         warm: Option<&Mutex<Option<MStepSolver>>>,
+        precondition: bool,
     ) -> Result<MStep<LfmState>, LfmError> {
         let leading = match self.first_point {
             FirstPoint::Condition => self.n_outputs(),
@@ -1343,38 +1534,67 @@ impl LfmEmission {
             // nothing to compare against, keep them.
             Err(_) => return Ok(MStep::Keep),
         };
-        let warm = warm.filter(|_| self.m_step.warm_start);
-        let remembered = warm.and_then(|w| w.lock().expect("warm-start lock").take());
-        let solver = match remembered {
-            Some(s) => s,
-            None => LBFGS::new(
+        let max_iter = self.m_step.max_iter;
+        let fresh = || {
+            LBFGS::new(
                 MoreThuenteLineSearch::new()
                     .with_width_tolerance(LINE_SEARCH_WIDTH)
                     .expect("valid line-search width"),
                 self.m_step.memory,
             )
             .with_tolerance_grad(1e-9)
-            .expect("valid L-BFGS tolerances"),
+            .expect("valid L-BFGS tolerances")
         };
         // relative to this M-step's starting value (also for a remembered solver)
-        let solver = solver
-            .with_tolerance_cost(COST_TOLERANCE * f0.abs().max(1.0))
-            .expect("valid L-BFGS tolerances");
-        let max_iter = self.m_step.max_iter;
+        let cost_tolerance = COST_TOLERANCE * f0.abs().max(1.0);
+        let warm = warm.filter(|_| self.m_step.warm_start);
+        let information = if precondition && max_iter > 0 {
+            let frames = FISHER_FRAMES.min(self.segment_len());
+            Layout::grid(self.n_outputs(), &self.chi[..frames])
+                .ok()
+                .and_then(|layout| problem.information_factor(&x0, &layout))
+        } else {
+            None
+        };
         // A failed run (e.g. a line search that leaves the valid region) is not an error of
         // the fit: the best point evaluated so far is still a valid candidate, and the failure
         // is passed up for the report (and the next M-step of the state starts afresh).
-        let failure = match Executor::new(&problem, solver)
-            .configure(|st| st.param(DVector::from_vec(x0.clone())).max_iters(max_iter))
-            .run()
-        {
-            Ok(result) => {
-                if let Some(w) = warm {
-                    *w.lock().expect("warm-start lock") = Some(result.solver);
-                }
-                None
+        let failure = if let Some(l) = information {
+            if let Some(w) = warm {
+                // curvature pairs of an older, unpreconditioned M-step are stale by now
+                *w.lock().expect("warm-start lock") = None;
             }
-            Err(e) => Some(format!("L-BFGS stopped: {e}")),
+            let pre = Preconditioned {
+                problem: &problem,
+                z0: x0.clone(),
+                l,
+            };
+            let solver = fresh()
+                .with_tolerance_cost(cost_tolerance)
+                .expect("valid L-BFGS tolerances");
+            Executor::new(&pre, solver)
+                .configure(|st| st.param(DVector::zeros(x0.len())).max_iters(max_iter))
+                .run()
+                .err()
+                .map(|e| format!("L-BFGS stopped: {e}"))
+        } else {
+            let remembered = warm.and_then(|w| w.lock().expect("warm-start lock").take());
+            let solver = remembered
+                .unwrap_or_else(fresh)
+                .with_tolerance_cost(cost_tolerance)
+                .expect("valid L-BFGS tolerances");
+            match Executor::new(&problem, solver)
+                .configure(|st| st.param(DVector::from_vec(x0.clone())).max_iters(max_iter))
+                .run()
+            {
+                Ok(result) => {
+                    if let Some(w) = warm {
+                        *w.lock().expect("warm-start lock") = Some(result.solver);
+                    }
+                    None
+                }
+                Err(e) => Some(format!("L-BFGS stopped: {e}")),
+            }
         };
         let best = problem.best.lock().expect("best lock").take();
         let improved = match best {
@@ -1748,6 +1968,10 @@ impl LearnEmission for LfmEmission {
                                 &scatter,
                                 &[],
                                 None,
+                                // plain: from the random start, far from the cluster's data,
+                                // the information at the start is a poor model of the
+                                // objective (BENCHMARKS.md, *Fisher-preconditioned M-steps*)
+                                false,
                             ))
                         })
                         .collect()
@@ -1846,6 +2070,7 @@ impl LearnEmission for LfmEmission {
             &scatter,
             &blocks,
             self.warm.0.get(state),
+            self.m_step.precondition,
         )?;
         // the start's closed-form update maximises its own term of the objective
         let Some(new_start) = self.start_update(state, &stats.start[state]) else {
@@ -2200,9 +2425,113 @@ mod tests {
         }
     }
 
+    /// The information of a preconditioned M-step ([`MStepProblem::information`]) is the
+    /// objective's Hessian at statistics the model expects (`Σ = nK`, each block's `n_b K_b`),
+    /// where the gradient vanishes: central differences of the exact gradient, with a fixed
+    /// and two tied parameters, without priors (their curvature is not in the information),
+    /// with and without blocks. Conditioned on the first sample it is that information less
+    /// the first sample's own; cut to the first frames, it is theirs alone.
+    #[test]
+    fn the_information_is_the_hessian_at_the_models_own_statistics() {
+        let (em, _, _) = setup();
+        let st = &em.states[0];
+        let k = kyy(&st.params, &st.noise, &em.layout).unwrap();
+        let d = em.n_outputs();
+        let no_priors: Vec<Option<Prior>> = vec![None; em.coordinate_priors[0].len()];
+        let z = em.to_free(0, st);
+        let nf = z.len();
+        let scaled = |m: usize, w: f64| Mat::<f64>::from_fn(m, m, |i, j| w * k[(i, j)]);
+        let first = Layout::grid(d, &em.chi[..1]).unwrap();
+        for with_blocks in [false, true] {
+            let blocks: Vec<BlockStats> = if with_blocks {
+                [(2, 3.0), (4, 5.0)]
+                    .iter()
+                    .map(|&(frames, weight)| BlockStats {
+                        rows: frames * d,
+                        weight,
+                        scatter: scaled(frames * d, weight),
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            };
+            let n_full = 7.0;
+            let n = n_full + blocks.iter().map(|b| b.weight).sum::<f64>();
+            let scatter = scaled(k.nrows(), n_full);
+            let pr = MStepProblem {
+                blocks: &blocks,
+                leading: 0,
+                priors: &no_priors,
+                ..problem(&em, n, &scatter)
+            };
+            let info = pr.information(&z, &em.layout).unwrap();
+            let grad = |z: &[f64]| pr.objective_of(&pr.decode(z), true).unwrap().1;
+            let h = 1e-5;
+            let mut largest: f64 = 0.0;
+            let mut worst: f64 = 0.0;
+            for j in 0..nf {
+                let (mut zp, mut zm) = (z.clone(), z.clone());
+                zp[j] += h;
+                zm[j] -= h;
+                let (gp, gm) = (grad(&zp), grad(&zm));
+                for i in 0..nf {
+                    let hess = (gp[i] - gm[i]) / (2.0 * h);
+                    largest = largest.max(hess.abs());
+                    worst = worst.max((hess - info[(i, j)]).abs());
+                }
+            }
+            assert!(
+                worst < 1e-6 * largest,
+                "blocks {with_blocks}: |F - H| {worst:e}, largest {largest:e}"
+            );
+            let gmax = grad(&z).iter().fold(0.0f64, |a, g| a.max(g.abs()));
+            assert!(
+                gmax < 1e-9 * largest,
+                "gradient {gmax:e} at the model's statistics"
+            );
+            // conditioned on the first sample
+            let conditioned = MStepProblem {
+                blocks: &blocks,
+                leading: d,
+                priors: &no_priors,
+                ..problem(&em, n, &scatter)
+            };
+            let cond = conditioned.information(&z, &em.layout).unwrap();
+            let own = pr.information(&z, &first).unwrap();
+            for i in 0..nf {
+                for j in 0..nf {
+                    let want = info[(i, j)] - own[(i, j)];
+                    assert!(
+                        (cond[(i, j)] - want).abs() < 1e-12 * largest,
+                        "conditioned ({i}, {j}): {} vs {want}",
+                        cond[(i, j)]
+                    );
+                }
+            }
+            // cut to the first two frames: a different matrix, and with the whole layout's
+            // frames the same one
+            let two = Layout::grid(d, &em.chi[..2]).unwrap();
+            let cut = pr.information(&z, &two).unwrap();
+            assert!((0..nf).any(|i| (cut[(i, i)] - info[(i, i)]).abs() > 1e-3 * largest));
+            let all = Layout::grid(d, &em.chi).unwrap();
+            let same = pr.information(&z, &all).unwrap();
+            assert!((0..nf).all(|i| (same[(i, i)] - info[(i, i)]).abs() <= 1e-12 * largest));
+        }
+    }
+
     #[test]
     fn m_steps_move_only_the_free_parameters_and_improve_the_log_posterior() {
-        let (mut em, n, scatter) = setup();
+        for precondition in [false, true] {
+            m_steps_move_only_the_free_parameters(precondition);
+        }
+    }
+
+    fn m_steps_move_only_the_free_parameters(precondition: bool) {
+        let (em, n, scatter) = setup();
+        let mut em = em.with_m_step(MStepOptions {
+            precondition,
+            ..MStepOptions::default()
+        });
         let stats = LfmStats {
             weights: vec![n],
             scatter: vec![scatter.clone()],
@@ -2230,7 +2559,10 @@ mod tests {
             .eval(&em.to_free(0, &em.states[0]))
             .unwrap()
             .0;
-        assert!(after < before, "{after} vs {before}");
+        assert!(
+            after < before,
+            "precondition {precondition}: {after} vs {before}"
+        );
         // a state installed from elsewhere is moved onto the constraints
         let mut other = new.clone();
         other.params = LfmParams::from_flat(

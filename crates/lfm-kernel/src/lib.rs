@@ -147,7 +147,9 @@ pub use classify::{Classification, classify};
 #[cfg(feature = "model")]
 pub use constraints::{Constraints, ParamPath, Prior, PriorChoice};
 #[cfg(feature = "model")]
-pub use emission::{FirstPoint, InitStrategy, LfmEmission, LfmInit, LfmState, MStepOptions};
+pub use emission::{
+    FISHER_FRAMES, FirstPoint, InitStrategy, LfmEmission, LfmInit, LfmState, MStepOptions,
+};
 #[cfg(feature = "model")]
 pub use hmm::semi::Segment;
 #[cfg(feature = "model")]

@@ -69,9 +69,11 @@ fn warm_started_m_steps_save_em_iterations() {
     // The same data, seed and restart; only the M-step's memory between EM iterations differs.
     let truth = generating_model();
     let (train, _) = sample_set(&truth, 10, 20, 1001);
+    // (warm starts are of plain M-steps: preconditioned ones start afresh)
     let fit = |warm_start: bool| {
         let m_step = MStepOptions {
             warm_start,
+            precondition: false,
             ..MStepOptions::default()
         };
         let opts = FitOptions::new().seed(1).n_init(1).m_step(m_step);
