@@ -172,16 +172,19 @@ pub struct MStepOptions {
     /// information is the identity (`z = z₀ + L⁻ᵀu` with `F = LLᵀ`). The objective is
     /// badly conditioned in the natural coordinates (springs, dampers, sensitivities,
     /// lengthscales and noise variances pull on one covariance in very different measure),
-    /// and L-BFGS from the identity creeps along its valleys; preconditioned, the same 25
-    /// iterations get several times closer to the M-step's maximum, and EM converges in a
-    /// fraction of the iterations. Off by default for now: at the variable-length speed
-    /// target the fit takes about half the time but has ended lower at two seeds of four
-    /// (higher at the others), and with short fixed-length segments it is slower
-    /// (BENCHMARKS.md, *Fisher-preconditioned M-steps*). The information costs about one evaluation of the objective on 40-frame
-    /// segments, about ten on 10-frame ones. The initialisation's M-steps (one per cluster,
-    /// from random parameters far from the cluster's data, where the information at the
-    /// start models the objective poorly) stay plain. These M-steps start afresh each time,
-    /// so [`MStepOptions::warm_start`] applies only without preconditioning (and to an M-step
+    /// and L-BFGS from the identity creeps along its valleys; preconditioned, M-steps reach
+    /// optima several times higher (measured: 4–5× the gain in 25 iterations in a
+    /// fixed-length start; over segmentations, 2–4× in 100 iterations what plain L-BFGS
+    /// reaches in 3000), and EM converges in a fraction of the iterations. Off by default
+    /// for now: at the variable-length speed target the fit takes about half the time but
+    /// has ended lower at two seeds of four (higher at the others), and with short
+    /// fixed-length segments it is slower (BENCHMARKS.md, *Fisher-preconditioned M-steps*).
+    /// The information costs about one evaluation of the objective on 40-frame segments,
+    /// about ten on 10-frame ones (at 12 outputs and 3 forces; the ratio grows with the
+    /// number of parameters). The initialisation's M-steps (one per cluster, from random
+    /// parameters far from the cluster's data, where the information at the start models the
+    /// objective poorly) stay plain. These M-steps start afresh each time, so
+    /// [`MStepOptions::warm_start`] applies only without preconditioning (and to an M-step
     /// whose information cannot be factorised, which falls back to plain L-BFGS). Every
     /// M-step still only accepts a point that improves its objective.
     pub precondition: bool,
@@ -2425,97 +2428,160 @@ mod tests {
         }
     }
 
+    /// The Hessian of a problem's objective in its free coordinates at `z`, by central
+    /// differences of the exact gradient.
+    fn fd_hessian(pr: &MStepProblem<'_>, z: &[f64]) -> Mat<f64> {
+        let grad = |z: &[f64]| pr.objective_of(&pr.decode(z), true).unwrap().1;
+        let (nf, h) = (z.len(), 1e-5);
+        let mut out = Mat::<f64>::zeros(nf, nf);
+        for j in 0..nf {
+            let (mut zp, mut zm) = (z.to_vec(), z.to_vec());
+            zp[j] += h;
+            zm[j] -= h;
+            let (gp, gm) = (grad(&zp), grad(&zm));
+            for i in 0..nf {
+                out[(i, j)] = (gp[i] - gm[i]) / (2.0 * h);
+            }
+        }
+        out
+    }
+
+    /// `a` and `b` agree entry by entry within `1e-6 √(|b_ii b_jj|)` (plus `1e-9` of the
+    /// largest entry).
+    fn assert_close(a: &Mat<f64>, b: &Mat<f64>, what: &str) {
+        let n = b.nrows();
+        let mut largest: f64 = 0.0;
+        for i in 0..n {
+            for j in 0..n {
+                largest = largest.max(b[(i, j)].abs());
+            }
+        }
+        for i in 0..n {
+            for j in 0..n {
+                let tol = 1e-6 * (b[(i, i)] * b[(j, j)]).abs().sqrt() + 1e-9 * largest;
+                assert!(
+                    (a[(i, j)] - b[(i, j)]).abs() <= tol,
+                    "{what} ({i}, {j}): {} vs {}",
+                    a[(i, j)],
+                    b[(i, j)]
+                );
+            }
+        }
+    }
+
     /// The information of a preconditioned M-step ([`MStepProblem::information`]) is the
     /// objective's Hessian at statistics the model expects (`Σ = nK`, each block's `n_b K_b`),
-    /// where the gradient vanishes: central differences of the exact gradient, with a fixed
-    /// and two tied parameters, without priors (their curvature is not in the information),
-    /// with and without blocks. Conditioned on the first sample it is that information less
-    /// the first sample's own; cut to the first frames, it is theirs alone.
+    /// where the gradient vanishes: central differences of the exact gradient, without priors
+    /// (their curvature is not in the information), with and without blocks, for a state with
+    /// a fixed and two tied parameters and for one with every parameter free and distinct
+    /// (each output's noise variance, each force's lengthscale). Cut to the first frames it is
+    /// the Hessian of the segments cut to them (blocks merged by their cut length);
+    /// conditioned on the first sample, the joint information less the Hessian of the first
+    /// sample's objective alone.
     #[test]
     fn the_information_is_the_hessian_at_the_models_own_statistics() {
-        let (em, _, _) = setup();
-        let st = &em.states[0];
-        let k = kyy(&st.params, &st.noise, &em.layout).unwrap();
-        let d = em.n_outputs();
-        let no_priors: Vec<Option<Prior>> = vec![None; em.coordinate_priors[0].len()];
-        let z = em.to_free(0, st);
-        let nf = z.len();
-        let scaled = |m: usize, w: f64| Mat::<f64>::from_fn(m, m, |i, j| w * k[(i, j)]);
-        let first = Layout::grid(d, &em.chi[..1]).unwrap();
-        for with_blocks in [false, true] {
-            let blocks: Vec<BlockStats> = if with_blocks {
-                [(2, 3.0), (4, 5.0)]
+        let (tied, _, _) = setup();
+        let params = LfmParams::from_flat(
+            vec![2.0, 0.7],
+            vec![1.5, 3.0],
+            vec![0.7, -0.4, 1.1, 0.3],
+            vec![0.8, 1.3],
+        )
+        .unwrap();
+        let noise = NoiseVar::new(vec![0.01, 0.03]).unwrap();
+        let mut free = LfmEmission::new(
+            tied.sample_locations().to_vec(),
+            FirstPoint::Condition,
+            vec![LfmState::new(params, noise)],
+        )
+        .unwrap();
+        free.noise_floor = 1e-8;
+        for em in [&tied, &free] {
+            let st = &em.states[0];
+            let k = kyy(&st.params, &st.noise, &em.layout).unwrap();
+            let d = em.n_outputs();
+            let no_priors: Vec<Option<Prior>> = vec![None; em.coordinate_priors[0].len()];
+            let z = em.to_free(0, st);
+            let nf = z.len();
+            let scaled = |m: usize, w: f64| Mat::<f64>::from_fn(m, m, |i, j| w * k[(i, j)]);
+            let block = |frames: usize, weight: f64| BlockStats {
+                rows: frames * d,
+                weight,
+                scatter: scaled(frames * d, weight),
+            };
+            let on = |frames: usize| Layout::grid(d, &em.chi[..frames]).unwrap();
+            for with_blocks in [false, true] {
+                let blocks: Vec<BlockStats> = if with_blocks {
+                    vec![block(2, 3.0), block(4, 5.0)]
+                } else {
+                    Vec::new()
+                };
+                let n_full = 7.0;
+                let n = n_full + blocks.iter().map(|b| b.weight).sum::<f64>();
+                let scatter = scaled(k.nrows(), n_full);
+                let what = format!("{nf} free, blocks {with_blocks}");
+                let pr = MStepProblem {
+                    blocks: &blocks,
+                    leading: 0,
+                    priors: &no_priors,
+                    ..problem(em, n, &scatter)
+                };
+                let info = pr.information(&z, &em.layout).unwrap();
+                let hess = fd_hessian(&pr, &z);
+                assert_close(&info, &hess, &what);
+                let gmax = pr
+                    .eval(&z)
+                    .unwrap()
+                    .1
                     .iter()
-                    .map(|&(frames, weight)| BlockStats {
-                        rows: frames * d,
-                        weight,
-                        scatter: scaled(frames * d, weight),
-                    })
-                    .collect()
-            } else {
-                Vec::new()
-            };
-            let n_full = 7.0;
-            let n = n_full + blocks.iter().map(|b| b.weight).sum::<f64>();
-            let scatter = scaled(k.nrows(), n_full);
-            let pr = MStepProblem {
-                blocks: &blocks,
-                leading: 0,
-                priors: &no_priors,
-                ..problem(&em, n, &scatter)
-            };
-            let info = pr.information(&z, &em.layout).unwrap();
-            let grad = |z: &[f64]| pr.objective_of(&pr.decode(z), true).unwrap().1;
-            let h = 1e-5;
-            let mut largest: f64 = 0.0;
-            let mut worst: f64 = 0.0;
-            for j in 0..nf {
-                let (mut zp, mut zm) = (z.clone(), z.clone());
-                zp[j] += h;
-                zm[j] -= h;
-                let (gp, gm) = (grad(&zp), grad(&zm));
-                for i in 0..nf {
-                    let hess = (gp[i] - gm[i]) / (2.0 * h);
-                    largest = largest.max(hess.abs());
-                    worst = worst.max((hess - info[(i, j)]).abs());
-                }
+                    .fold(0.0f64, |a, g| a.max(g.abs()));
+                let hmax = (0..nf).fold(0.0f64, |a, i| a.max(hess[(i, i)]));
+                assert!(
+                    gmax < 1e-9 * hmax,
+                    "{what}: gradient {gmax:e} at the model's statistics"
+                );
+                // cut to three frames: the full-length segments and the 4-frame block become
+                // 3-frame segments, the 2-frame block stays one
+                let three = on(3);
+                let (cut_full, cut_blocks) = if with_blocks {
+                    (n_full + 5.0, vec![block(2, 3.0)])
+                } else {
+                    (n_full, Vec::new())
+                };
+                let cut_scatter = scaled(3 * d, cut_full);
+                let cut = MStepProblem {
+                    layout: &three,
+                    blocks: &cut_blocks,
+                    leading: 0,
+                    priors: &no_priors,
+                    ..problem(em, n, &cut_scatter)
+                };
+                assert_close(
+                    &pr.information(&z, &three).unwrap(),
+                    &fd_hessian(&cut, &z),
+                    &format!("{what}, cut to 3 frames"),
+                );
+                // conditioned on the first sample: less the first sample's own
+                let conditioned = MStepProblem {
+                    blocks: &blocks,
+                    leading: d,
+                    priors: &no_priors,
+                    ..problem(em, n, &scatter)
+                };
+                let cond = conditioned.information(&z, &em.layout).unwrap();
+                let one = on(1);
+                let first_scatter = scaled(d, n);
+                let first = MStepProblem {
+                    layout: &one,
+                    blocks: &[],
+                    leading: 0,
+                    priors: &no_priors,
+                    ..problem(em, n, &first_scatter)
+                };
+                let first_hess = fd_hessian(&first, &z);
+                let want = Mat::<f64>::from_fn(nf, nf, |i, j| hess[(i, j)] - first_hess[(i, j)]);
+                assert_close(&cond, &want, &format!("{what}, conditioned"));
             }
-            assert!(
-                worst < 1e-6 * largest,
-                "blocks {with_blocks}: |F - H| {worst:e}, largest {largest:e}"
-            );
-            let gmax = grad(&z).iter().fold(0.0f64, |a, g| a.max(g.abs()));
-            assert!(
-                gmax < 1e-9 * largest,
-                "gradient {gmax:e} at the model's statistics"
-            );
-            // conditioned on the first sample
-            let conditioned = MStepProblem {
-                blocks: &blocks,
-                leading: d,
-                priors: &no_priors,
-                ..problem(&em, n, &scatter)
-            };
-            let cond = conditioned.information(&z, &em.layout).unwrap();
-            let own = pr.information(&z, &first).unwrap();
-            for i in 0..nf {
-                for j in 0..nf {
-                    let want = info[(i, j)] - own[(i, j)];
-                    assert!(
-                        (cond[(i, j)] - want).abs() < 1e-12 * largest,
-                        "conditioned ({i}, {j}): {} vs {want}",
-                        cond[(i, j)]
-                    );
-                }
-            }
-            // cut to the first two frames: a different matrix, and with the whole layout's
-            // frames the same one
-            let two = Layout::grid(d, &em.chi[..2]).unwrap();
-            let cut = pr.information(&z, &two).unwrap();
-            assert!((0..nf).any(|i| (cut[(i, i)] - info[(i, i)]).abs() > 1e-3 * largest));
-            let all = Layout::grid(d, &em.chi).unwrap();
-            let same = pr.information(&z, &all).unwrap();
-            assert!((0..nf).all(|i| (same[(i, i)] - info[(i, i)]).abs() <= 1e-12 * largest));
         }
     }
 
@@ -2542,6 +2608,14 @@ mod tests {
             .eval(&em.to_free(0, &em.states[0]))
             .unwrap()
             .0;
+        if precondition {
+            // the information factorises here, so the preconditioned path is the one tested
+            assert!(
+                problem(&em, n, &scatter)
+                    .information_factor(&em.to_free(0, &em.states[0]), &em.layout)
+                    .is_some()
+            );
+        }
         let MStep::Update(new) = em.m_step_state(0, &stats).unwrap() else {
             panic!("no improvement")
         };
