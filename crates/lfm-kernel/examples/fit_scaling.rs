@@ -6,15 +6,16 @@
 //! ```text
 //! cargo run --release -p hmmlfm-lfm-kernel --example fit_scaling -- \
 //!     [--frames N] [--outputs D] [--states K] [--forces Q] [--segment-len S] \
-//!     [--n-init R] [--max-iter I] [--threads T] [--seed SEED] [--trace 1] [--cold 1] [--precondition 1] \
+//!     [--n-init R] [--max-iter I] [--threads T] [--seed SEED] [--trace 1] [--cold 1] [--precondition 0|1|2] \
 //!     [--m-step-iter N] [--m-step-memory M] [--split-trials N] [--repair-share-pct P] \
 //!     [--prior 0|1] [--max-len MAX] [--accel 0|1] [--screen-iter N] [--class-ratio-pct P]
 //! ```
 //! Prints one line: the shape, the wall time, the iterations and how the fit ended, and the
 //! time per EM iteration. `--trace 1` also prints every restart's log-likelihood and objective
-//! at every iteration with the seconds since the start (stderr); `--precondition 1` turns on
-//! the Fisher-preconditioned M-steps (`MStepOptions::precondition`), `--cold 1` turns off the
-//! warm-started M-steps of plain ones, `--accel 0` the SQUAREM extrapolation of variable-length fits,
+//! at every iteration with the seconds since the start (stderr); `--precondition` sets
+//! the Fisher-preconditioned M-steps (`MStepOptions::precondition`; 0 never, 1 always, 2 the
+//! default: in variable-length fits), `--cold 1` turns off the warm-started M-steps of plain
+//! ones, `--accel 0` the SQUAREM extrapolation of variable-length fits,
 //! `--screen-iter N` sets their restarts' screening iterations (`--max-iter` or more: none),
 //! `--class-ratio-pct P` their M-step's length classes (`FitOptions::class_ratio` `P / 100`;
 //! 0: one class, every segment padded to the longest); `--m-step-iter N` and
@@ -42,7 +43,7 @@ fn main() -> Result<(), LfmError> {
         ("--seed", 0),
         ("--trace", 0),
         ("--cold", 0),
-        ("--precondition", 0),
+        ("--precondition", 2),
         (
             "--m-step-iter",
             lfm_kernel::defaults::M_STEP_MAX_ITER as usize,
@@ -154,7 +155,11 @@ fn main() -> Result<(), LfmError> {
     let start = Instant::now();
     let options = options.m_step(lfm_kernel::MStepOptions {
         warm_start: get("--cold") == 0,
-        precondition: get("--precondition") == 1,
+        precondition: match get("--precondition") {
+            0 => lfm_kernel::Precondition::Never,
+            1 => lfm_kernel::Precondition::Always,
+            _ => lfm_kernel::Precondition::VariableLength,
+        },
         max_iter: get("--m-step-iter") as u64,
         memory: get("--m-step-memory"),
     });

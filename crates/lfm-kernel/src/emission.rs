@@ -169,25 +169,53 @@ pub struct MStepOptions {
     /// Fisher-preconditioned M-steps: each M-step first computes the expected (Fisher)
     /// information of its objective at the state's current parameters, on the segments'
     /// first [`FISHER_FRAMES`] frames, and runs L-BFGS in coordinates in which that
-    /// information is the identity (`z = z₀ + L⁻ᵀu` with `F = LLᵀ`). The objective is
-    /// badly conditioned in the natural coordinates (springs, dampers, sensitivities,
-    /// lengthscales and noise variances pull on one covariance in very different measure),
-    /// and L-BFGS from the identity creeps along its valleys; preconditioned, M-steps reach
-    /// optima several times higher (measured: 4–5× the gain in 25 iterations in a
-    /// fixed-length start; over segmentations, 2–4× in 100 iterations what plain L-BFGS
-    /// reaches in 3000), and EM converges in a fraction of the iterations. Off by default
-    /// for now: at the variable-length speed target the fit takes about half the time but
-    /// has ended lower at two seeds of four (higher at the others), and with short
-    /// fixed-length segments it is slower (BENCHMARKS.md, *Fisher-preconditioned M-steps*).
-    /// The information costs about one evaluation of the objective on 40-frame segments,
-    /// about ten on 10-frame ones (at 12 outputs and 3 forces; the ratio grows with the
-    /// number of parameters). The initialisation's M-steps (one per cluster, from random
-    /// parameters far from the cluster's data, where the information at the start models the
-    /// objective poorly) stay plain. These M-steps start afresh each time, so
-    /// [`MStepOptions::warm_start`] applies only without preconditioning (and to an M-step
-    /// whose information cannot be factorised, which falls back to plain L-BFGS). Every
-    /// M-step still only accepts a point that improves its objective.
-    pub precondition: bool,
+    /// information (damped, [`INFORMATION_DAMPING`]) is the identity (`z = z₀ + L⁻ᵀu` with
+    /// `F = LLᵀ`). The objective is badly conditioned in the natural coordinates (springs,
+    /// dampers, sensitivities, lengthscales and noise variances pull on one covariance in
+    /// very different measure), and L-BFGS from the identity creeps along its valleys;
+    /// preconditioned, M-steps reach optima several times higher (measured: 4–5× the gain in
+    /// 25 iterations in a fixed-length start; over segmentations, 2–4× in 100 iterations what
+    /// plain L-BFGS reaches in 3000), and EM converges in a fraction of the iterations.
+    /// [`Precondition::VariableLength`] by default: on in EM over segmentations, where the
+    /// fits converge in fewer EM iterations (BENCHMARKS.md, *Fisher-preconditioned
+    /// M-steps*); off in fixed-length fits, where the information
+    /// costs more than it saves with short segments (about ten evaluations of the objective
+    /// on 10-frame segments at 12 outputs and 3 forces, against one on 40-frame ones), and in
+    /// a variable-length fit's fixed-length start, where preconditioned M-steps are faster
+    /// but left the strikes' fit far lower ([`Precondition::Always`]). The initialisation's M-steps (one per cluster,
+    /// from random parameters far from the cluster's data, where the information at the
+    /// start models the objective poorly) stay plain. Preconditioned M-steps start afresh
+    /// each time, so [`MStepOptions::warm_start`] applies only to plain ones (and to an
+    /// M-step whose information cannot be factorised, which falls back to plain L-BFGS).
+    /// Every M-step still only accepts a point that improves its objective.
+    pub precondition: Precondition,
+}
+
+/// When M-steps are Fisher-preconditioned ([`MStepOptions::precondition`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Precondition {
+    /// Plain L-BFGS in every M-step.
+    Never,
+    /// Every M-step after the initialisation's (in a variable-length fit, its fixed-length
+    /// start's too).
+    Always,
+    /// [`Precondition::Always`] in EM over segmentations (segments of `MIN < MAX` frames,
+    /// [`crate::semi::SemiLfm::fit`]), [`Precondition::Never`] in fixed-length fits and in a
+    /// variable-length fit's fixed-length start (default).
+    #[default]
+    VariableLength,
+}
+
+impl Precondition {
+    /// What this setting means in a fit whose segments vary in length (`variable`) or not.
+    #[must_use]
+    pub fn resolve(self, variable: bool) -> Self {
+        match self {
+            Self::VariableLength if variable => Self::Always,
+            Self::VariableLength => Self::Never,
+            other => other,
+        }
+    }
 }
 
 /// How many leading frames of the segments the information of a preconditioned M-step
@@ -1255,9 +1283,10 @@ impl MStepProblem<'_> {
         Ok(fz)
     }
 
-    /// The lower Cholesky factor of [`MStepProblem::information`] at `z`, with `1e-8` of its
-    /// mean diagonal added to the diagonal (a direction the data do not inform stays finite);
-    /// `None` when the information cannot be computed or is not positive definite.
+    /// The lower Cholesky factor of [`MStepProblem::information`] at `z`, its diagonal damped
+    /// ([`INFORMATION_DAMPING`]) and `1e-8` of its mean diagonal added (a direction the data
+    /// do not inform stays finite); `None` when the information cannot be computed or is not
+    /// positive definite.
     fn information_factor(&self, z: &[f64], layout: &Layout) -> Option<Mat<f64>> {
         let mut f = self.information(z, layout).ok()?;
         let n = f.nrows();
@@ -1266,14 +1295,29 @@ impl MStepProblem<'_> {
             return None;
         }
         for i in 0..n {
-            f[(i, i)] += INFORMATION_RIDGE * mean;
+            f[(i, i)] = f[(i, i)] * (1.0 + INFORMATION_DAMPING) + INFORMATION_RIDGE * mean;
         }
         let l = f.as_ref().llt(faer::Side::Lower).ok()?.L().to_owned();
         (0..n).all(|i| l[(i, i)].is_finite()).then_some(l)
     }
 }
 
-/// Share of the information's mean diagonal added to its diagonal before it is factorised.
+/// Marquardt damping of a preconditioned M-step's information ([`MStepOptions::precondition`]):
+/// each diagonal entry is multiplied by `1 + INFORMATION_DAMPING` before the information is
+/// factorised (and `1e-8` of the mean diagonal added, so a parameter the statistics do not
+/// inform at all still factorises). Scaled by each parameter's own information, the damping
+/// keeps the preconditioner's scales and bounds how far it stretches the directions the
+/// diagonal alone leaves ill-determined (combinations of nearly collinear parameters): the
+/// damped information, scaled to a unit diagonal, has no eigenvalue below
+/// `INFORMATION_DAMPING`, so no direction is stretched more than `1/√INFORMATION_DAMPING` ≈
+/// 32 times beyond a diagonal preconditioner. Undamped, EM settled lower more often: in the
+/// synthetic check of `tests/semi.rs`, 3 of 8 seeds failed it (two below 95 % of frames
+/// right); damped, all 8 reach the highest log-likelihood any variant reached (plain L-BFGS: 5 of 8;
+/// BENCHMARKS.md, *Fisher-preconditioned M-steps*).
+pub const INFORMATION_DAMPING: f64 = 1e-3;
+
+/// Share of the information's mean diagonal added to its diagonal (after
+/// [`INFORMATION_DAMPING`]).
 const INFORMATION_RIDGE: f64 = 1e-8;
 
 /// An M-step problem in preconditioned coordinates `u`, `z = z₀ + L⁻ᵀu`
@@ -2073,7 +2117,7 @@ impl LearnEmission for LfmEmission {
             &scatter,
             &blocks,
             self.warm.0.get(state),
-            self.m_step.precondition,
+            self.m_step.precondition == Precondition::Always,
         )?;
         // the start's closed-form update maximises its own term of the objective
         let Some(new_start) = self.start_update(state, &stats.start[state]) else {
@@ -2587,12 +2631,12 @@ mod tests {
 
     #[test]
     fn m_steps_move_only_the_free_parameters_and_improve_the_log_posterior() {
-        for precondition in [false, true] {
+        for precondition in [Precondition::Never, Precondition::Always] {
             m_steps_move_only_the_free_parameters(precondition);
         }
     }
 
-    fn m_steps_move_only_the_free_parameters(precondition: bool) {
+    fn m_steps_move_only_the_free_parameters(precondition: Precondition) {
         let (em, n, scatter) = setup();
         let mut em = em.with_m_step(MStepOptions {
             precondition,
@@ -2608,7 +2652,7 @@ mod tests {
             .eval(&em.to_free(0, &em.states[0]))
             .unwrap()
             .0;
-        if precondition {
+        if precondition == Precondition::Always {
             // the information factorises here, so the preconditioned path is the one tested
             assert!(
                 problem(&em, n, &scatter)
@@ -2635,7 +2679,7 @@ mod tests {
             .0;
         assert!(
             after < before,
-            "precondition {precondition}: {after} vs {before}"
+            "precondition {precondition:?}: {after} vs {before}"
         );
         // a state installed from elsewhere is moved onto the constraints
         let mut other = new.clone();

@@ -148,7 +148,8 @@ pub use classify::{Classification, classify};
 pub use constraints::{Constraints, ParamPath, Prior, PriorChoice};
 #[cfg(feature = "model")]
 pub use emission::{
-    FISHER_FRAMES, FirstPoint, InitStrategy, LfmEmission, LfmInit, LfmState, MStepOptions,
+    FISHER_FRAMES, FirstPoint, INFORMATION_DAMPING, InitStrategy, LfmEmission, LfmInit, LfmState,
+    MStepOptions, Precondition,
 };
 #[cfg(feature = "model")]
 pub use hmm::semi::Segment;

@@ -388,6 +388,8 @@ impl HmmLfm {
             sample_locations: options.sample_locations(),
             first_point: options.first_point,
             strategy: options.init,
+            // (its preconditioning is resolved where the fit's kind is known: a fixed-length
+            // emission takes `VariableLength` as `Never`, the variable-length fit resolves it)
             m_step: options.m_step,
             constraints: options.constraints.to_model_units(input_scale),
             priors: options.priors.clone(),

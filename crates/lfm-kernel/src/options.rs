@@ -11,7 +11,7 @@ use crate::emission::{FirstPoint, InitStrategy, MStepOptions};
 /// The default of every option. The command line's `--help` and the Python docstrings show
 /// these values; nothing else spells them.
 pub mod defaults {
-    use crate::emission::{FirstPoint, InitStrategy};
+    use crate::emission::{FirstPoint, InitStrategy, Precondition};
     use crate::model::Scale;
 
     /// Number of hidden states `K`.
@@ -44,9 +44,9 @@ pub mod defaults {
     pub const M_STEP_MEMORY: usize = 7;
     /// Each state's L-BFGS continues from its previous M-step's curvature pairs.
     pub const M_STEP_WARM_START: bool = true;
-    /// M-steps run plain L-BFGS (`true`: preconditioned by the objective's Fisher
-    /// information, `MStepOptions::precondition`).
-    pub const M_STEP_PRECONDITION: bool = false;
+    /// M-steps are preconditioned by the objective's Fisher information in variable-length
+    /// fits, plain L-BFGS in fixed-length ones (`MStepOptions::precondition`).
+    pub const M_STEP_PRECONDITION: Precondition = Precondition::VariableLength;
     /// When EM converges with a state expecting fewer segments than this share of an even
     /// split (`N/K`), the state is re-seeded (a repair; 0 turns repairs off).
     pub const REPAIR_SHARE: f64 = 0.25;

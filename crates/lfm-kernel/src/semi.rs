@@ -841,7 +841,13 @@ impl Run {
         }
         // the longest grid's emission gives the scales, priors and constraints; its states
         // are replaced below when segments vary, so they need no clustering there
+        // EM over segmentations preconditions its M-steps as a fit of this kind does
+        // (`Precondition::resolve`); the fixed-length start below as a fixed-length fit
         let mut long_init = options.init.clone();
+        long_init.m_step.precondition = long_init
+            .m_step
+            .precondition
+            .resolve(options.min < options.max);
         if options.min < options.max {
             long_init.strategy = crate::emission::InitStrategy::Random;
         }
@@ -853,6 +859,7 @@ impl Run {
         let mut start_warnings = Vec::new();
         if options.min < options.max {
             let mut short = options.init.clone();
+            short.m_step.precondition = short.m_step.precondition.resolve(false);
             short.sample_locations.truncate(options.min);
             short.sensitivity_units = Some(emission.sensitivity_units().to_vec());
             let start = match options.fixed_start {

@@ -73,7 +73,7 @@ fn warm_started_m_steps_save_em_iterations() {
     let fit = |warm_start: bool| {
         let m_step = MStepOptions {
             warm_start,
-            precondition: false,
+            precondition: lfm_kernel::Precondition::Never,
             ..MStepOptions::default()
         };
         let opts = FitOptions::new().seed(1).n_init(1).m_step(m_step);

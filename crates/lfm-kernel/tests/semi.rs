@@ -318,8 +318,12 @@ fn em_recovers_a_variable_duration_model_from_scratch() {
         perm
     );
     // Each restart starts from a fixed-length fit on 10-frame segments (`FixedStart`), in the
-    // longest grid's sensitivity units. Seeds 0-7 of this set with the length classes
-    // (2026-12-24): 97.2-99.1 % of frames, median boundary error 0, the short and medium
+    // longest grid's sensitivity units. Seeds 0-7 of this set with EM over segmentations
+    // preconditioned (the default, 2026-12-24): 98.0-99.1 % of frames, median boundary error
+    // 0, log-likelihood 17873.6 at all eight seeds, the durations 15.0, 25.6 and 33.0 for 14,
+    // 25 and 35, 7.5-14.4 s; preconditioned in the fixed-length start too but undamped, 3
+    // seeds failed (86.4 % and 92.9 % of frames, the long state's mean 24.1). Plain, with the
+    // length classes: 97.2-99.1 % of frames, median boundary error 0, the short and medium
     // durations within 1 of the truth at all eight seeds (15.0 and 25.5-25.6 for 14 and 25;
     // the long ones 33.0-33.1 for 35), 4.0-10.4 s. With one class: the same frames right but
     // seed 5's medium 22.4 (with the M-step's L-BFGS-B stopping rules and chained repairs,
@@ -372,6 +376,57 @@ fn accelerated_em_is_monotone_and_gets_further() {
     assert_eq!(plain.extrapolations, 0);
     assert!(fast.extrapolations > 0);
     assert!(a > b, "{a} against {b}");
+}
+
+/// Preconditioning (`MStepOptions::precondition`) in the fit users call: with its default,
+/// `VariableLength`, a variable-length fit's fixed-length start is the plain one (`Never`) to
+/// the bit and its EM over segmentations is not; `Always` preconditions the start as well.
+/// Every fit climbs monotonically.
+#[test]
+fn variable_length_fits_precondition_em_over_segmentations_by_default() {
+    use lfm_kernel::{FitOptions, FitStage, HmmLfm, Precondition, Scale};
+    let (min, max) = (4, 9);
+    let truth = model(min, max, false);
+    let train: Vec<Trajectory> = (0..3)
+        .map(|i| truth.sample(10, 500 + i).unwrap().0)
+        .collect();
+    // the objectives reported in the fixed-length start and over segmentations
+    let fit = |precondition: Precondition| {
+        let opts = FitOptions::new()
+            .segment_lengths(min, max)
+            .times((0.1, 0.1 + 5.0 / 19.0 * (max - 1) as f64))
+            .n_init(1)
+            .max_iter(8)
+            .tol(0.0)
+            .scale(Scale::Value(2.0))
+            .seed(4)
+            .m_step(MStepOptions {
+                precondition,
+                ..MStepOptions::default()
+            });
+        let (mut start, mut em) = (Vec::new(), Vec::new());
+        let (_, report) = HmmLfm::fit(&train, &opts, |p| match p.stage {
+            FitStage::FixedStart => start.push(p.objective),
+            _ => em.push(p.objective),
+        })
+        .unwrap();
+        assert_monotone(&report.objective_history);
+        assert!(start.len() > 2 && em.len() > 2, "{start:?} {em:?}");
+        (start, em)
+    };
+    assert_eq!(
+        MStepOptions::default().precondition,
+        Precondition::VariableLength
+    );
+    let (default_start, default_em) = fit(Precondition::VariableLength);
+    let (never_start, never_em) = fit(Precondition::Never);
+    let (always_start, _) = fit(Precondition::Always);
+    assert_eq!(default_start, never_start);
+    assert_ne!(always_start, never_start);
+    assert_eq!(default_em[0], never_em[0]);
+    let (a, b) = (default_em.last().unwrap(), never_em.last().unwrap());
+    assert_ne!(a, b);
+    eprintln!("objective at the end, preconditioned {a:.3}, plain {b:.3}");
 }
 
 /// Length classes: EM with every length its own class (nothing padded), with two classes and
