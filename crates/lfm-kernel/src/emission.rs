@@ -191,8 +191,9 @@ pub struct MStepOptions {
     pub precondition: Precondition,
 }
 
-/// When M-steps are Fisher-preconditioned ([`MStepOptions::precondition`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// When M-steps are Fisher-preconditioned ([`MStepOptions::precondition`]; default
+/// [`crate::defaults::M_STEP_PRECONDITION`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Precondition {
     /// Plain L-BFGS in every M-step.
     Never,
@@ -201,8 +202,7 @@ pub enum Precondition {
     Always,
     /// [`Precondition::Always`] in EM over segmentations (segments of `MIN < MAX` frames,
     /// [`crate::semi::SemiLfm::fit`]), [`Precondition::Never`] in fixed-length fits and in a
-    /// variable-length fit's fixed-length start (default).
-    #[default]
+    /// variable-length fit's fixed-length start.
     VariableLength,
 }
 
@@ -627,6 +627,12 @@ impl LfmEmission {
             })
             .collect();
         of_natural(d, q, &out).map(keep_start)
+    }
+
+    /// The M-step settings of a fit of this emission.
+    #[must_use]
+    pub fn m_step(&self) -> MStepOptions {
+        self.m_step
     }
 
     /// The same emission with other M-step settings.
@@ -1308,9 +1314,9 @@ impl MStepProblem<'_> {
 /// inform at all still factorises). Scaled by each parameter's own information, the damping
 /// keeps the preconditioner's scales and bounds how far it stretches the directions the
 /// diagonal alone leaves ill-determined (combinations of nearly collinear parameters): the
-/// damped information, scaled to a unit diagonal, has no eigenvalue below
-/// `INFORMATION_DAMPING`, so no direction is stretched more than `1/√INFORMATION_DAMPING` ≈
-/// 32 times beyond a diagonal preconditioner. Undamped, EM settled lower more often: in the
+/// damped information, scaled by the undamped diagonal, has no eigenvalue below
+/// `INFORMATION_DAMPING`, so no direction is stretched more than about
+/// `1/√INFORMATION_DAMPING` ≈ 32 times beyond a diagonal preconditioner. Undamped, EM settled lower more often: in the
 /// synthetic check of `tests/semi.rs`, 3 of 8 seeds failed it (two below 95 % of frames
 /// right); damped, all 8 reach the highest log-likelihood any variant reached (plain L-BFGS: 5 of 8;
 /// BENCHMARKS.md, *Fisher-preconditioned M-steps*).

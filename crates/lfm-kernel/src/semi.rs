@@ -694,7 +694,10 @@ impl SemiLfm {
             })
             .collect();
         let run = runs.swap_remove(b);
-        let (m, mut rep) = run.finish();
+        let (mut m, mut rep) = run.finish();
+        // the model keeps the M-step settings it was asked for, not their resolution for this
+        // fit (`Run::begin`), so a fit continued from it resolves them afresh
+        m.emission = m.emission.with_m_step(options.init.m_step);
         rep.restarts = restarts;
         rep.stopped = stopped;
         Ok((m, rep))

@@ -325,7 +325,7 @@ fn em_recovers_a_variable_duration_model_from_scratch() {
     // seeds failed (86.4 % and 92.9 % of frames, the long state's mean 24.1). Plain, with the
     // length classes: 97.2-99.1 % of frames, median boundary error 0, the short and medium
     // durations within 1 of the truth at all eight seeds (15.0 and 25.5-25.6 for 14 and 25;
-    // the long ones 33.0-33.1 for 35), 4.0-10.4 s. With one class: the same frames right but
+    // the long ones 33.0-33.1 for 35), 4.0-10.4 s (4.5-14.5 s on the day of the first). With one class: the same frames right but
     // seed 5's medium 22.4 (with the M-step's L-BFGS-B stopping rules and chained repairs,
     // 2026-12-23); before, 97.1-99.1 %
     // (six seeds within 1); before the sensitivities' units (2026-12-22) 97.8-98.0 %. With the fixed start in its own (10-frame) units, 4 of 8 seeds
@@ -380,8 +380,9 @@ fn accelerated_em_is_monotone_and_gets_further() {
 
 /// Preconditioning (`MStepOptions::precondition`) in the fit users call: with its default,
 /// `VariableLength`, a variable-length fit's fixed-length start is the plain one (`Never`) to
-/// the bit and its EM over segmentations is not; `Always` preconditions the start as well.
-/// Every fit climbs monotonically.
+/// the bit and its EM over segmentations is not; `Always` preconditions the start as well; a
+/// fixed-length fit with the default is the plain one, to the bit. Every fit climbs
+/// monotonically, and the fitted model keeps the setting it was asked for.
 #[test]
 fn variable_length_fits_precondition_em_over_segmentations_by_default() {
     use lfm_kernel::{FitOptions, FitStage, HmmLfm, Precondition, Scale};
@@ -390,10 +391,8 @@ fn variable_length_fits_precondition_em_over_segmentations_by_default() {
     let train: Vec<Trajectory> = (0..3)
         .map(|i| truth.sample(10, 500 + i).unwrap().0)
         .collect();
-    // the objectives reported in the fixed-length start and over segmentations
-    let fit = |precondition: Precondition| {
-        let opts = FitOptions::new()
-            .segment_lengths(min, max)
+    let base = |precondition: Precondition| {
+        FitOptions::new()
             .times((0.1, 0.1 + 5.0 / 19.0 * (max - 1) as f64))
             .n_init(1)
             .max_iter(8)
@@ -403,13 +402,18 @@ fn variable_length_fits_precondition_em_over_segmentations_by_default() {
             .m_step(MStepOptions {
                 precondition,
                 ..MStepOptions::default()
-            });
+            })
+    };
+    // the objectives reported in the fixed-length start and over segmentations
+    let fit = |precondition: Precondition| {
+        let opts = base(precondition).segment_lengths(min, max);
         let (mut start, mut em) = (Vec::new(), Vec::new());
-        let (_, report) = HmmLfm::fit(&train, &opts, |p| match p.stage {
+        let (model, report) = HmmLfm::fit(&train, &opts, |p| match p.stage {
             FitStage::FixedStart => start.push(p.objective),
             _ => em.push(p.objective),
         })
         .unwrap();
+        assert_eq!(model.emission().m_step().precondition, precondition);
         assert_monotone(&report.objective_history);
         assert!(start.len() > 2 && em.len() > 2, "{start:?} {em:?}");
         (start, em)
@@ -427,6 +431,17 @@ fn variable_length_fits_precondition_em_over_segmentations_by_default() {
     let (a, b) = (default_em.last().unwrap(), never_em.last().unwrap());
     assert_ne!(a, b);
     eprintln!("objective at the end, preconditioned {a:.3}, plain {b:.3}");
+    // fixed-length: the default is plain
+    let fixed = |precondition: Precondition| {
+        let opts = base(precondition).segment_len(max);
+        HmmLfm::fit(&train, &opts, |_| {})
+            .unwrap()
+            .1
+            .objective_history
+    };
+    let plain = fixed(Precondition::Never);
+    assert_eq!(fixed(Precondition::VariableLength), plain);
+    assert_ne!(fixed(Precondition::Always), plain);
 }
 
 /// Length classes: EM with every length its own class (nothing padded), with two classes and
