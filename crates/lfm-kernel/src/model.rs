@@ -549,6 +549,7 @@ impl HmmLfm {
             duration_pseudo_count: crate::semi::DURATION_PSEUDO_COUNT,
             pseudo_count: options.pseudo_count,
             fixed_start: Some(crate::semi::FixedStart {
+                tol: options.tol.max(crate::semi::FIXED_START_TOL),
                 repair_share: options.repair_share,
                 max_repairs: options.max_repairs,
                 split_trials: options.split_trials,

@@ -267,12 +267,25 @@ pub struct SemiFitOptions {
     pub class_ratio: f64,
 }
 
+/// The relative tolerance of a variable-length fit's fixed-length start in
+/// [`crate::HmmLfm::fit`] ([`FixedStart::tol`]), or the fit's own tolerance where that is
+/// looser. The start is only where EM over segmentations begins, and that EM moves every
+/// state at once; run to the fit's `1e-6` the start never met it at the speed target's shape
+/// (every start ran its 100 iterations) and cost as much as EM over segmentations. At `1e-4` a
+/// start converges after 36–75 iterations, its repairs come earlier, and the fits end as
+/// high (`docs/model.md`, *Where each restart starts*).
+pub const FIXED_START_TOL: f64 = 1e-4;
+
 /// The fixed-length fit each restart of a variable-length fit begins from
 /// ([`SemiFitOptions::fixed_start`]): one restart of the engine's EM on `min`-frame segments,
-/// with the restart's seed and the fit's `max_iter`, `tol` and pseudo-count, and these
+/// with the restart's seed and the fit's `max_iter` and pseudo-count, and these tolerance and
 /// repair settings ([`hmm::BaumWelchParams`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FixedStart {
+    /// Relative-improvement tolerance of the start's EM (see [`hmm::BaumWelchParams::tol`]):
+    /// when it has converged, and so when its repairs and split trials come.
+    /// [`crate::HmmLfm::fit`] uses [`FIXED_START_TOL`] or the fit's tolerance if looser.
+    pub tol: f64,
     /// See [`hmm::BaumWelchParams::repair_share`].
     pub repair_share: f64,
     /// See [`hmm::BaumWelchParams::max_repairs`].
@@ -869,7 +882,7 @@ impl Run {
                 Some(fs) => {
                     let fitter = hmm::BaumWelchParams::new()
                         .max_iter(options.max_iter)
-                        .tol(options.tol)
+                        .tol(fs.tol)
                         .n_init(1)
                         .seed(rng.random::<u64>())
                         .pseudo_count(options.pseudo_count)

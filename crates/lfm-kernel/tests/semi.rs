@@ -221,6 +221,7 @@ fn fit_options(truth: &SemiLfm, n_init: usize, max_iter: usize, seed: u64) -> Se
         duration_pseudo_count: 0.1,
         pseudo_count: 0.0,
         fixed_start: Some(FixedStart {
+            tol: lfm_kernel::semi::FIXED_START_TOL,
             repair_share: lfm_kernel::defaults::REPAIR_SHARE,
             max_repairs: lfm_kernel::defaults::MAX_REPAIRS,
             split_trials: lfm_kernel::defaults::SPLIT_TRIALS,
@@ -318,10 +319,10 @@ fn em_recovers_a_variable_duration_model_from_scratch() {
         perm
     );
     // Each restart starts from a fixed-length fit on 10-frame segments (`FixedStart`), in the
-    // longest grid's sensitivity units. Seeds 0-7 of this set with EM over segmentations
-    // preconditioned (the default, 2026-12-24): 98.0-99.1 % of frames, median boundary error
-    // 0, log-likelihood 17873.6 at all eight seeds, the durations 15.0, 25.6 and 33.0 for 14,
-    // 25 and 35, 7.5-14.4 s; preconditioned in the fixed-length start too but undamped, 3
+    // longest grid's sensitivity units, to its own tolerance (`FIXED_START_TOL`). Seeds 0-7
+    // of this set (2026-12-24, the defaults): 98.0-99.1 % of frames, median boundary error 0,
+    // log-likelihood 17873.6 at all eight seeds, the durations 15.0, 25.6 and 33.0 for 14, 25
+    // and 35, 4.4-7.8 s; with the start to the fit's 1e-6, the same in 7.5-14.4 s; preconditioned in the fixed-length start too but undamped, 3
     // seeds failed (86.4 % and 92.9 % of frames, the long state's mean 24.1). Plain, with the
     // length classes: 97.2-99.1 % of frames, median boundary error 0, the short and medium
     // durations within 1 of the truth at all eight seeds (15.0 and 25.5-25.6 for 14 and 25;
@@ -670,6 +671,80 @@ fn restarts_begin_with_a_fixed_length_fit_or_clusters() {
     assert!((1..=2).contains(&report.restarts.len()));
     assert!(report.restarts.iter().all(|r| r.stopped));
     assert_eq!(report.restarts[0].iterations, 0);
+}
+
+/// The fixed-length start converges at its own tolerance (`FixedStart::tol`): without repairs
+/// or split trials, its objectives are a tighter start's up to the first iteration that gains
+/// less than the tolerance (relative), where it stops and EM over segmentations begins. In
+/// `HmmLfm::fit` the start's tolerance is `FIXED_START_TOL` or the fit's, whichever is looser.
+#[test]
+fn the_fixed_length_start_converges_at_its_own_tolerance() {
+    use lfm_kernel::semi::{FIXED_START_TOL, SemiStage};
+    use lfm_kernel::{FitOptions, FitStage, HmmLfm, Scale};
+    let (min, max) = (4, 9);
+    let truth = model(min, max, false);
+    let train: Vec<Trajectory> = (0..3)
+        .map(|i| truth.sample(10, 600 + i).unwrap().0)
+        .collect();
+    let start = |tol: f64| {
+        let mut options = fit_options(&truth, 1, 60, 2);
+        options.fixed_start = Some(FixedStart {
+            tol,
+            repair_share: 0.0,
+            max_repairs: 0,
+            split_trials: 0,
+        });
+        let (mut start, mut em) = (Vec::new(), 0);
+        SemiLfm::fit(&train, &options, &mut |p| {
+            match p.stage {
+                SemiStage::FixedStart => start.push(p.objective),
+                SemiStage::Em => em += 1,
+            }
+            false
+        })
+        .unwrap();
+        assert!(em > 0);
+        start
+    };
+    let tight = start(1e-12);
+    let rel = |w: &[f64]| (w[1] - w[0]) / w[0].abs();
+    for tol in [1e-3, 1e-4] {
+        let loose = start(tol);
+        let stop = 1 + tight
+            .windows(2)
+            .position(|w| rel(w) < tol)
+            .expect("the tight start passes below the tolerance");
+        assert!(stop + 1 < tight.len(), "{tight:?}");
+        assert_eq!(loose, tight[..=stop], "tolerance {tol}");
+    }
+    // through HmmLfm::fit: the start's reports are the same for every fit tolerance at or
+    // below FIXED_START_TOL and differ for a looser one
+    let fit_start = |tol: f64| {
+        let opts = FitOptions::new()
+            .times((0.1, 0.1 + 5.0 / 19.0 * (max - 1) as f64))
+            .n_init(1)
+            .max_iter(30)
+            .tol(tol)
+            .scale(Scale::Value(2.0))
+            .seed(4)
+            .repair_share(0.0)
+            .split_trials(0)
+            .segment_lengths(min, max);
+        let mut start = Vec::new();
+        HmmLfm::fit(&train, &opts, |p| {
+            if p.stage == FitStage::FixedStart {
+                start.push(p.objective);
+            }
+        })
+        .unwrap();
+        start
+    };
+    let default = fit_start(lfm_kernel::defaults::TOL);
+    assert_eq!(fit_start(0.0), default);
+    assert_eq!(fit_start(FIXED_START_TOL), default);
+    let looser = fit_start(10.0 * FIXED_START_TOL);
+    assert!(looser.len() < default.len(), "{looser:?} {default:?}");
+    assert_eq!(looser, default[..looser.len()]);
 }
 
 /// The model type users call: `FitOptions::segment_lengths` fits variable-length segments;
