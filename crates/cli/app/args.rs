@@ -623,7 +623,7 @@ pub struct TrainArgs {
     pub max_iter: usize,
     /// Stop when the relative improvement of the log-likelihood falls below TOL, e.g. `--tol 1e-8`.
     /// With --segment-len MIN:MAX each restart's fixed-length start on MIN-frame segments
-    /// stops at 1e-4, or at TOL if that is looser.
+    /// stops at 1e-3, or at TOL if that is looser.
     #[arg(long, value_name = "TOL", default_value_t = defaults::TOL, value_parser = positive_f64, help_heading = "Fitting", allow_negative_numbers = true)]
     pub tol: f64,
     /// Restarts from seeded initialisations; the best is kept, e.g. `--n-init 16`.

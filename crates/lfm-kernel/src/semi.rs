@@ -271,10 +271,10 @@ pub struct SemiFitOptions {
 /// [`crate::HmmLfm::fit`] ([`FixedStart::tol`]), or the fit's own tolerance where that is
 /// looser. The start is only where EM over segmentations begins, and that EM moves every
 /// state at once; run to the fit's `1e-6` the start never met it at the speed target's shape
-/// (every start ran its 100 iterations) and cost as much as EM over segmentations. At `1e-4` a
-/// start converges after 36–75 iterations, its repairs come earlier, and the fits end as
-/// high (`docs/model.md`, *Where each restart starts*).
-pub const FIXED_START_TOL: f64 = 1e-4;
+/// (every start ran its 100 iterations) and cost as much as EM over segmentations. At `1e-3` a
+/// start converges after 23–42 iterations, its repairs come earlier, and the fits take a
+/// third less time (`docs/model.md`, *Where each restart starts*).
+pub const FIXED_START_TOL: f64 = 1e-3;
 
 /// The fixed-length fit each restart of a variable-length fit begins from
 /// ([`SemiFitOptions::fixed_start`]): one restart of the engine's EM on `min`-frame segments,

@@ -322,7 +322,7 @@ fn em_recovers_a_variable_duration_model_from_scratch() {
     // longest grid's sensitivity units, to its own tolerance (`FIXED_START_TOL`). Seeds 0-7
     // of this set (2026-12-24, the defaults): 98.0-99.1 % of frames, median boundary error 0,
     // log-likelihood 17873.6 at all eight seeds, the durations 15.0, 25.6 and 33.0 for 14, 25
-    // and 35, 4.4-7.8 s; with the start to the fit's 1e-6, the same in 7.5-14.4 s; preconditioned in the fixed-length start too but undamped, 3
+    // and 35, 4.6-9.9 s (4.4-7.8 s with 1e-4); with the start to the fit's 1e-6, the same in 7.5-14.4 s; preconditioned in the fixed-length start too but undamped, 3
     // seeds failed (86.4 % and 92.9 % of frames, the long state's mean 24.1). Plain, with the
     // length classes: 97.2-99.1 % of frames, median boundary error 0, the short and medium
     // durations within 1 of the truth at all eight seeds (15.0 and 25.5-25.6 for 14 and 25;

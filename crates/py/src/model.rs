@@ -662,7 +662,7 @@ fn write_atomic(path: &Path, text: &str) -> Result<()> {
 ///   positive number (model value = raw value / scale).
 /// - ``n_init``: restarts from seeded initialisations (``None``: the library default, 8).
 /// - ``max_iter``, ``tol``: EM iteration limit and relative-improvement tolerance (with
-///   variable-length segments each restart's fixed-length start stops at ``1e-4``, or at
+///   variable-length segments each restart's fixed-length start stops at ``1e-3``, or at
 ///   ``tol`` if that is looser).
 /// - ``seed``: seed of every random choice (``None`` means 0: fits are reproducible).
 /// - ``outputs``: names of the D columns (default ``y0 … y{D-1}``).
