@@ -357,7 +357,9 @@ impl FitOptions {
         /// EM iteration limit (≥ 0; reaching it is not an error; default
         /// [`defaults::MAX_ITER`]).
         max_iter: usize;
-        /// Relative-improvement tolerance of EM (finite, ≥ 0; default [`defaults::TOL`]).
+        /// Relative-improvement tolerance of EM (finite, ≥ 0; default [`defaults::TOL`]). A
+        /// variable-length fit's fixed-length start uses this or
+        /// [`FIXED_START_TOL`](crate::semi::FIXED_START_TOL), whichever is looser.
         tol: f64;
         /// Seed of every random choice (default [`defaults::SEED`]).
         seed: u64;

@@ -248,7 +248,8 @@ pub struct SemiFitOptions {
     /// stop there (module documentation, *Screening*; [`SCREEN_KEEP`] in
     /// [`crate::HmmLfm::fit`]).
     pub screen_keep: usize,
-    /// Relative tolerance on the log-likelihood.
+    /// Relative tolerance on the objective of EM over segmentations (the fixed-length start
+    /// has its own, [`FixedStart::tol`]).
     pub tol: f64,
     /// Seed.
     pub seed: u64,
@@ -283,7 +284,8 @@ pub const FIXED_START_TOL: f64 = 1e-3;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FixedStart {
     /// Relative-improvement tolerance of the start's EM (see [`hmm::BaumWelchParams::tol`]):
-    /// when it has converged, and so when its repairs and split trials come.
+    /// when it has converged, and so when its repairs and split trials come, and how much a
+    /// split trial must gain to be kept.
     /// [`crate::HmmLfm::fit`] uses [`FIXED_START_TOL`] or the fit's tolerance if looser.
     pub tol: f64,
     /// See [`hmm::BaumWelchParams::repair_share`].

@@ -714,7 +714,7 @@ fn the_fixed_length_start_converges_at_its_own_tolerance() {
             .windows(2)
             .position(|w| rel(w) < tol)
             .expect("the tight start passes below the tolerance");
-        assert!(stop + 1 < tight.len(), "{tight:?}");
+        assert!(stop >= 2 && stop + 1 < tight.len(), "{tight:?}");
         assert_eq!(loose, tight[..=stop], "tolerance {tol}");
     }
     // through HmmLfm::fit: the start's reports are the same for every fit tolerance at or
@@ -740,6 +740,8 @@ fn the_fixed_length_start_converges_at_its_own_tolerance() {
         start
     };
     let default = fit_start(lfm_kernel::defaults::TOL);
+    // converged before its 30 iterations (so a start at the fit's own tolerance would differ)
+    assert!(default.len() < 31, "{default:?}");
     assert_eq!(fit_start(0.0), default);
     assert_eq!(fit_start(FIXED_START_TOL), default);
     let looser = fit_start(10.0 * FIXED_START_TOL);
