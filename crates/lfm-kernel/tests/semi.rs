@@ -379,6 +379,18 @@ fn accelerated_em_is_monotone_and_gets_further() {
     assert!(a > b, "{a} against {b}");
 }
 
+/// `HmmLfm::fit` settings of the small variable-length fits below: one restart, the grid of
+/// `model(_, max, _)` (`times` spans its `max` frames), a fixed input scale, seed 4.
+fn small_fit(max: usize, max_iter: usize, tol: f64) -> lfm_kernel::FitOptions {
+    lfm_kernel::FitOptions::new()
+        .times((0.1, 0.1 + 5.0 / 19.0 * (max - 1) as f64))
+        .n_init(1)
+        .max_iter(max_iter)
+        .tol(tol)
+        .scale(lfm_kernel::Scale::Value(2.0))
+        .seed(4)
+}
+
 /// Preconditioning (`MStepOptions::precondition`) in the fit users call: with its default,
 /// `VariableLength`, a variable-length fit's fixed-length start is the plain one (`Never`) to
 /// the bit and its EM over segmentations is not; `Always` preconditions the start as well; a
@@ -386,24 +398,17 @@ fn accelerated_em_is_monotone_and_gets_further() {
 /// monotonically, and the fitted model keeps the setting it was asked for.
 #[test]
 fn variable_length_fits_precondition_em_over_segmentations_by_default() {
-    use lfm_kernel::{FitOptions, FitStage, HmmLfm, Precondition, Scale};
+    use lfm_kernel::{FitStage, HmmLfm, Precondition};
     let (min, max) = (4, 9);
     let truth = model(min, max, false);
     let train: Vec<Trajectory> = (0..3)
         .map(|i| truth.sample(10, 500 + i).unwrap().0)
         .collect();
     let base = |precondition: Precondition| {
-        FitOptions::new()
-            .times((0.1, 0.1 + 5.0 / 19.0 * (max - 1) as f64))
-            .n_init(1)
-            .max_iter(8)
-            .tol(0.0)
-            .scale(Scale::Value(2.0))
-            .seed(4)
-            .m_step(MStepOptions {
-                precondition,
-                ..MStepOptions::default()
-            })
+        small_fit(max, 8, 0.0).m_step(MStepOptions {
+            precondition,
+            ..MStepOptions::default()
+        })
     };
     // the objectives reported in the fixed-length start and over segmentations
     let fit = |precondition: Precondition| {
@@ -680,7 +685,7 @@ fn restarts_begin_with_a_fixed_length_fit_or_clusters() {
 #[test]
 fn the_fixed_length_start_converges_at_its_own_tolerance() {
     use lfm_kernel::semi::{FIXED_START_TOL, SemiStage};
-    use lfm_kernel::{FitOptions, FitStage, HmmLfm, Scale};
+    use lfm_kernel::{FitStage, HmmLfm};
     let (min, max) = (4, 9);
     let truth = model(min, max, false);
     let train: Vec<Trajectory> = (0..3)
@@ -720,13 +725,7 @@ fn the_fixed_length_start_converges_at_its_own_tolerance() {
     // through HmmLfm::fit: the start's reports are the same for every fit tolerance at or
     // below FIXED_START_TOL and differ for a looser one
     let fit_start = |tol: f64| {
-        let opts = FitOptions::new()
-            .times((0.1, 0.1 + 5.0 / 19.0 * (max - 1) as f64))
-            .n_init(1)
-            .max_iter(30)
-            .tol(tol)
-            .scale(Scale::Value(2.0))
-            .seed(4)
+        let opts = small_fit(max, 30, tol)
             .repair_share(0.0)
             .split_trials(0)
             .segment_lengths(min, max);
