@@ -2427,6 +2427,10 @@ fn variable_length_segments_from_the_command_line() {
             vec!["fit", "D", "--segment-len", "10:x"],
             "expected S or MIN:MAX",
         ),
+        (
+            vec!["fit", "D", "--segment-len", "10:100000"],
+            "--segment-len 10:100000: no sequence holds a segment of 100000 frames",
+        ),
     ] {
         let args: Vec<std::ffi::OsString> = args
             .iter()

@@ -222,6 +222,23 @@ pub fn run(mut cfg: Config) -> Result<(), CliError> {
         &cfg.read,
         (s, cfg.options.get_max_segment_len().unwrap_or(s)),
     )?;
+    if let Some(max) = cfg.options.get_max_segment_len() {
+        // the fit starts from the longest segments (docs/model.md, *Variable-length
+        // segments*): one sequence must hold one
+        let longest = inputs
+            .sequences
+            .iter()
+            .map(|s| s.trajectory.n_frames())
+            .max()
+            .unwrap_or(0);
+        if longest < max {
+            return Err(CliError::usage(format!(
+                "--segment-len {s}:{max}: no sequence holds a segment of {max} frames (the \
+                 longest has {longest}); a variable-length fit starts from one, so MAX must be \
+                 at most {longest}"
+            )));
+        }
+    }
     cfg.output
         .check_destination(inputs.files_read.iter().map(PathBuf::as_path))?;
     cfg.options = cfg.options.outputs(Some(inputs.outputs.clone()));

@@ -841,19 +841,17 @@ impl Run {
             .collect();
         if long.is_empty() {
             return Err(LfmError::InvalidSpec {
-                what: "data",
-                item: format!(
-                    "trajectories of at most {} frames",
+                what: "option",
+                item: format!("segment lengths {}:{}", options.min, options.max),
+                reason: format!(
+                    "no trajectory holds a segment of {} frames (the longest has {}); a \
+                     variable-length fit starts from the longest segments",
+                    options.max,
                     trajectories
                         .iter()
                         .map(Trajectory::n_frames)
                         .max()
                         .unwrap_or(0)
-                ),
-                reason: format!(
-                    "variable-length segments need at least one trajectory of {} frames (the \
-                     longest segment) to initialise",
-                    options.max
                 ),
             });
         }

@@ -824,7 +824,10 @@ fn hmm_lfm_fits_segments_scores_and_saves_variable_lengths() {
         .map(|t| Trajectory::new(4, t.as_slice()[..10 * 4].to_vec()).unwrap())
         .collect();
     let e = HmmLfm::fit(&tiny, &opts, |_| {}).unwrap_err().to_string();
-    assert!(e.contains("at least one trajectory of 14 frames"), "{e}");
+    assert!(
+        e.contains("no trajectory holds a segment of 14 frames (the longest has 10)"),
+        "{e}"
+    );
     // models with different segment lengths are not compared
     let fixed_opts = FitOptions::new().segment_len(14).n_init(1).max_iter(1);
     let fixed_model = HmmLfm::fit(&train, &fixed_opts, |_| {}).unwrap().0;
