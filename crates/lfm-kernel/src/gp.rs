@@ -266,11 +266,13 @@ fn symmetrize(m: &mut Mat<f64>) {
 /// From this dimension on, [`log_density_stats`] forms `W` by two blocked symmetric
 /// congruences with the Cholesky factor instead of `K⁻¹` and two products: at 480 rows (the
 /// 40-frame window of 12 outputs) about 2× faster than four triangular solves and 3× than the
-/// products. Smaller matrices keep the products, because fits that are sensitive to rounding
-/// (the README's walking fit, 4 outputs × 20 frames) would move to other optima; fits with 256
-/// rows or more (e.g. 12 outputs and segments of 22 frames or more) take the congruences
-/// (BENCHMARKS.md, *The M-step's congruences*).
-const SOLVES_FROM: usize = 256;
+/// products, at 120 rows (12 outputs × 10 frames) the whole objective with its gradient about
+/// 20 % faster. Smaller matrices keep the products: the congruences would gain less there (7–18 %
+/// of the objective at 80 rows), and fits that are sensitive to rounding (the README's walking
+/// fit and the toy job, 4 outputs × 20 frames) would move to other optima. Fits with 100 rows
+/// or more (e.g. 12 outputs × 9 frames, 4 outputs × 25) take the congruences (BENCHMARKS.md,
+/// *The M-step's congruences* and *The congruences from 100 rows on*).
+const SOLVES_FROM: usize = 100;
 
 /// The Gaussian log-density summed over vectors given only their sufficient statistics.
 ///
